@@ -1,0 +1,135 @@
+"""The registry of focus measures and the shared input checks."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+__all__ = ["FocusMeasure", "FOCUS_MEASURES", "register", "get", "codes", "measure",
+           "measure_windows", "as_float_image", "window_stack"]
+
+
+@dataclass(frozen=True)
+class FocusMeasure:
+    """A focus-measure operator.
+
+    Attributes
+    ----------
+    code : str
+        Pertuz's short code (e.g. ``"GLVN"``).
+    name : str
+        Human-readable name.
+    func : callable
+        ``func(image: (M, N) float64 ndarray, **params) -> float``; the image
+        is already cropped to the region and converted to float64.
+    batched : callable or None
+        ``batched(stack: (K, S, S) float64 ndarray, **params) -> (K,)``;
+        ``None`` falls back to a loop over ``func``.
+    reference : str
+        Where the operator comes from.
+    defaults : dict
+        Default parameters.
+    sharper_is_higher : bool
+        True if the value grows with sharpness.
+    """
+
+    code: str
+    name: str
+    func: Callable
+    batched: Callable | None = None
+    reference: str = ""
+    defaults: dict = field(default_factory=dict)
+    sharper_is_higher: bool = True
+
+
+FOCUS_MEASURES: dict[str, FocusMeasure] = {}
+
+
+def register(fm: FocusMeasure) -> FocusMeasure:
+    if fm.code in FOCUS_MEASURES:
+        raise ValueError(f"focus measure {fm.code!r} registered twice")
+    FOCUS_MEASURES[fm.code] = fm
+    return fm
+
+
+def codes() -> list[str]:
+    """All registered codes, sorted."""
+    return sorted(FOCUS_MEASURES)
+
+
+def get(code: str) -> FocusMeasure:
+    """The operator for ``code`` (case-insensitive); a clear KeyError otherwise."""
+    key = str(code).upper()
+    if key not in FOCUS_MEASURES:
+        raise KeyError(f"unknown focus measure {code!r}; known: {', '.join(codes())}")
+    return FOCUS_MEASURES[key]
+
+
+def as_float_image(image, name: str = "image") -> np.ndarray:
+    """Check a 2-D finite image and return it as float64 (no clipping)."""
+    a = np.asarray(image)
+    if a.ndim != 2:
+        raise ValueError(f"{name}: expected a 2-D array (rows, cols), got shape {a.shape}")
+    if a.size == 0:
+        raise ValueError(f"{name}: empty array")
+    if not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)
+            or a.dtype == bool):
+        raise ValueError(f"{name}: unsupported dtype {a.dtype}")
+    a = a.astype(np.float64, copy=False)
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name}: contains NaN or infinite values")
+    return a
+
+
+def _crop(a: np.ndarray, region) -> np.ndarray:
+    if region is None:
+        return a
+    r0, r1, c0, c1 = (int(x) for x in region)
+    if not (0 <= r0 < r1 <= a.shape[0] and 0 <= c0 < c1 <= a.shape[1]):
+        raise ValueError(f"region: {region} is not inside the image of shape {a.shape}")
+    return a[r0:r1, c0:c1]
+
+
+def measure(code: str, image, region=None, **params) -> float:
+    """Focus value of ``image`` (optionally inside ``region``) by operator ``code``."""
+    fm = get(code)
+    a = _crop(as_float_image(image), region)
+    p = {**fm.defaults, **params}
+    return float(fm.func(a, **p))
+
+
+def window_stack(image: np.ndarray, centers, size: int) -> np.ndarray:
+    """Stack (K, size, size) of square windows centred on (u, v) pixel positions.
+
+    Centres are rounded to the nearest pixel. A window that is not wholly
+    inside the image raises ValueError naming it.
+    """
+    size = int(size)
+    if size < 3:
+        raise ValueError(f"size: window size {size} must be >= 3 px")
+    c = np.atleast_2d(np.asarray(centers, dtype=float))
+    if c.shape[-1] != 2 or not np.all(np.isfinite(c)):
+        raise ValueError(f"centers: expected finite (K, 2) (u, v) positions, got shape {c.shape}")
+    col0 = np.rint(c[:, 0]).astype(int) - size // 2
+    row0 = np.rint(c[:, 1]).astype(int) - size // 2
+    H, W = image.shape
+    bad = (col0 < 0) | (row0 < 0) | (col0 + size > W) | (row0 + size > H)
+    if np.any(bad):
+        k = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"centers[{k}] = ({c[k, 0]:.1f}, {c[k, 1]:.1f}): a {size}x{size} window "
+                         f"falls off the image of {W}x{H} px")
+    from numpy.lib.stride_tricks import sliding_window_view
+    view = sliding_window_view(image, (size, size))
+    return view[row0, col0]
+
+
+def measure_windows(code: str, image, centers, size: int = 15, **params) -> np.ndarray:
+    """Focus values (K,) of K square windows of one frame in one call."""
+    fm = get(code)
+    a = as_float_image(image)
+    stack = window_stack(a, centers, size)
+    p = {**fm.defaults, **params}
+    if fm.batched is not None:
+        return np.asarray(fm.batched(stack, **p), dtype=float)
+    return np.array([fm.func(w, **p) for w in stack], dtype=float)
