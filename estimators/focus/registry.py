@@ -32,6 +32,9 @@ class FocusMeasure:
         Default parameters.
     sharper_is_higher : bool
         True if the value grows with sharpness.
+    family : str
+        Pertuz's operator family: ``"gradient"``, ``"laplacian"``,
+        ``"statistics"``, ``"transform"`` (DCT and wavelet) or ``"misc"``.
     """
 
     code: str
@@ -41,6 +44,7 @@ class FocusMeasure:
     reference: str = ""
     defaults: dict = field(default_factory=dict)
     sharper_is_higher: bool = True
+    family: str = ""
 
 
 FOCUS_MEASURES: dict[str, FocusMeasure] = {}
