@@ -1,0 +1,15 @@
+"""2-D position, orthographic registration, template orientation, Kalman filter.
+
+Section II-E of the paper, on plain arrays:
+
+- :mod:`.contour`: the object's filled outer contour in a brightfield frame
+  and its 2-D reference point (centroid or an inside point).
+- :mod:`.registration`: orthographic 2-D/3-D registration from clicked
+  correspondences (eq. 8), with the mirror ambiguity handled.
+- :mod:`.silhouette`: fast rasterised CAD silhouettes at a pose.
+- :mod:`.orientation`: 3-D orientation by online model-based templates.
+- :mod:`.kalman`: linear Kalman filter (pure functions and a small class).
+"""
+from .silhouette import SilhouetteRenderer, render_silhouette, projected_bbox, window_around
+
+__all__ = ["SilhouetteRenderer", "render_silhouette", "projected_bbox", "window_around"]
