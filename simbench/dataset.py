@@ -769,7 +769,7 @@ class DatasetWriter:
             b = io.BytesIO()
             np.save(b, rad, allow_pickle=False)
             blobs["radiance"] = b.getvalue()
-        blobs["ground_truth"] = (_dumps(truth.to_dict(self.feature_names)) + "\n").encode()
+        blobs["ground_truth"] = (_dumps(truth.to_dict(self.feature_names), None) + "\n").encode()
         files = {}
         for key in ("image", "radiance", "ground_truth"):
             if key in blobs:
@@ -825,7 +825,7 @@ class DatasetWriter:
         scene_gt = {"feature_names": self.feature_names, "frames": [
             {"index": int(x.index), "time_s": x.time_s, "stage_z": x.stage_z, "focal_z": x.focal_z,
              "R": x.R.tolist(), "t": x.t.tolist()} for x in truths]}
-        _atomic_write_json(self.root / SCENE_GT, scene_gt)
+        _atomic_write_json(self.root / SCENE_GT, scene_gt, indent=None)
         b = io.BytesIO()
         np.savez(b, index=gt.index, time_s=gt.time_s, stage_z=gt.stage_z, focal_z=gt.focal_z,
                  R=gt.R, t=gt.t, feature_uv=gt.feature_uv, feature_depth=gt.feature_depth,
@@ -884,7 +884,10 @@ class Dataset:
         if self.status != STATUS_COMPLETE and not allow_incomplete:
             raise DatasetError(f"{self.root} is incomplete (status {self.status!r}): finish "
                                "rendering it, or open it with allow_incomplete=True")
-        self.n_frames: int = int(m["n_frames"])
+        try:
+            self.n_frames: int = int(m["n_frames"])
+        except (KeyError, TypeError, ValueError):
+            raise DatasetError(f"{mpath} has no valid n_frames ({m.get('n_frames')!r})") from None
         self.keep_radiance: bool = bool(m.get("keep_radiance"))
         self._records = _records(self.root, m)
         self.indices: list[int] = sorted(i for i in self._records if 0 <= i < self.n_frames)
