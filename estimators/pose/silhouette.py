@@ -44,6 +44,9 @@ from scenes.camera import Microscope
 __all__ = ["SilhouetteRenderer", "render_silhouette", "projected_bbox", "window_around"]
 
 
+_FRAC_STEPS = 4096.0
+
+
 def _check_pose_batch(R, t):
     R = np.asarray(R, dtype=float)
     t = np.asarray(t, dtype=float)
@@ -255,7 +258,10 @@ class SilhouetteRenderer:
             np.add.at(acc, base + col, wt.astype(np.float32))
         else:
             c0 = np.floor(x + 0.5)
-            f = c0 + 0.5 - x
+            # coverage fractions on a 1/4096 grid: every partial sum is then a
+            # dyadic number exactly representable in float32, so the float32
+            # integral image is exact (no drift down the columns)
+            f = np.round((c0 + 0.5 - x) * _FRAC_STEPS) / _FRAC_STEPS
             i0 = base + np.clip(c0, 0, w + 1).astype(np.int64)
             i1 = base + np.clip(c0 + 1, 0, w + 1).astype(np.int64)
             np.add.at(acc, np.concatenate([i0, i1]),
