@@ -1022,6 +1022,8 @@ def score_trajectory(est: Mapping, gt: Mapping, model, microscope: Microscope, *
         All arrays hold the same N frames. NaN in ``est`` marks invalid
         frames. A metric is computed when its fields are in both dicts;
         others are listed under ``skipped``; unknown keys under ``ignored``.
+        A side without ``uv`` but with ``t`` takes the projection of ``t``
+        (the model origin) as its image position.
     model : scenes.model.ObjectModel
         The object: mesh vertices (MSSD/MSPD/ADD points), symmetries,
         diameter, feature names.
@@ -1089,23 +1091,29 @@ def score_trajectory(est: Mapping, gt: Mapping, model, microscope: Microscope, *
                                                                phase=ph)
         series["depth_error_um"] = ze - zg
 
-    # image position
-    uv_e = uv_g = None
-    if both("uv"):
-        uv_e, uv_g, src = arrays["est.uv"], arrays["gt.uv"], "uv"
-    elif both("t"):
-        uv_e = project_points(_as_frames(arrays["est.t"], "est.t", (3,))[0], microscope)
-        uv_g = project_points(_as_frames(arrays["gt.t"], "gt.t", (3,))[0], microscope)
-        src = "t"
-        out["notes"].append("xy error from the projected translations (no uv field)")
-    if uv_e is not None:
+    # image position: uv where given, else the projection of t (the model origin)
+    def uv_of(side):
+        if f"{side}.uv" in arrays:
+            return arrays[f"{side}.uv"], f"{side}.uv"
+        if f"{side}.t" in arrays:
+            tt = _as_frames(arrays[f"{side}.t"], f"{side}.t", (3,))[0]
+            return project_points(tt, microscope), f"{side}.t"
+        return None, None
+
+    (uv_e, src_e), (uv_g, src_g) = uv_of("est"), uv_of("gt")
+    if uv_e is not None and uv_g is not None:
         e_px = xy_error_px(uv_e, uv_g)
         e_um = xy_error_um(uv_e, uv_g, microscope)
         d = uv_e - uv_g
         okf = np.isfinite(d).all(axis=1)
-        out["xy"] = {"source": src, "px": summarize_errors(e_px), "um": summarize_errors(e_um),
+        out["xy"] = {"source": {"est": src_e, "gt": src_g},
+                     "px": summarize_errors(e_px), "um": summarize_errors(e_um),
                      "bias_uv_px": d[okf].mean(axis=0) if okf.any() else [math.nan, math.nan]}
+        if "t" in (src_e[-1], src_g[-1]):
+            out["notes"].append(f"xy error of {src_e} against {src_g}; a t is taken as the "
+                                "projection of the model origin")
         series["xy_error_px"] = e_px
+        out["skipped"] = [k for k in out["skipped"] if not k.startswith("uv:")]
 
     syms = model.symmetries
     if both("R"):

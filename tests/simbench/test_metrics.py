@@ -445,7 +445,13 @@ def test_score_trajectory_partial_fields_and_errors(gear, scope, traj):
     assert any("pose" in k for k in s["skipped"])
     # xy from the translations when no uv is given
     s2 = M.score_trajectory({"t": t + [0.074, 0.0, 0.0]}, {"t": t}, gear, scope)
-    assert s2["xy"]["source"] == "t" and s2["xy"]["px"]["mean"] == pytest.approx(1.0)
+    assert s2["xy"]["source"] == {"est": "est.t", "gt": "gt.t"} and s2["xy"]["px"]["mean"] == pytest.approx(1.0)
+    # an estimator's image position against the renderer's pose
+    s3 = M.score_trajectory({"uv": gt["uv"] + [3.0, 4.0]}, {"t": t}, gear, scope)
+    assert s3["xy"]["source"] == {"est": "est.uv", "gt": "gt.t"}
+    assert s3["xy"]["px"]["max"] == pytest.approx(5.0)
+    assert not any(k.startswith("uv") for k in s3["skipped"])
+    assert "t: not in est" in s3["skipped"]
     with pytest.raises(ConfigError, match="est.z.*frames"):
         M.score_trajectory({"z": gt["z"][:-1]}, gt, gear, scope)
     with pytest.raises(ConfigError, match="no known fields"):
