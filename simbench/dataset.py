@@ -536,6 +536,7 @@ class DatasetWriter:
         self.n_frames = int(n)
         given = {k: _normalise(v, f"manifest.{k}") for k, v in manifest.items()}
         self._camera = _camera_dict(microscope)
+        self._journal_tail_checked = False  # once per writer: later appends end in a newline
 
         if self.root.exists() and not self.root.is_dir():
             raise DatasetError(f"dataset root {self.root} exists and is not a directory")
@@ -656,14 +657,19 @@ class DatasetWriter:
         path = self.root / JOURNAL
         line = (_dumps(rec, None) + "\n").encode()
         with open(path, "ab") as f:
-            if f.tell() > 0:
+            if not self._journal_tail_checked and f.tell() > 0:
                 with open(path, "rb") as r:  # a crash mid-append leaves no newline
                     r.seek(-1, os.SEEK_END)
                     if r.read(1) != b"\n":
                         line = b"\n" + line
-            f.write(line)
-            f.flush()
-            os.fsync(f.fileno())
+            try:
+                f.write(line)
+                f.flush()
+                os.fsync(f.fileno())
+            except BaseException:
+                self._journal_tail_checked = False  # the tail may now be a partial line
+                raise
+            self._journal_tail_checked = True
 
     def valid_frames(self) -> set[int]:
         """Frames whose every file exists and matches its recorded sha256.
