@@ -1,0 +1,15 @@
+"""Depth from focus for transparent micro-objects (paper sections II-C, II-D).
+
+- :mod:`.gaussians`: the sum-of-Gaussians sharpness model of eq. (4), its
+  least-squares fit and the choice of N by an information criterion.
+- :mod:`.global_depth`: global depth from whole-frame sharpness (II-C):
+  calibration with the split depth z_s and the one-sided inverses, and the
+  switching tracker of eqs. (5)-(6).
+- :mod:`.local_depth`: local depth of CAD feature points from the sharpness
+  of small windows around their projections (II-D), eq. (7).
+"""
+from .gaussians import (GaussianSumFit, fit_gaussian_sum, gaussian_sum, gaussian_sum_derivative,
+                        information_criteria)
+
+__all__ = ["GaussianSumFit", "fit_gaussian_sum", "gaussian_sum", "gaussian_sum_derivative",
+           "information_criteria"]
