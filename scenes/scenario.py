@@ -1,0 +1,339 @@
+"""Scenario presets in TOML: object, optics, camera, motion, render quality, seed.
+
+A scenario file has these tables (all optional except where noted; every
+key is validated and an unknown key is an error naming it)::
+
+    name = "global-triangle"       # required
+    description = "..."
+    seed = 1                       # all randomness derives from it
+    frames = 120                   # number of frames
+    fps = 10.0                     # frame rate (s^-1) of the programs' clock
+
+    [gear]      GearSpec fields    # or [model] mesh = "x.stl", features = "x.json"
+    [optics]    Optics fields
+    [camera]    Camera fields
+    [sample]
+    substrate = true               # stands on a glass slide (index-matched contact)
+    position_um = [0.0, 0.0]       # x, y of the object origin in the world
+    orientation_deg = [0, 0, 0]    # base Rz, Ry, Rx (R = Rz Ry Rx)
+    focus_offset_um = 0.0          # focal plane z minus object-origin z at stage z = 0
+    stage_range_um = [-50.0, 50.0] # piezo travel; a program leaving it is an error
+    [stage]     kind = ...         # piezo program (scenes.trajectory), default hold 0
+    [rotation]  kind = ..., axis = "x" | "y" | "z"
+    [motion]    kind = "random6dof", xy_um, z_um, tilt_deg, spin_deg, ...
+    [render]    spp, max_depth, psf, camera_noise, keep_radiance, workers
+
+World frame: z is the optical axis from the objective into the sample. The
+objective is fixed; the stage moves the sample (slide and object) along z.
+The object's origin sits at world z = stage z (plus [motion] offsets); the
+focal plane inside the medium follows :meth:`Microscope.focal_plane_z` with
+the cover-glass interface at the object's base.
+"""
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field, asdict, fields
+from pathlib import Path
+
+import numpy as np
+
+from .camera import Camera, Microscope, Optics, project
+from .errors import ConfigError, require
+from .gear import GearSpec, build_gear
+from .geometry import euler_zyx_to_matrix
+from .model import ObjectModel, load_model
+from . import trajectory as traj
+
+__all__ = ["RenderSettings", "SampleSettings", "Scenario", "FramePoses", "load_scenario",
+           "scenario_from_dict", "preset_path", "list_presets"]
+
+PRESET_DIR = Path(__file__).parent / "presets"
+_TOP_KEYS = {"name", "description", "seed", "frames", "fps", "gear", "model", "optics",
+             "camera", "sample", "stage", "rotation", "motion", "render"}
+
+
+@dataclass(frozen=True)
+class RenderSettings:
+    """Render quality.
+
+    Attributes
+    ----------
+    spp : int
+        Samples per pixel (pupil and pixel-area samples).
+    max_depth : int
+        Longest light path (interactions) followed.
+    integrator : str
+        Mitsuba integrator plugin (``path``).
+    psf : bool
+        Convolve with the diffraction PSF of the objective.
+    camera_noise : bool
+        Apply shot and read noise (else only gain and quantisation).
+    keep_radiance : bool
+        Also store the raw radiance (float32) per frame.
+    workers : int
+        Render processes (0 = one per core).
+    """
+
+    spp: int = 16
+    max_depth: int = 12
+    integrator: str = "path"
+    psf: bool = True
+    camera_noise: bool = True
+    keep_radiance: bool = False
+    workers: int = 0
+
+    def __post_init__(self):
+        require(isinstance(self.spp, int) and 1 <= self.spp <= 1 << 16, "render.spp", self.spp,
+                "must be an integer in [1, 65536]")
+        require(isinstance(self.max_depth, int) and 2 <= self.max_depth <= 64, "render.max_depth",
+                self.max_depth, "must be an integer in [2, 64]")
+        require(self.integrator in ("path",), "render.integrator", self.integrator,
+                "must be 'path'")
+        require(isinstance(self.workers, int) and 0 <= self.workers <= 256, "render.workers",
+                self.workers, "must be an integer in [0, 256]")
+
+
+@dataclass(frozen=True)
+class SampleSettings:
+    """How the object stands in the sample (see module docstring)."""
+
+    substrate: bool = True
+    position_um: tuple = (0.0, 0.0)
+    orientation_deg: tuple = (0.0, 0.0, 0.0)
+    focus_offset_um: float = 0.0
+    stage_range_um: tuple = (-50.0, 50.0)
+
+    def __post_init__(self):
+        require(len(self.position_um) == 2, "sample.position_um", self.position_um, "must be [x, y]")
+        require(len(self.orientation_deg) == 3, "sample.orientation_deg", self.orientation_deg,
+                "must be [rz, ry, rx] in degrees")
+        require(len(self.stage_range_um) == 2 and self.stage_range_um[0] < self.stage_range_um[1],
+                "sample.stage_range_um", self.stage_range_um, "must be [low, high] with low < high")
+
+
+@dataclass
+class FramePoses:
+    """Per-frame state of the sample (all arrays over frames)."""
+
+    time_s: np.ndarray        # (n,)
+    stage_z: np.ndarray       # (n,) um
+    R: np.ndarray             # (n, 3, 3) model -> world
+    t: np.ndarray             # (n, 3) um
+    focal_z: np.ndarray       # (n,) world z of the focal plane in the medium
+    interface_z: np.ndarray   # (n,) world z of the cover-glass interface
+
+
+@dataclass
+class Scenario:
+    """A resolved, validated scenario."""
+
+    name: str
+    description: str
+    seed: int
+    frames: int
+    fps: float
+    model: ObjectModel
+    microscope: Microscope
+    sample: SampleSettings
+    render: RenderSettings
+    stage: dict
+    rotation: dict | None
+    motion: dict | None
+    source: dict = field(default_factory=dict)
+    base_dir: Path | None = None
+
+    # ------------------------------------------------------------------ motion
+    def poses(self) -> FramePoses:
+        """Poses, stage z and focal plane for every frame."""
+        n, fps = self.frames, self.fps
+        t_s = np.arange(n) / fps
+        z = traj.stage_z(self.stage, n, fps, "stage", self.base_dir)
+        lo, hi = self.sample.stage_range_um
+        bad = np.flatnonzero((z < lo - 1e-9) | (z > hi + 1e-9))
+        if len(bad):
+            i = int(bad[0])
+            raise ConfigError("stage", self.stage.get("kind"),
+                              f"frame {i} asks for stage z = {z[i]:.4g} um, outside "
+                              f"sample.stage_range_um = [{lo}, {hi}]")
+        R0 = euler_zyx_to_matrix(*self.sample.orientation_deg)
+        R = np.repeat(R0[None], n, axis=0)
+        if self.rotation is not None:
+            R = traj.rotation_matrices(self.rotation, n, fps, "rotation") @ R
+        off = np.zeros((n, 3))
+        if self.motion is not None:
+            kind = self.motion.get("kind")
+            require(kind == "random6dof", "motion.kind", kind, "must be 'random6dof'")
+            prog = {k: v for k, v in self.motion.items() if k != "kind"}
+            off, Rm = traj.random_6dof(prog, n, fps, self.seed, "motion")
+            R = Rm @ R
+        x0, y0 = self.sample.position_um
+        t = np.stack([np.full(n, x0), np.full(n, y0), z], axis=1) + off
+        base = self.model.base_z if self.model.base_z is not None else float(
+            self.model.mesh.bounds[0, 2])
+        interface = z + base
+        # nominal focus chosen so that at stage z = 0 the focal plane sits at
+        # focus_offset_um above the object origin
+        k = self.microscope.optics.axial_scale
+        zf0, zi0 = self.sample.focus_offset_um, base
+        nominal = (zf0 - zi0 * (1 - k)) / k
+        focal = self.microscope.focal_plane_z(z, nominal_focus_z=nominal, interface_offset_z=base)
+        return FramePoses(t_s, z, R, t, np.asarray(focal, float), interface)
+
+    def check_in_view(self, poses: FramePoses | None = None) -> None:
+        """Error if the object's projected bounds leave the image in a frame."""
+        poses = poses or self.poses()
+        verts = self.model.mesh.vertices
+        W, H = self.microscope.camera.width, self.microscope.camera.height
+        for i in range(0, self.frames, max(1, self.frames // 50)):
+            uv = project(verts, poses.R[i], poses.t[i], self.microscope)
+            if uv[:, 0].min() < 0 or uv[:, 1].min() < 0 or uv[:, 0].max() > W - 1 or uv[:, 1].max() > H - 1:
+                raise ConfigError("sample.position_um", list(self.sample.position_um),
+                                  f"the object leaves the {W}x{H} px image at frame {i}")
+
+    def to_dict(self) -> dict:
+        """The resolved scenario as plain data (recorded in dataset manifests)."""
+        d = {"name": self.name, "description": self.description, "seed": self.seed,
+             "frames": self.frames, "fps": self.fps,
+             "model": {"info": self.model.info, "n_features": len(self.model.feature_names)},
+             **self.microscope.to_dict(), "sample": asdict(self.sample),
+             "render": asdict(self.render), "stage": self.stage, "rotation": self.rotation,
+             "motion": self.motion}
+        if "model" in self.source:
+            d["model"]["source"] = self.source["model"]
+        return _plain(d)
+
+    def with_overrides(self, **kw) -> "Scenario":
+        """A copy with frames, seed, resolution, spp or workers changed (CLI overrides)."""
+        src = _deepcopy(self.source)
+        for key, val in kw.items():
+            if val is None:
+                continue
+            if key in ("frames", "seed", "fps"):
+                src[key] = val
+            elif key in ("spp", "workers", "max_depth", "keep_radiance"):
+                src.setdefault("render", {})[key] = val
+            elif key == "resolution":
+                w, h = val
+                cam = src.setdefault("camera", {})
+                cam["width"], cam["height"] = int(w), int(h)
+            else:
+                raise ConfigError("override", key, "unknown override")
+        return scenario_from_dict(src, base_dir=self.base_dir)
+
+
+def _plain(x):
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, Path):
+        return str(x)
+    return x
+
+
+def _deepcopy(d):
+    import copy
+    return copy.deepcopy(d)
+
+
+def _build(cls, table: dict | None, name: str):
+    table = dict(table or {})
+    names = {f.name for f in fields(cls)}
+    for k in table:
+        if k not in names:
+            raise ConfigError(f"{name}.{k}", table[k], f"unknown key; allowed: {', '.join(sorted(names))}")
+    for k, v in list(table.items()):
+        if isinstance(v, list):
+            table[k] = tuple(v)
+    try:
+        return cls(**table)
+    except TypeError as exc:
+        raise ConfigError(name, table, str(exc)) from exc
+
+
+def scenario_from_dict(d: dict, base_dir: Path | None = None) -> Scenario:
+    """Validate a scenario dict (as parsed from TOML) and resolve it."""
+    require(isinstance(d, dict), "scenario", type(d).__name__, "must be a table")
+    for k in d:
+        if k not in _TOP_KEYS:
+            raise ConfigError(k, d[k], f"unknown key; allowed: {', '.join(sorted(_TOP_KEYS))}")
+    name = d.get("name")
+    require(isinstance(name, str) and name.strip() != "", "name", name, "must be a non-empty string")
+    seed = d.get("seed", 0)
+    require(isinstance(seed, int) and not isinstance(seed, bool) and 0 <= seed < 2 ** 32, "seed", seed,
+            "must be an integer in [0, 2**32)")
+    frames = d.get("frames", 1)
+    require(isinstance(frames, int) and not isinstance(frames, bool) and 1 <= frames <= 1_000_000,
+            "frames", frames, "must be an integer in [1, 1e6]")
+    fps = d.get("fps", 10.0)
+    require(isinstance(fps, (int, float)) and not isinstance(fps, bool) and fps > 0, "fps", fps,
+            "must be > 0")
+    if "gear" in d and "model" in d:
+        raise ConfigError("model", d["model"], "give either [gear] or [model], not both")
+    if "model" in d:
+        m = d["model"]
+        require(isinstance(m, dict) and "mesh" in m, "model.mesh", m, "is required for [model]")
+        extra = set(m) - {"mesh", "features"}
+        if extra:
+            k = sorted(extra)[0]
+            raise ConfigError(f"model.{k}", m[k], "unknown key; allowed: features, mesh")
+        mesh = Path(m["mesh"])
+        if not mesh.is_absolute() and base_dir is not None:
+            mesh = base_dir / mesh
+        feats = m.get("features")
+        if feats is not None and not Path(feats).is_absolute() and base_dir is not None:
+            feats = base_dir / feats
+        model = load_model(mesh, feats)
+    else:
+        model = build_gear(_build(GearSpec, d.get("gear"), "gear"))
+    optics = _build(Optics, d.get("optics"), "optics")
+    cam_t = dict(d.get("camera") or {})
+    camera = _build(Camera, cam_t, "camera")
+    micro = Microscope(optics=optics, camera=camera)
+    sample = _build(SampleSettings, d.get("sample"), "sample")
+    render = _build(RenderSettings, d.get("render"), "render")
+    stage = dict(d.get("stage") or {"kind": "hold", "value": 0.0})
+    require("kind" in stage, "stage.kind", None, "is required")
+    rotation = d.get("rotation")
+    if rotation is not None:
+        require(isinstance(rotation, dict) and "kind" in rotation, "rotation.kind", rotation, "is required")
+    motion = d.get("motion")
+    if motion is not None:
+        require(isinstance(motion, dict) and "kind" in motion, "motion.kind", motion, "is required")
+    sc = Scenario(name=name, description=str(d.get("description", "")), seed=seed, frames=frames,
+                  fps=float(fps), model=model, microscope=micro, sample=sample, render=render,
+                  stage=stage, rotation=dict(rotation) if rotation else None,
+                  motion=dict(motion) if motion else None, source=_deepcopy(d), base_dir=base_dir)
+    poses = sc.poses()        # validates the programs and the stage range
+    sc.check_in_view(poses)
+    return sc
+
+
+def preset_path(name: str) -> Path:
+    """Path of a bundled preset by name (``global-triangle`` ...)."""
+    p = PRESET_DIR / f"{name}.toml"
+    if not p.is_file():
+        raise ConfigError("scenario", name, f"no such preset; known: {', '.join(list_presets())}")
+    return p
+
+
+def list_presets() -> list[str]:
+    return sorted(p.stem for p in PRESET_DIR.glob("*.toml"))
+
+
+def load_scenario(path_or_name: str | Path) -> Scenario:
+    """Load a scenario TOML file, or a bundled preset by name."""
+    p = Path(path_or_name)
+    if not p.is_file():
+        if p.suffix == "" and str(path_or_name) in list_presets():
+            p = preset_path(str(path_or_name))
+        else:
+            raise ConfigError("scenario", str(path_or_name),
+                              f"file not found (bundled presets: {', '.join(list_presets())})")
+    try:
+        data = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("scenario", str(p), f"invalid TOML: {exc}") from exc
+    return scenario_from_dict(data, base_dir=p.parent.resolve())

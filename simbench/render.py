@@ -1,0 +1,231 @@
+"""The rendering engine: scenario -> frames with exact ground truth.
+
+One scene load per worker process; per frame only the body's pose and the
+focal plane change (:class:`simbench.scene.SceneHandle`), so the compiled
+kernels are reused. Frames render in parallel across processes (``spawn``:
+Dr.Jit is not fork-safe), the parent writes them through
+:class:`simbench.dataset.DatasetWriter` (atomic, resumable, checksummed) and
+shows a progress bar with frames per second and time remaining.
+
+Per-frame seeds derive from the scenario seed and the frame index alone, so
+the same scenario and seed give the same frames, bit for bit, whatever the
+number of workers or the order frames are rendered in.
+"""
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from scenes.camera import project
+from scenes.scenario import Scenario, scenario_from_dict
+
+__all__ = ["frame_seed", "frame_truth", "FrameRenderer", "render_dataset", "estimate_mc_noise",
+           "software_versions"]
+
+STREAM_RENDER, STREAM_CAMERA, STREAM_NOISE_CHECK = 0, 1, 2
+
+
+def frame_seed(seed: int, index: int, stream: int = STREAM_RENDER) -> int:
+    """Deterministic 31-bit seed for (scenario seed, frame, stream)."""
+    return int(np.random.SeedSequence([int(seed), int(index), int(stream)]).generate_state(1)[0]
+               & 0x7FFFFFFF)
+
+
+def frame_truth(scenario: Scenario, poses, i: int):
+    """Exact ground truth of frame ``i`` (a :class:`simbench.dataset.FrameTruth`)."""
+    from .dataset import FrameTruth
+    m, micro = scenario.model, scenario.microscope
+    X = m.feature_points @ poses.R[i].T + poses.t[i]
+    uv = project(m.feature_points, poses.R[i], poses.t[i], micro)
+    W, H = micro.camera.width, micro.camera.height
+    visible = (uv[:, 0] >= 0) & (uv[:, 0] <= W - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= H - 1)
+    return FrameTruth(index=i, time_s=float(poses.time_s[i]), stage_z=float(poses.stage_z[i]),
+                      focal_z=float(poses.focal_z[i]), R=poses.R[i], t=poses.t[i],
+                      feature_uv=uv, feature_depth=X[:, 2] - poses.focal_z[i],
+                      feature_visible=visible)
+
+
+class FrameRenderer:
+    """Renders frames of one scenario in this process (one scene load)."""
+
+    def __init__(self, scenario: Scenario, threads: int | None = None):
+        from .backend import init
+        init()
+        import drjit as dr
+        if threads:
+            dr.set_thread_count(int(threads))
+        from .imaging import airy_psf, background_radiance
+        from .scene import SceneHandle
+        self.scenario = scenario
+        self.poses = scenario.poses()
+        rs = scenario.render
+        opt = scenario.microscope.optics
+        self.handle = SceneHandle.build(scenario.model, scenario.microscope,
+                                        substrate=scenario.sample.substrate, spp=rs.spp,
+                                        max_depth=rs.max_depth)
+        self.background = background_radiance(opt, scenario.sample.substrate)
+        self.psf = airy_psf(opt.na_objective, opt.wavelength_um, scenario.microscope.um_per_px) \
+            if rs.psf else None
+
+    def radiance(self, i: int, stream: int = STREAM_RENDER) -> np.ndarray:
+        """Raw radiance of frame ``i`` (before the PSF), (H, W) float32."""
+        p = self.poses
+        self.handle.set_frame(p.R[i], p.t[i], p.focal_z[i])
+        return self.handle.render(frame_seed(self.scenario.seed, i, stream))
+
+    def optical(self, radiance: np.ndarray) -> np.ndarray:
+        """Radiance after the diffraction PSF (if enabled)."""
+        from .imaging import apply_psf
+        return apply_psf(radiance, self.psf) if self.psf is not None else radiance
+
+    def digitise(self, i: int, radiance: np.ndarray) -> np.ndarray:
+        """Camera digital numbers (uint16) of frame ``i`` from its raw radiance."""
+        from .imaging import camera_model
+        rng = np.random.default_rng(frame_seed(self.scenario.seed, i, STREAM_CAMERA))
+        return camera_model(self.optical(radiance), self.background, self.scenario.microscope.camera,
+                            rng, noise=self.scenario.render.camera_noise)
+
+    def frame(self, i: int):
+        """(adu uint16 (H, W), raw radiance float32 (H, W)) of frame ``i``."""
+        rad = self.radiance(i)
+        return self.digitise(i, rad), rad
+
+
+def estimate_mc_noise(renderer: FrameRenderer, i: int, radiance: np.ndarray | None = None) -> dict:
+    """Monte Carlo noise of frame ``i`` against the camera's noise.
+
+    Two renders of the frame with independent seeds, both through the PSF:
+    the per-pixel MC standard deviation is std(a - b) / sqrt(2). Reported
+    relative to the background radiance, on the background (pixels within 2 %
+    of it in the mean image) and on the object (the rest), beside the camera's
+    shot noise at the background level and its read noise, as fractions of
+    the background signal, and its shot noise at mid grey (half the full
+    well) as a fraction of that signal.
+    """
+    a = renderer.optical(radiance if radiance is not None else renderer.radiance(i))
+    b = renderer.optical(renderer.radiance(i, STREAM_NOISE_CHECK))
+    bg = renderer.background
+    diff = (a.astype(np.float64) - b) / bg
+    mean = 0.5 * (a.astype(np.float64) + b) / bg
+    from scipy import ndimage
+    # background: flat pixels far from the object (smoothed mean within 2 %)
+    smooth = ndimage.uniform_filter(mean, 9)
+    is_bg = np.abs(smooth - 1.0) < 0.02
+    is_obj = ~ndimage.binary_dilation(is_bg, iterations=2)
+
+    def robust_std(x):
+        if x.size < 16:
+            return None
+        return float(np.std(x) / np.sqrt(2.0))
+
+    cam = renderer.scenario.microscope.camera
+    e_bg = cam.background_electrons
+    shot_bg = 1.0 / np.sqrt(e_bg) if e_bg > 0 else None
+    mid = cam.full_well_e / 2.0
+    out = {
+        "frame": int(i), "spp": renderer.scenario.render.spp,
+        "mc_noise_background": robust_std(diff[is_bg]),
+        "mc_noise_object": robust_std(diff[is_obj]),
+        "mc_noise_object_p95": float(np.percentile(np.abs(diff[is_obj]), 95) / np.sqrt(2.0))
+        if is_obj.sum() >= 16 else None,
+        "object_pixels": int(is_obj.sum()),
+        "camera_shot_noise_background": shot_bg,
+        "camera_shot_noise_mid_grey": float(1.0 / np.sqrt(mid)),
+        "camera_read_noise": float(cam.read_noise_e / e_bg) if e_bg > 0 else None,
+        "units": "fraction of the unobstructed background signal",
+    }
+    mc = out["mc_noise_object"] if out["mc_noise_object"] is not None else out["mc_noise_background"]
+    cam_noise = np.hypot(shot_bg or 0.0, out["camera_read_noise"] or 0.0) \
+        if renderer.scenario.render.camera_noise else 0.0
+    out["noise_floor_set_by"] = "renderer" if mc is not None and mc > cam_noise else "camera"
+    return out
+
+
+def software_versions() -> dict:
+    import drjit
+    import mitsuba
+    import scipy
+    import simbench
+    from .backend import variant
+    return {"simbench": simbench.__version__, "mitsuba": mitsuba.__version__,
+            "drjit": drjit.__version__, "numpy": np.__version__, "scipy": scipy.__version__,
+            "python": platform.python_version(), "variant": variant()}
+
+
+# ------------------------------------------------------------ worker pool
+_WORKER: dict = {}
+
+
+def _init_worker(source: dict, base_dir, threads: int) -> None:
+    sc = scenario_from_dict(source, base_dir=Path(base_dir) if base_dir else None)
+    _WORKER["r"] = FrameRenderer(sc, threads=threads)
+
+
+def _render_in_worker(i: int):
+    r = _WORKER["r"]
+    adu, rad = r.frame(i)
+    return i, adu, (rad if r.scenario.render.keep_radiance else None)
+
+
+def _workers(scenario: Scenario, workers: int | None) -> int:
+    w = scenario.render.workers if workers is None else workers
+    return max(1, (os.cpu_count() or 1) if w == 0 else int(w))
+
+
+def render_dataset(scenario: Scenario, out_dir: str | Path, workers: int | None = None,
+                   progress: bool = True, noise_check: bool = True):
+    """Render (or resume) the dataset of ``scenario`` into ``out_dir``.
+
+    Returns the finished :class:`simbench.dataset.Dataset`. Frames already
+    on disk whose checksums match are kept; the others are rendered.
+    """
+    from .backend import init
+    init()
+    from .dataset import DatasetWriter
+    from tqdm import tqdm
+    out_dir = Path(out_dir)
+    manifest = {"scenario": scenario.to_dict(), "seed": scenario.seed, "n_frames": scenario.frames,
+                "software": software_versions()}
+    writer = DatasetWriter(out_dir, manifest, scenario.microscope, scenario.model,
+                           keep_radiance=scenario.render.keep_radiance)
+    poses = scenario.poses()
+    todo = sorted(set(range(scenario.frames)) - writer.valid_frames())
+    n_workers = min(_workers(scenario, workers), max(1, len(todo)))
+    t0 = time.perf_counter()
+    bar = tqdm(total=scenario.frames, initial=scenario.frames - len(todo), unit="frame",
+               desc=f"render {scenario.name}", disable=not progress, smoothing=0.1)
+    local = None
+    try:
+        if n_workers <= 1 or len(todo) <= 1:
+            local = FrameRenderer(scenario)
+            for i in todo:
+                adu, rad = local.frame(i)
+                writer.write_frame(frame_truth(scenario, poses, i), adu,
+                                   rad if scenario.render.keep_radiance else None)
+                bar.update(1)
+        else:
+            threads = max(1, (os.cpu_count() or 1) // n_workers)
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(n_workers, initializer=_init_worker,
+                          initargs=(scenario.source, str(scenario.base_dir) if scenario.base_dir else None,
+                                    threads)) as pool:
+                for i, adu, rad in pool.imap_unordered(_render_in_worker, todo):
+                    writer.write_frame(frame_truth(scenario, poses, i), adu, rad)
+                    bar.update(1)
+    finally:
+        bar.close()
+    elapsed = time.perf_counter() - t0
+    noise = {}
+    if noise_check:
+        local = local or FrameRenderer(scenario)
+        depth_c = np.abs(poses.t[:, 2] - poses.focal_z)
+        k = int(np.argmin(depth_c))  # the sharpest frame shows the most edge noise
+        noise = estimate_mc_noise(local, k)
+    extra = {"render_seconds": elapsed, "frames_rendered": len(todo), "workers": n_workers,
+             "background_radiance": (local.background if local else None)}
+    return writer.finalize(noise, extra)

@@ -1,0 +1,143 @@
+"""The Mitsuba scene of one dataset: a refracting body, a condenser, a sensor.
+
+- The object (IP-L, ``n_object``) is a dielectric in the medium (water). With
+  a substrate it stands on a glass slide: glass and IP-L are index-matched
+  (both ~1.52), so the contact face is no optical interface; the slide and
+  the object are fused into one closed body (a mesh union), with the
+  object's index. Without a substrate the object floats in the medium.
+- Koehler brightfield: a distant emitting disk above the sample subtends the
+  condenser half-angle asin(NA_c / n_medium) from every point of the field,
+  so unrefracted background rays are lit exactly when their direction lies
+  in the condenser cone. Rays the object refracts into the cone light up
+  (bright halos), rays refracted out of it go dark (dark rims).
+- The sensor is :class:`simbench.sensor.TelecentricSensor`.
+
+The scene is loaded once per dataset (per worker process); each frame only
+moves the body's vertices and the sensor's planes (:meth:`SceneHandle.set_frame`).
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+
+from .backend import mitsuba
+
+mi = mitsuba()
+import drjit as dr  # noqa: E402
+
+from . import sensor as _sensor  # noqa: E402,F401  (registers "telecentric")
+
+__all__ = ["SceneHandle", "build_body", "EMITTER_DISTANCE_UM", "SLAB_HALF_WIDTH_UM",
+           "SLAB_THICKNESS_UM"]
+
+EMITTER_DISTANCE_UM = 1.0e4     # condenser disk height above the field
+SLAB_HALF_WIDTH_UM = 250.0      # the glass slide, much wider than the field and cones
+SLAB_THICKNESS_UM = 60.0
+
+
+def build_body(model, substrate: bool, base_z: float = 0.0) -> trimesh.Trimesh | None:
+    """The refracting body in the model frame: the object, fused with its slide.
+
+    ``model`` may be None (an empty field: only the slide, its top at
+    ``base_z``, or nothing at all).
+    """
+    mesh = model.mesh.copy() if model is not None else None
+    if not substrate:
+        return mesh
+    base = base_z if model is None else (
+        model.base_z if model.base_z is not None else float(mesh.bounds[0, 2]))
+    slab = trimesh.creation.box(extents=(2 * SLAB_HALF_WIDTH_UM, 2 * SLAB_HALF_WIDTH_UM,
+                                         SLAB_THICKNESS_UM))
+    slab.apply_translation([0.0, 0.0, base - SLAB_THICKNESS_UM / 2.0])
+    if mesh is None:
+        return slab
+    body = trimesh.boolean.union([mesh, slab], engine="manifold")
+    if not body.is_watertight:
+        raise RuntimeError("the union of the object and its slide is not watertight")
+    return body
+
+
+@dataclass
+class SceneHandle:
+    """A loaded scene with its sensor and the handles to change per frame."""
+
+    scene: object
+    sensor: object
+    params: object
+    body_vertices: np.ndarray | None   # (V, 3) model frame; None for an empty field
+    base_z: float
+    substrate: bool
+    spp: int
+
+    @classmethod
+    def build(cls, model, microscope, substrate: bool, spp: int, max_depth: int = 12,
+              sampler: str = "stratified", extra_shapes: dict | None = None,
+              condenser_fraction: float = 0.5) -> "SceneHandle":
+        """Load the scene once.
+
+        ``model`` may be None (empty field); ``extra_shapes`` adds Mitsuba
+        shape dicts that do not move (test targets such as a knife edge).
+        """
+        opt = microscope.optics
+        body = build_body(model, substrate)
+        base = 0.0 if model is None else (
+            model.base_z if model.base_z is not None else float(model.mesh.bounds[0, 2]))
+        theta_c = np.arcsin(opt.na_condenser / opt.n_medium)
+        radius = EMITTER_DISTANCE_UM * np.tan(theta_c)
+        with tempfile.TemporaryDirectory() as tmp:
+            T = mi.ScalarTransform4f
+            sd = {"type": "scene",
+                  "integrator": {"type": "path", "max_depth": int(max_depth), "hide_emitters": False}}
+            if body is not None:
+                path = os.path.join(tmp, "body.ply")
+                body.export(path)
+                sd["body"] = {
+                    "type": "ply", "filename": path, "face_normals": True,
+                    "bsdf": {"type": "dielectric", "int_ior": float(opt.n_object),
+                             "ext_ior": float(opt.n_medium)},
+                }
+            sd.update(extra_shapes or {})
+            sd["condenser"] = {
+                    "type": "disk",
+                    "to_world": T().translate([0.0, 0.0, EMITTER_DISTANCE_UM]).scale(float(radius))
+                    .rotate([1, 0, 0], 180.0),
+                    "emitter": {"type": "area", "radiance": {"type": "uniform", "value": 1.0}},
+                }
+            scene = mi.load_dict(sd)
+        sdict = _sensor.sensor_dict(microscope, substrate, condenser_fraction=condenser_fraction)
+        sdict["sampler"] = {"type": sampler, "sample_count": int(spp)}
+        sensor = mi.load_dict(sdict)
+        params = mi.traverse(scene)
+        return cls(scene=scene, sensor=sensor, params=params,
+                   body_vertices=None if body is None else np.asarray(body.vertices, dtype=np.float64),
+                   base_z=base,
+                   substrate=substrate, spp=int(spp))
+
+    def set_frame(self, R: np.ndarray, t: np.ndarray, focal_z: float,
+                  start_z: float | None = None) -> None:
+        """Pose the body and move the focal plane (no reload, no recompilation).
+
+        ``start_z`` overrides where rays start without a substrate (below
+        every shape; by default 1 um below the body).
+        """
+        R = np.asarray(R, float)
+        t = np.asarray(t, float)
+        normal = R @ np.array([0.0, 0.0, 1.0])
+        point = t + R @ np.array([0.0, 0.0, self.base_z])
+        if self.body_vertices is not None:
+            V = self.body_vertices @ R.T + t
+            self.params["body.vertex_positions"] = mi.Float(V.astype(np.float32).ravel())
+            self.params.update()
+            start = float(V[:, 2].min()) - 1.0
+        else:
+            start = float(min(focal_z, point[2])) - 1.0
+        self.sensor.set_frame(focal_z, point, normal, start if start_z is None else start_z)
+
+    def render(self, seed: int) -> np.ndarray:
+        """Mean radiance per pixel, (H, W) float32."""
+        img = mi.render(self.scene, sensor=self.sensor, spp=self.spp, seed=int(seed))
+        return np.asarray(img, dtype=np.float32)[..., 0]
