@@ -10,6 +10,10 @@
 """
 from .gaussians import (GaussianSumFit, fit_gaussian_sum, gaussian_sum, gaussian_sum_derivative,
                         information_criteria)
+from .global_depth import (GlobalDepthCalibration, GlobalDepthEstimate, GlobalDepthTracker,
+                           GlobalTrack, calibrate_global, global_sharpness, track_global)
 
 __all__ = ["GaussianSumFit", "fit_gaussian_sum", "gaussian_sum", "gaussian_sum_derivative",
-           "information_criteria"]
+           "information_criteria", "GlobalDepthCalibration", "GlobalDepthEstimate",
+           "GlobalDepthTracker", "GlobalTrack", "calibrate_global", "global_sharpness",
+           "track_global"]

@@ -1,0 +1,540 @@
+"""Global depth from the sharpness of the whole frame (paper section II-C).
+
+Calibration (II-C.1): a calibration run scans the object up and down across
+its height (Fig. 1); each frame gives one sharpness value phi (GDER, eq. 3,
+by default) and one stage z. Eq. (4), a sum of N Gaussians, is fitted to
+phi(z) with N chosen by an information criterion. The split depth z_s is the
+fitted function's dominant maximum, where it changes slope. The samples with
+z <= z_s (data set 1) and z > z_s (data set 2) are fitted separately by
+sums of Gaussians, and each one-sided curve is inverted numerically on a
+dense lookup table (Fig. 2).
+
+Depth coordinates: whatever the caller's calibration z is. With the stage log
+as z (the paper's choice) the estimates are stage positions; to get the
+object's depth relative to the focal plane in water, pass
+``Microscope.focal_plane_z``-converted depths instead (the oil-to-water focal
+shift scales stage travel by ``Optics.axial_scale``, about 0.88).
+
+Reconstruction (II-C.2): :class:`GlobalDepthTracker` applies the switching
+rules of eqs. (5)-(6) frame by frame; see its docstring for the reading of
+the printed (overlapping) conditions that is implemented.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy import optimize
+
+from scenes.errors import ConfigError
+from estimators.focus import measure as _focus_measure, get as _focus_get
+
+from .gaussians import GaussianSumFit, fit_gaussian_sum
+
+__all__ = ["global_sharpness", "GlobalDepthCalibration", "calibrate_global",
+           "GlobalDepthEstimate", "GlobalDepthTracker", "GlobalTrack", "track_global"]
+
+
+def global_sharpness(frames, code: str = "GDER", region=None, **params) -> np.ndarray:
+    """Sharpness of every frame by a registered focus measure.
+
+    Parameters
+    ----------
+    frames : (T, H, W) array_like or iterable of (H, W) arrays
+        The frames (any real dtype).
+    code : str
+        Focus-measure code (``estimators.focus``), GDER (paper eq. 3) by default.
+    region : (row0, row1, col0, col1), optional
+        Evaluate inside this box only.
+    **params
+        Operator parameters (e.g. ``sigma`` for GDER).
+
+    Returns
+    -------
+    phi : (T,) ndarray
+    """
+    _focus_get(code)  # clear KeyError for an unknown code before any work
+    return np.array([_focus_measure(code, f, region=region, **params) for f in frames],
+                    dtype=float)
+
+
+# ---------------------------------------------------------------- calibration
+
+def _monotone_lut(z_grid: np.ndarray, f: np.ndarray):
+    """Monotone lookup (phi increasing -> z) of one side of the peak.
+
+    ``z_grid`` runs from the far end of the side towards z_s and ``f`` is the
+    side model there, expected to rise towards z_s. Beyond the side model's own
+    maximum the curve is held flat; before it, the running minimum taken from
+    the maximum outward removes dips (a secondary bump beyond a dip is cut to
+    the dip's level), so the table is exact near the peak, where the tracker
+    works hardest. A tiny strictly increasing ramp makes the table invertible.
+    Returns (phi_table increasing, z_table, fraction of the grid altered).
+    """
+    j = int(np.argmax(f))
+    env = f.copy()
+    env[:j + 1] = np.minimum.accumulate(f[:j + 1][::-1])[::-1]
+    env[j + 1:] = f[j]
+    scale = max(float(np.ptp(f)), abs(float(f[j])), 1e-300)
+    altered = float(np.mean(np.abs(env - f) > 1e-9 * scale))
+    env = env + 1e-9 * scale * np.linspace(0.0, 1.0, len(env))
+    return env, z_grid.copy(), altered
+
+
+@dataclass
+class GlobalDepthCalibration:
+    """The global sharpness model of a calibration run (paper Fig. 2).
+
+    Attributes
+    ----------
+    global_fit : GaussianSumFit
+        Eq. (4) fitted to all samples (N chosen by ``global_fit.criterion``).
+    z_s : float
+        Split depth: the fitted model's dominant maximum (same units as the
+        calibration z).
+    phi_s : float
+        Model sharpness at z_s.
+    side1, side2 : GaussianSumFit
+        Fits of data set 1 (z <= z_s, phi rising with z) and data set 2
+        (z > z_s, phi falling with z).
+    z_range : (float, float)
+        Calibrated depth range (lowest and highest calibration z).
+    focus_code : str
+        Focus measure the sharpness values came from.
+    focus_params : dict
+        Its parameters.
+    n_frames, n_dropped : int
+        Calibration samples used, and non-finite ones left out.
+    lut_size : int
+        Points of each inverse lookup table.
+    nonmonotone_fraction : (float, float)
+        Fraction of each side's table where the fitted side curve was not
+        monotone and had to be flattened (0 for a clean one-sided curve).
+    peak_noise : float
+        Rms residual of the global fit over the samples near the peak (model
+        within the top 25 % of the peak's height; all samples if fewer than
+        8 there): the sharpness noise where the tracker decides on switching.
+
+    Notes
+    -----
+    ``to_dict``/``from_dict`` (and ``save``/``load`` as JSON) keep the fitted
+    parameters; the lookup tables are rebuilt from them on loading.
+    """
+
+    global_fit: GaussianSumFit
+    z_s: float
+    phi_s: float
+    side1: GaussianSumFit
+    side2: GaussianSumFit
+    z_range: tuple
+    focus_code: str = "GDER"
+    focus_params: dict = field(default_factory=dict)
+    n_frames: int = 0
+    n_dropped: int = 0
+    lut_size: int = 4096
+    nonmonotone_fraction: tuple = (0.0, 0.0)
+    peak_noise: float = math.nan
+
+    def __post_init__(self):
+        z_lo, z_hi = (float(v) for v in self.z_range)
+        self.z_range = (z_lo, z_hi)
+        if not (z_lo <= self.z_s <= z_hi):
+            raise ConfigError("calibration.z_s", self.z_s, f"must lie in z_range {self.z_range}")
+        m = int(self.lut_size)
+        g1 = np.linspace(z_lo, self.z_s, m)
+        g2 = np.linspace(z_hi, self.z_s, m)         # far end -> z_s
+        p1, zz1, f1 = _monotone_lut(g1, self.side1(g1))
+        p2, zz2, f2 = _monotone_lut(g2, self.side2(g2))
+        self._lut = ((p1, zz1), (p2, zz2))
+        self.nonmonotone_fraction = (f1, f2)
+
+    # -- model and inverse ---------------------------------------------------
+    def model(self, z) -> np.ndarray:
+        """Global sharpness model phi(z) (eq. 4), shape of ``z``."""
+        return self.global_fit(z)
+
+    def phi_range(self, branch: int) -> tuple[float, float]:
+        """(lowest, highest) sharpness the inverse of ``branch`` (1 or 2) covers."""
+        p, _ = self._lut[self._branch_index(branch)]
+        return float(p[0]), float(p[-1])
+
+    @staticmethod
+    def _branch_index(branch) -> int:
+        if branch not in (1, 2):
+            raise ConfigError("branch", branch, "must be 1 (z <= z_s) or 2 (z > z_s)")
+        return int(branch) - 1
+
+    def invert(self, phi, branch: int) -> np.ndarray:
+        """Depth z_branch = f_branch^{-1}(phi) by the lookup table (Fig. 2 bottom).
+
+        Parameters
+        ----------
+        phi : array_like, any shape
+            Sharpness values; outside the branch's range they are clamped to
+            its ends (the peak z_s, or the calibrated range end).
+        branch : {1, 2}
+
+        Returns
+        -------
+        z : ndarray, shape of ``phi`` (NaN where phi is NaN)
+        """
+        p, zz = self._lut[self._branch_index(branch)]
+        return np.interp(np.asarray(phi, dtype=float), p, zz)
+
+    # -- persistence ------------------------------------------------------------
+    def to_dict(self) -> dict:
+        return {
+            "kind": "global_depth_calibration", "version": 1,
+            "focus_code": self.focus_code, "focus_params": dict(self.focus_params),
+            "z_s": float(self.z_s), "phi_s": float(self.phi_s),
+            "z_range": list(self.z_range), "n_frames": int(self.n_frames),
+            "n_dropped": int(self.n_dropped), "lut_size": int(self.lut_size),
+            "peak_noise": float(self.peak_noise),
+            "global_fit": self.global_fit.to_dict(), "side1": self.side1.to_dict(),
+            "side2": self.side2.to_dict(),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "GlobalDepthCalibration":
+        if d.get("kind") != "global_depth_calibration":
+            raise ConfigError("calibration.kind", d.get("kind"),
+                              "not a global depth calibration")
+        return cls(global_fit=GaussianSumFit.from_dict(d["global_fit"]), z_s=float(d["z_s"]),
+                   phi_s=float(d["phi_s"]), side1=GaussianSumFit.from_dict(d["side1"]),
+                   side2=GaussianSumFit.from_dict(d["side2"]), z_range=tuple(d["z_range"]),
+                   focus_code=d.get("focus_code", "GDER"),
+                   focus_params=dict(d.get("focus_params", {})),
+                   n_frames=int(d.get("n_frames", 0)), n_dropped=int(d.get("n_dropped", 0)),
+                   lut_size=int(d.get("lut_size", 4096)),
+                   peak_noise=float(d.get("peak_noise", math.nan)))
+
+    def save(self, path) -> None:
+        """Write the calibration as JSON."""
+        Path(path).write_text(json.dumps(self.to_dict(), indent=1))
+
+    @classmethod
+    def load(cls, path) -> "GlobalDepthCalibration":
+        p = Path(path)
+        if not p.is_file():
+            raise ConfigError("calibration.path", str(p), "file not found")
+        return cls.from_dict(json.loads(p.read_text()))
+
+
+def calibrate_global(z, phi, *, focus_code: str = "GDER", focus_params: dict | None = None,
+                     n_max: int = 4, n_side_max: int = 3, criterion: str = "bic",
+                     offset: bool = False, lut_size: int = 4096, min_prominence: float = 5.0,
+                     min_relative_prominence: float = 0.02,
+                     min_side_points: int = 5) -> GlobalDepthCalibration:
+    """Calibrate the global sharpness model from a calibration run (II-C.1).
+
+    Parameters
+    ----------
+    z : (T,) array_like
+        Depth of each calibration frame (stage z from the stage log, um).
+    phi : (T,) array_like
+        Sharpness of each frame (e.g. :func:`global_sharpness`); non-finite
+        values are left out (counted in ``n_dropped``).
+    focus_code, focus_params :
+        The focus measure that produced ``phi`` (recorded for the tracker's
+        user; the calibration itself only sees numbers).
+    n_max : int
+        Largest N of the global fit (N picked by ``criterion``).
+    n_side_max : int
+        Largest N of each one-sided fit.
+    criterion : {"bic", "aicc", "aic"}
+    offset : bool
+        Fit a constant baseline in every model.
+    lut_size : int
+        Points per inverse lookup table (>= 16).
+    min_prominence : float
+        The fitted peak must rise above the model at both scan ends by at
+        least this many residual rms.
+    min_relative_prominence : float
+        ... and by at least this fraction of the peak value.
+    min_side_points : int
+        Samples needed on each side of z_s.
+
+    Returns
+    -------
+    GlobalDepthCalibration
+
+    Raises
+    ------
+    ConfigError
+        Shapes differ, too few finite samples, the sharpness is flat, or it
+        never peaks inside the scanned range (monotone), so z_s is undefined.
+    """
+    z = np.asarray(z, dtype=float).ravel()
+    phi = np.asarray(phi, dtype=float).ravel()
+    if z.shape != phi.shape:
+        raise ConfigError("calibration.z", z.shape, f"must match calibration.phi {phi.shape}")
+    if int(lut_size) < 16:
+        raise ConfigError("lut_size", lut_size, "must be >= 16")
+    ok = np.isfinite(z) & np.isfinite(phi)
+    n_dropped = int((~ok).sum())
+    z, phi = z[ok], phi[ok]
+    need = max(2 * int(min_side_points), 4)
+    if len(z) < need:
+        raise ConfigError("calibration.phi", f"{len(z)} finite samples",
+                          f"need at least {need} finite (z, phi) samples")
+    if np.ptp(phi) <= 1e-12 * max(np.max(np.abs(phi)), 1e-300):
+        raise ConfigError("calibration.phi", f"constant {phi[0]:.6g}",
+                          "sharpness is flat over the scan: the focal plane never crossed "
+                          "the object (or the focus measure sees nothing)")
+    z_lo, z_hi = float(z.min()), float(z.max())
+
+    gfit = fit_gaussian_sum(z, phi, n_max=n_max, criterion=criterion, offset=offset)
+    grid = np.linspace(z_lo, z_hi, 4001)
+    fg = gfit(grid)
+    j = int(np.argmax(fg))
+    if 0 < j < len(grid) - 1:
+        r = optimize.minimize_scalar(lambda s: -float(gfit(s)), bounds=(grid[j - 1], grid[j + 1]),
+                                     method="bounded", options={"xatol": 1e-9 * (z_hi - z_lo)})
+        z_s = float(r.x)
+    else:
+        z_s = float(grid[j])
+    phi_s = float(gfit(z_s))
+    ends = (float(fg[0]), float(fg[-1]))
+    noise = max(gfit.rmse, 0.0)
+    drop = min(phi_s - ends[0], phi_s - ends[1])
+    if j == 0 or j == len(grid) - 1 or drop <= min_prominence * noise \
+            or drop <= min_relative_prominence * abs(phi_s):
+        where = "at the scan end" if j in (0, len(grid) - 1) else "barely above the scan ends"
+        raise ConfigError(
+            "calibration.phi", f"max {phi_s:.6g} at z = {z_s:.4g} in [{z_lo:.4g}, {z_hi:.4g}]",
+            f"sharpness never peaks inside the scanned range (fitted maximum {where}; drop to "
+            f"the ends {drop:.3g} vs residual rms {noise:.3g}): z_s is undefined; scan so that "
+            "the focal plane passes through the object")
+    s1 = z <= z_s
+    for name, m in (("data set 1 (z <= z_s)", s1), ("data set 2 (z > z_s)", ~s1)):
+        if m.sum() < min_side_points:
+            raise ConfigError("calibration.z", f"{int(m.sum())} samples in {name}",
+                              f"need at least {min_side_points} on each side of z_s = {z_s:.4g}")
+    fz = gfit(z)
+    near = fz >= phi_s - 0.25 * (phi_s - min(ends))
+    res = phi - fz
+    peak_noise = float(np.sqrt(np.mean(res[near] ** 2))) if near.sum() >= 8 else gfit.rmse
+    f1 = fit_gaussian_sum(z[s1], phi[s1], n_max=n_side_max, criterion=criterion, offset=offset)
+    f2 = fit_gaussian_sum(z[~s1], phi[~s1], n_max=n_side_max, criterion=criterion, offset=offset)
+    return GlobalDepthCalibration(global_fit=gfit, z_s=z_s, phi_s=phi_s, side1=f1, side2=f2,
+                                  z_range=(z_lo, z_hi), focus_code=str(focus_code).upper(),
+                                  focus_params=dict(focus_params or {}), n_frames=int(len(z)),
+                                  n_dropped=n_dropped, lut_size=int(lut_size),
+                                  peak_noise=peak_noise)
+
+
+# ---------------------------------------------------------------- tracking
+
+@dataclass(frozen=True)
+class GlobalDepthEstimate:
+    """One frame's global depth estimate.
+
+    Attributes
+    ----------
+    value : float
+        Estimated depth (calibration units); on an invalid frame, the held
+        previous estimate (NaN if there is none).
+    branch : int
+        Inverse curve used: 1 (z <= z_s) or 2 (z > z_s).
+    valid : bool
+        False for a non-finite sharpness, or one below the branch's calibrated
+        range (then ``value`` is the clamped range end).
+    reason : str
+        "ok", "switched to branch k", "clipped at the peak", or why invalid.
+    phi, dphi, dz : float
+        Measured sharpness, its change since the last valid frame
+        (eq. 6, Delta phi_m) and the depth update (eq. 6, Delta z).
+    switched : bool
+        Whether this frame switched branch.
+    """
+
+    value: float
+    branch: int
+    valid: bool
+    reason: str
+    phi: float
+    dphi: float
+    dz: float
+    switched: bool = False
+
+
+class GlobalDepthTracker:
+    """Frame-by-frame global depth with the switching rules of eqs. (5)-(6).
+
+    Reading of eq. (5). As printed, the two cases overlap (a previous
+    estimate z_prev <= z_s with Delta z < 0 satisfies both), "or ... and" is
+    unbracketed, and Delta z (eq. 6) depends on the very estimate being
+    chosen. The text beside it says what the rules are for: the switch is
+    decided by the sign of Delta phi, the sign of Delta z and the range the
+    previous estimate is in, and "continuous switching can be ensured since
+    a continuous z-trajectory is assumed". We implement that as hysteresis:
+
+    1. Range rule: stay on the branch of the range z_prev is in (z1 if
+       z_prev <= z_s, z2 if z_prev > z_s).
+    2. Peak passage: switch when the object was moving towards z_s and the
+       sharpness then falls, i.e. it has passed its peak (Delta z towards
+       z_s, then Delta phi < 0). Near the flat top single-frame signs are
+       pure noise (a 1 % noise on phi moves the inverse by tenths of a um
+       there), so both signs are taken with a dead band: moving towards z_s
+       on a branch means phi *rising* into the peak zone
+       ``phi >= phi_s - zone_enter * noise``; having passed the peak means
+       phi then *falling* out of it, ``phi < phi_s - zone_exit * noise``
+       (zone_exit > zone_enter). Leaving the zone after entering it from a
+       branch switches to the other branch.
+    3. Fast crossing: a trajectory may jump over the zone between two frames.
+       Outside the zone, if the velocity v points towards z_s, the
+       constant-velocity prediction z_prev + v lies beyond z_s and the other
+       branch's depth is closer to that prediction, switch.
+
+    The velocity is an exponential average of the updates of eq. (6),
+    ``v <- (1 - beta) v + beta Delta z``. A turn-around inside the peak zone
+    cannot be told from a crossing by the sharpness alone: the tracker then
+    assumes the motion continued (``reason`` says so). Inside the zone the
+    estimate is the current branch's inverse (within the zone's width of z_s).
+
+    Parameters
+    ----------
+    calibration : GlobalDepthCalibration
+    z0 : float, optional
+        Initial depth (e.g. the stage position at start); sets the branch.
+    initial_branch : {1, 2}
+        Branch used when no z0 is given.
+    noise : float, optional
+        Sharpness noise (rms, phi units) near the peak; default the
+        calibration's ``peak_noise`` (its overall residual rms if unknown),
+        floored at 0.1 % of the peak height.
+    zone_enter, zone_exit : float
+        The peak zone's entry and exit levels below phi_s, in ``noise`` units.
+    velocity_smoothing : float
+        beta in (0, 1] of the velocity average.
+    """
+
+    def __init__(self, calibration: GlobalDepthCalibration, z0: float | None = None,
+                 initial_branch: int = 1, noise: float | None = None,
+                 zone_enter: float = 2.0, zone_exit: float = 5.0,
+                 velocity_smoothing: float = 0.3):
+        if not isinstance(calibration, GlobalDepthCalibration):
+            raise ConfigError("calibration", type(calibration).__name__,
+                              "must be a GlobalDepthCalibration")
+        if initial_branch not in (1, 2):
+            raise ConfigError("initial_branch", initial_branch, "must be 1 or 2")
+        if not (0 <= zone_enter < zone_exit):
+            raise ConfigError("zone_exit", zone_exit,
+                              f"must exceed zone_enter = {zone_enter} >= 0")
+        if not (0 < velocity_smoothing <= 1):
+            raise ConfigError("velocity_smoothing", velocity_smoothing, "must be in (0, 1]")
+        c = calibration
+        (p1, z1), (p2, z2) = c._lut
+        self.calibration = c
+        self.initial_branch = int(initial_branch)
+        self.beta = float(velocity_smoothing)
+        self._tables = ((p1, z1), (p2, z2))
+        self._pmin = (float(p1[0]), float(p2[0]))
+        self._pmax = (float(p1[-1]), float(p2[-1]))
+        self._z_s = float(c.z_s)
+        height = c.phi_s - max(self._pmin)
+        if noise is None:
+            noise = c.peak_noise if math.isfinite(c.peak_noise) else c.global_fit.rmse
+        if not (math.isfinite(noise) and noise >= 0):
+            raise ConfigError("noise", noise, "must be a finite sharpness rms >= 0")
+        self.noise = max(float(noise), 1e-3 * height)
+        self.zone_hi = c.phi_s - zone_enter * self.noise
+        self.zone_lo = c.phi_s - zone_exit * self.noise
+        self.reset(z0)
+
+    def reset(self, z0: float | None = None) -> None:
+        """Start a new sequence at depth ``z0`` (or unknown depth if None)."""
+        if z0 is not None and not math.isfinite(float(z0)):
+            raise ConfigError("z0", z0, "must be finite")
+        self.z = None if z0 is None else float(z0)
+        self.branch = self.initial_branch if z0 is None else (1 if z0 <= self._z_s else 2)
+        self.phi = None
+        self.v = 0.0
+        self.in_zone = False
+        self._entered = False   # entered the zone from outside (a known approach)
+
+    def _inv(self, phi: float, k: int) -> float:
+        p, zz = self._tables[k - 1]
+        return float(np.interp(phi, p, zz))
+
+    def update(self, phi: float) -> GlobalDepthEstimate:
+        """Estimate the depth of the next frame from its sharpness ``phi``."""
+        phi = float(phi)
+        if not math.isfinite(phi):
+            held = math.nan if self.z is None else self.z
+            return GlobalDepthEstimate(held, self.branch, False,
+                                       f"sharpness is not finite ({phi}): depth held",
+                                       phi, math.nan, 0.0)
+        dphi = 0.0 if self.phi is None else phi - self.phi
+        k = self.branch
+        switched = False
+        note = ""
+        if self.in_zone:
+            if phi < self.zone_lo:
+                self.in_zone = False
+                towards = (self.v > 0) if k == 1 else (self.v < 0)
+                if self._entered or towards:
+                    k, switched = 3 - k, True
+                    note = "passed the peak (assumed no turn-around at the peak)"
+        elif phi >= self.zone_hi:
+            self.in_zone = True
+            self._entered = self.phi is not None
+        elif self.z is not None:
+            towards = (self.v > 0) if k == 1 else (self.v < 0)
+            z_pred = self.z + self.v
+            beyond = (z_pred > self._z_s) if k == 1 else (z_pred <= self._z_s)
+            if towards and beyond:
+                z_same, z_other = self._inv(phi, k), self._inv(phi, 3 - k)
+                if abs(z_other - z_pred) < abs(z_same - z_pred):
+                    k, switched = 3 - k, True
+                    note = "jumped over the peak"
+        z = self._inv(phi, k)
+        ki = k - 1
+        if phi < self._pmin[ki]:
+            valid, reason = False, (f"sharpness {phi:.6g} below the calibrated range of branch {k} "
+                                    f"(>= {self._pmin[ki]:.6g}): depth clamped to the range end")
+        elif phi > self._pmax[ki]:
+            valid, reason = True, "clipped at the peak z_s"
+        elif switched:
+            valid, reason = True, f"switched to branch {k}: {note}"
+        else:
+            valid, reason = True, ("in the peak zone" if self.in_zone else "ok")
+        dz = 0.0 if self.z is None else z - self.z
+        self.v = (1.0 - self.beta) * self.v + self.beta * dz
+        self.z, self.phi, self.branch = z, phi, k
+        return GlobalDepthEstimate(z, k, valid, reason, phi, dphi, dz, switched)
+
+
+@dataclass
+class GlobalTrack:
+    """A tracked sequence: per-frame arrays of :class:`GlobalDepthEstimate` fields.
+
+    Attributes
+    ----------
+    z : (T,) ndarray
+        Depth estimates.
+    branch : (T,) int ndarray
+    valid, switched : (T,) bool ndarray
+    reasons : list of str
+    """
+
+    z: np.ndarray
+    branch: np.ndarray
+    valid: np.ndarray
+    switched: np.ndarray
+    reasons: list
+
+
+def track_global(calibration: GlobalDepthCalibration, phi, z0: float | None = None,
+                 **tracker_kw) -> GlobalTrack:
+    """Run a :class:`GlobalDepthTracker` over a sharpness sequence ``phi`` (T,)."""
+    tr = GlobalDepthTracker(calibration, z0=z0, **tracker_kw)
+    est = [tr.update(p) for p in np.asarray(phi, dtype=float).ravel()]
+    return GlobalTrack(z=np.array([e.value for e in est]),
+                       branch=np.array([e.branch for e in est], dtype=int),
+                       valid=np.array([e.valid for e in est], dtype=bool),
+                       switched=np.array([e.switched for e in est], dtype=bool),
+                       reasons=[e.reason for e in est])

@@ -1,0 +1,184 @@
+"""Global depth (paper II-C): calibration, split depth, inverses, switching tracker."""
+import json
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from scenes.errors import ConfigError
+from estimators.focus import measure
+from estimators.depth.gaussians import gaussian_sum
+from estimators.depth.global_depth import (GlobalDepthCalibration, GlobalDepthTracker,
+                                           calibrate_global, global_sharpness, track_global)
+
+# an analytic global focus curve: a dominant peak plus a weaker one from the
+# other face of the transparent gear
+A, B, C = np.array([1000.0, 450.0]), np.array([0.0, -4.0]), np.array([3.0, 2.5])
+
+
+def _true_peak():
+    g = np.linspace(-3, 3, 600001)
+    return g[np.argmax(gaussian_sum(g, A, B, C))]
+
+
+def _calibration(seed=0, noise=0.01):
+    rng = np.random.default_rng(seed)
+    z = np.concatenate([np.linspace(-10, 8, 150), np.linspace(8, -10, 150)])
+    phi = gaussian_sum(z, A, B, C) * (1 + noise * rng.normal(size=z.size))
+    return z, phi
+
+
+@pytest.fixture(scope="module")
+def cal():
+    return calibrate_global(*_calibration())
+
+
+def test_calibration_model_and_split(cal):
+    assert cal.global_fit.n == 2 and cal.global_fit.criterion == "bic"
+    np.testing.assert_allclose(cal.global_fit.b, np.sort(B), atol=0.1)
+    assert cal.z_s == pytest.approx(_true_peak(), abs=0.05)
+    assert cal.phi_s == pytest.approx(gaussian_sum(cal.z_s, A, B, C), rel=0.01)
+    assert cal.z_range == (-10.0, 8.0)
+    assert cal.n_frames == 300 and cal.n_dropped == 0
+    # the peak noise is the 1 % of ~1000 near the peak
+    assert 6 < cal.peak_noise < 14
+
+
+def test_inverses_are_monotone_and_invert_the_model(cal):
+    for k in (1, 2):
+        p, zz = cal._lut[k - 1]
+        assert np.all(np.diff(p) > 0)
+    z1 = np.linspace(-8.0, cal.z_s - 1.0, 50)
+    np.testing.assert_allclose(cal.invert(gaussian_sum(z1, A, B, C), 1), z1, atol=0.05)
+    z2 = np.linspace(cal.z_s + 1.0, 7.5, 50)
+    np.testing.assert_allclose(cal.invert(gaussian_sum(z2, A, B, C), 2), z2, atol=0.05)
+    # above the peak: clamped to z_s on both branches
+    assert cal.invert(2000.0, 1) == pytest.approx(cal.z_s, abs=0.05)
+    assert cal.invert(2000.0, 2) == pytest.approx(cal.z_s, abs=0.05)
+    with pytest.raises(ConfigError, match="branch"):
+        cal.invert(1.0, 3)
+
+
+def test_calibration_json_roundtrip(cal, tmp_path):
+    path = tmp_path / "global.json"
+    cal.save(path)
+    back = GlobalDepthCalibration.load(path)
+    assert back.z_s == cal.z_s and back.focus_code == "GDER"
+    phi = np.linspace(10, 1100, 77)
+    for k in (1, 2):
+        np.testing.assert_allclose(back.invert(phi, k), cal.invert(phi, k))
+    json.dumps(cal.to_dict())
+    with pytest.raises(ConfigError, match="kind"):
+        GlobalDepthCalibration.from_dict({"kind": "local"})
+    with pytest.raises(ConfigError, match="not found"):
+        GlobalDepthCalibration.load(tmp_path / "missing.json")
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_triangular_trajectory_through_the_peak(seed):
+    cal = calibrate_global(*_calibration(seed))
+    rng = np.random.default_rng(100 + seed)
+    t = np.arange(400)
+    z_true = np.interp(t, [0, 100, 200, 300, 400], [-6, 6, -6, 6, -6])
+    phi = gaussian_sum(z_true, A, B, C) * (1 + 0.01 * rng.normal(size=t.size))
+    tr = track_global(cal, phi, z0=z_true[0])
+    err = tr.z - z_true
+    rmse = float(np.sqrt(np.mean(err ** 2)))
+    assert rmse < 0.35, rmse
+    assert tr.switched.sum() == 4          # four passages through z_s
+    assert tr.valid.all()
+    # away from the peak zone the estimate is good to noise level
+    far = np.abs(z_true - cal.z_s) > 1.5
+    assert np.sqrt(np.mean(err[far] ** 2)) < 0.15
+    assert np.all(tr.branch[z_true < cal.z_s - 1.5] == 1)
+    assert np.all(tr.branch[z_true > cal.z_s + 1.5] == 2)
+
+
+def test_fast_motion_jumps_over_the_peak(cal):
+    # 1.3 um per frame: the peak zone is skipped between two frames
+    z_true = np.concatenate([np.arange(-7.0, 6.0, 1.3), np.arange(6.0, -7.0, -1.3)])
+    tr = track_global(cal, gaussian_sum(z_true, A, B, C), z0=z_true[0])
+    assert tr.switched.sum() == 2
+    far = np.abs(z_true - cal.z_s) > 0.5       # the flat top is uncertain by ~noise/curvature
+    np.testing.assert_allclose(tr.z[far], z_true[far], atol=0.1)
+    np.testing.assert_allclose(tr.z, z_true, atol=0.3)
+
+
+def test_turn_around_away_from_the_peak_keeps_the_branch(cal):
+    z_true = np.concatenate([np.linspace(-8, -2, 40), np.linspace(-2, -8, 40)])
+    tr = track_global(cal, gaussian_sum(z_true, A, B, C), z0=-8.0)
+    assert not tr.switched.any() and np.all(tr.branch == 1)
+    np.testing.assert_allclose(tr.z, z_true, atol=0.05)
+
+
+def test_nan_sharpness_is_invalid_and_held(cal):
+    tr = GlobalDepthTracker(cal, z0=-5.0)
+    e = tr.update(gaussian_sum(-4.8, A, B, C))
+    assert e.valid and e.value == pytest.approx(-4.8, abs=0.05)
+    bad = tr.update(float("nan"))
+    assert not bad.valid and "not finite" in bad.reason
+    assert bad.value == e.value and bad.branch == 1
+    nxt = tr.update(gaussian_sum(-4.6, A, B, C))
+    assert nxt.valid and nxt.value == pytest.approx(-4.6, abs=0.05)
+    # before any estimate the held value is NaN
+    fresh = GlobalDepthTracker(cal)
+    assert np.isnan(fresh.update(np.inf).value)
+
+
+def test_below_calibrated_range_is_invalid(cal):
+    tr = GlobalDepthTracker(cal, z0=-9.0)
+    e = tr.update(0.0)
+    assert not e.valid and "below the calibrated range" in e.reason
+    assert e.value == pytest.approx(cal.z_range[0])
+
+
+def test_never_peaking_calibration_is_a_clear_error():
+    z = np.linspace(-10, 10, 100)
+    with pytest.raises(ConfigError, match="never peaks"):
+        calibrate_global(z, 100 + 20 * z)              # monotone
+    with pytest.raises(ConfigError, match="never peaks"):
+        calibrate_global(z, gaussian_sum(z, [100.0], [14.0], [4.0]))   # peak beyond the scan
+    with pytest.raises(ConfigError, match="flat"):
+        calibrate_global(z, np.full(100, 5.0))
+    rng = np.random.default_rng(0)
+    with pytest.raises(ConfigError, match="never peaks"):
+        calibrate_global(z, 50 + rng.normal(0, 1.0, 100))   # flat plus noise
+
+
+def test_calibration_bad_input():
+    z = np.linspace(-10, 10, 100)
+    phi = gaussian_sum(z, [100.0], [0.0], [3.0])
+    with pytest.raises(ConfigError, match="calibration.z"):
+        calibrate_global(z, phi[:-1])
+    with pytest.raises(ConfigError, match="finite"):
+        calibrate_global(z[:6], phi[:6] * np.nan)
+    # NaN samples are dropped and counted
+    phi2 = phi.copy()
+    phi2[::10] = np.nan
+    assert calibrate_global(z, phi2).n_dropped == 10
+    with pytest.raises(ConfigError, match="lut_size"):
+        calibrate_global(z, phi, lut_size=4)
+
+
+def test_tracker_bad_parameters(cal):
+    with pytest.raises(ConfigError, match="calibration"):
+        GlobalDepthTracker({"z_s": 0})
+    with pytest.raises(ConfigError, match="zone_exit"):
+        GlobalDepthTracker(cal, zone_enter=3, zone_exit=2)
+    with pytest.raises(ConfigError, match="velocity_smoothing"):
+        GlobalDepthTracker(cal, velocity_smoothing=0)
+    with pytest.raises(ConfigError, match="z0"):
+        GlobalDepthTracker(cal, z0=float("nan"))
+
+
+def test_global_sharpness_from_frames():
+    rng = np.random.default_rng(5)
+    base = rng.random((48, 64))
+    frames = np.stack([ndimage.gaussian_filter(base, s) for s in (0.5, 1.0, 2.0, 3.0)])
+    phi = global_sharpness(frames)
+    assert phi.shape == (4,)
+    assert np.all(np.diff(phi) < 0)            # more blur, less sharpness
+    assert phi[1] == pytest.approx(measure("GDER", frames[1]))
+    assert global_sharpness(frames, "GLVN")[0] == pytest.approx(measure("GLVN", frames[0]))
+    with pytest.raises(KeyError):
+        global_sharpness(frames, "NOPE")
