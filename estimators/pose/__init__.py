@@ -10,6 +10,8 @@ Section II-E of the paper, on plain arrays:
 - :mod:`.orientation`: 3-D orientation by online model-based templates.
 - :mod:`.kalman`: linear Kalman filter (pure functions and a small class).
 """
+from .contour import ContourResult, extract_contour, REFERENCE_POINTS
 from .silhouette import SilhouetteRenderer, render_silhouette, projected_bbox, window_around
 
-__all__ = ["SilhouetteRenderer", "render_silhouette", "projected_bbox", "window_around"]
+__all__ = ["ContourResult", "extract_contour", "REFERENCE_POINTS",
+           "SilhouetteRenderer", "render_silhouette", "projected_bbox", "window_around"]

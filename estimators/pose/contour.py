@@ -1,0 +1,354 @@
+"""Contour-based 2-D position of a transparent object in a brightfield frame.
+
+Paper section II-E.1: the object's 2-D position is taken from its extracted
+contour: the centroid of the filled contour for convex objects, another point
+inside the contour for non-convex ones.
+
+A transparent micro-gear in brightfield is not a dark blob. Its interior sits
+near the background grey level; its edges show a dark rim and a bright halo
+(Becke lines) whose balance flips with defocus. So the object is found by
+where the image *deviates* from the background, whatever the sign:
+
+1. background b: a robust statistic (median) of the frame, a given constant,
+   or a given flat-field image;
+2. noise sigma_n: the MAD of horizontal pixel differences / sqrt 2 (robust to
+   the object and to smooth illumination gradients);
+3. local deviation energy: ``f = sqrt(G_s2 * (G_s1 * (I - b))^2) / sigma_g``,
+   in units of the noise of ``G_s1 * noise`` (``sigma_g`` computed from the
+   discrete kernel), so pure noise gives f ~ 1 whatever the camera;
+4. threshold f > k (``threshold="noise"``, k = ``k_noise``), or Otsu's
+   threshold of f (``"otsu"``), or a given number (noise units);
+5. morphological closing (disk), hole filling, largest connected component;
+6. boundary placement: the thresholded region reaches past the edge by the
+   blur tail of the rim. With ``boundary="ridge"`` (default) the filled mask
+   is shrunk to the depth where the mean deviation energy, averaged over the
+   whole outline at equal distance from the outside, peaks: for a symmetric
+   rim (dark/bright lobes about the edge) that ridge is the edge itself. If
+   the energy does not fall off inside (an opaque, uniformly dark object), no
+   shrinking is done. ``boundary="outer"`` keeps the threshold boundary.
+
+Reference points, all computed (``result.points``), one selected:
+
+- ``"centroid"``: centroid of the filled mask (image moments). For
+  non-convex shapes it can fall outside the object.
+- ``"distance_max"``: the maximum of the distance transform of the filled
+  mask, the centre of the largest inscribed circle: always inside.
+- ``"enclosing_circle"``: centre of the minimum enclosing circle of the
+  contour; stable under local contour noise, but may lie outside for strongly
+  non-convex shapes.
+
+Pixel coordinates are (u, v) = (col, row), pixel centres at integers.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+__all__ = ["ContourResult", "extract_contour", "REFERENCE_POINTS"]
+
+REFERENCE_POINTS = ("centroid", "distance_max", "enclosing_circle")
+
+
+@dataclass
+class ContourResult:
+    """The extracted object of one frame.
+
+    Attributes
+    ----------
+    mask : (M, N) bool ndarray
+        Filled object region (outer contour filled, holes included).
+    contour : (K, 2) float ndarray
+        Outer contour as pixel (u, v), OpenCV order; empty if no object.
+    centroid : (2,) ndarray
+        Centroid (u, v) of ``mask`` in px (NaN if no object).
+    reference_point : (2,) ndarray
+        The point selected by ``reference`` (u, v), px.
+    reference : str
+        Which point ``reference_point`` is (see :data:`REFERENCE_POINTS`).
+    points : dict of str -> (2,) ndarray
+        All reference points.
+    area : float
+        Area of ``mask`` in px.
+    bbox : (4,) ndarray
+        (u_min, v_min, u_max, v_max) of ``mask`` pixels.
+    valid : bool
+        True if an object was found wholly inside the frame.
+    reason : str
+        Why not valid ("" if valid).
+    touches_border : bool
+        The object reaches the image border (partly outside the field of
+        view: its centroid is biased).
+    background : float
+        Background grey level used (median if a flat field was given).
+    noise_sigma : float
+        Estimated pixel noise (grey levels).
+    threshold : float
+        Threshold on the deviation energy, in noise units.
+    boundary_shift_px : float
+        How far the mask was shrunk from the threshold boundary (px).
+    energy : (M, N) float32 ndarray
+        The deviation-energy map f (noise units).
+    """
+
+    mask: np.ndarray
+    contour: np.ndarray
+    centroid: np.ndarray
+    reference_point: np.ndarray
+    reference: str
+    points: dict = field(default_factory=dict)
+    area: float = 0.0
+    bbox: np.ndarray = field(default_factory=lambda: np.full(4, np.nan))
+    valid: bool = False
+    reason: str = ""
+    touches_border: bool = False
+    background: float = float("nan")
+    noise_sigma: float = float("nan")
+    threshold: float = float("nan")
+    boundary_shift_px: float = 0.0
+    energy: np.ndarray | None = None
+
+
+def _as_image(image) -> np.ndarray:
+    a = np.asarray(image)
+    if a.ndim != 2:
+        raise ValueError(f"image: expected a 2-D array (rows, cols), got shape {a.shape}")
+    if a.shape[0] < 8 or a.shape[1] < 8:
+        raise ValueError(f"image: too small ({a.shape}); need at least 8 x 8 pixels")
+    if a.dtype == bool or not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)):
+        raise ValueError(f"image: expected an integer or float grey-level array, got dtype {a.dtype}")
+    a = a.astype(np.float32)
+    if not np.all(np.isfinite(a)):
+        n = int(np.count_nonzero(~np.isfinite(a)))
+        raise ValueError(f"image: contains {n} NaN/inf pixels; mask or repair them first")
+    return a
+
+
+def _gauss(a: np.ndarray, sigma: float) -> np.ndarray:
+    return cv2.GaussianBlur(a, (0, 0), sigmaX=sigma, sigmaY=sigma, borderType=cv2.BORDER_REFLECT)
+
+
+def _kernel_l2(sigma: float) -> float:
+    """L2 norm of the 2-D discrete Gaussian kernel cv2 uses for ``sigma``."""
+    ksize = int(round(sigma * 4 * 2 + 1)) | 1  # cv2's rule for float images
+    g = cv2.getGaussianKernel(ksize, sigma, cv2.CV_64F).ravel()
+    return float(np.sum(g ** 2))  # ||g (x) g||_2 = ||g||_2^2
+
+
+def _fill_holes(mask_u8: np.ndarray) -> np.ndarray:
+    h, w = mask_u8.shape
+    canvas = np.zeros((h + 2, w + 2), np.uint8)
+    canvas[1:-1, 1:-1] = mask_u8
+    cv2.floodFill(canvas, None, (0, 0), 2, flags=4)
+    return (canvas[1:-1, 1:-1] != 2).astype(np.uint8)
+
+
+def _ridge_depth(dist: np.ndarray, energy: np.ndarray, mask: np.ndarray, max_depth: float) -> float:
+    """Depth (px, in distance-transform units) of the first energy ridge inside ``mask``."""
+    inside = mask.astype(bool)
+    d = dist[inside]
+    nb = int(min(max_depth, d.max())) + 1
+    if nb < 3:
+        return 0.0
+    b = np.rint(d).astype(np.int64)
+    keep = b < nb
+    cnt = np.bincount(b[keep], minlength=nb).astype(float)
+    sm = np.bincount(b[keep], weights=energy[inside][keep], minlength=nb)
+    prof = np.where(cnt > 0, sm / np.maximum(cnt, 1), np.nan)
+    prof[0] = np.nan  # dt = 0 never occurs inside
+    for i in range(1, nb - 1):
+        if not np.isfinite(prof[i]):
+            continue
+        left = prof[i - 1] if np.isfinite(prof[i - 1]) else -np.inf
+        right = prof[i + 1]
+        if prof[i] >= left and prof[i] > right:
+            tail = prof[i + 1:]
+            tail = tail[np.isfinite(tail)]
+            # a true ridge: the energy falls well below the peak further inside
+            if tail.size and tail.min() < prof[i] / 1.2:
+                if np.isfinite(left) and np.isfinite(right):
+                    den = left - 2 * prof[i] + right
+                    off = 0.5 * (left - right) / den if den < 0 else 0.0
+                    return float(i + np.clip(off, -0.5, 0.5))
+                return float(i)
+            return 0.0
+    return 0.0
+
+
+def extract_contour(image, *, background="median", sigma: float = 1.5,
+                    energy_sigma: float = 2.0, threshold="noise", k_noise: float = 5.0,
+                    closing_radius: int = 3, min_area: float = 50.0,
+                    boundary: str = "ridge", reference: str = "centroid") -> ContourResult:
+    """Extract the outer contour of a transparent object and its 2-D position.
+
+    Parameters
+    ----------
+    image : (M, N) ndarray
+        Grey-level brightfield frame (integer or float), indexed (row, col).
+    background : {"median"} or float or (M, N) ndarray
+        Background estimate: the frame's median, a constant, or a flat-field
+        image of the empty field.
+    sigma : float
+        Pre-smoothing of the deviation (px), > 0.
+    energy_sigma : float
+        Smoothing of the squared deviation (px), > 0: bridges the zero
+        crossing between a dark rim and its bright halo.
+    threshold : {"noise", "otsu"} or float
+        Threshold on the deviation energy: ``k_noise`` noise units, Otsu's
+        threshold, or a given value in noise units.
+    k_noise : float
+        Noise multiple for ``threshold="noise"``, > 0.
+    closing_radius : int
+        Radius (px) of the disk for morphological closing, >= 0.
+    min_area : float
+        Smallest object area (px) accepted.
+    boundary : {"ridge", "outer"}
+        Where to put the mask boundary (see module notes).
+    reference : {"centroid", "distance_max", "enclosing_circle"}
+        The reference point reported as ``reference_point``.
+
+    Returns
+    -------
+    ContourResult
+        ``valid`` is False, with a ``reason``, for a frame with no object or
+        an object touching the image border.
+
+    Raises
+    ------
+    ValueError
+        Wrong ndim or dtype, NaN/inf pixels, bad parameters.
+    """
+    a = _as_image(image)
+    if reference not in REFERENCE_POINTS:
+        raise ValueError(f"reference: expected one of {REFERENCE_POINTS}, got {reference!r}")
+    if boundary not in ("ridge", "outer"):
+        raise ValueError(f"boundary: expected 'ridge' or 'outer', got {boundary!r}")
+    for name, v in (("sigma", sigma), ("energy_sigma", energy_sigma), ("k_noise", k_noise)):
+        if not (np.isfinite(v) and v > 0):
+            raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
+    if not (isinstance(closing_radius, (int, np.integer)) and closing_radius >= 0):
+        raise ValueError(f"closing_radius: must be an integer >= 0 px, got {closing_radius!r}")
+    if not (np.isfinite(min_area) and min_area >= 1):
+        raise ValueError(f"min_area: must be >= 1 px, got {min_area!r}")
+
+    H, W = a.shape
+    if isinstance(background, str):
+        if background != "median":
+            raise ValueError(f"background: expected 'median', a number or an image, got {background!r}")
+        bg = float(np.median(a[::4, ::4]))
+        d = a - bg
+    elif np.ndim(background) == 0:
+        bg = float(background)
+        if not np.isfinite(bg):
+            raise ValueError(f"background: must be finite, got {background!r}")
+        d = a - bg
+    else:
+        bimg = np.asarray(background, dtype=np.float32)
+        if bimg.shape != a.shape:
+            raise ValueError(f"background: flat-field shape {bimg.shape} differs from image {a.shape}")
+        if not np.all(np.isfinite(bimg)):
+            raise ValueError("background: flat field contains NaN/inf")
+        bg = float(np.median(bimg[::4, ::4]))
+        d = a - bimg
+
+    dd = d[::4, 1::2] - d[::4, 0:-1:2]  # horizontal neighbour differences
+    sig_n = 1.4826 * float(np.median(np.abs(dd - np.median(dd)))) / np.sqrt(2.0)
+    span = float(np.abs(d).max())
+    empty = np.zeros((H, W), bool)
+
+    def invalid(reason, **kw):
+        nan2 = np.full(2, np.nan)
+        return ContourResult(mask=kw.pop("mask", empty), contour=np.zeros((0, 2)), centroid=nan2,
+                             reference_point=nan2, reference=reference,
+                             points={k: nan2 for k in REFERENCE_POINTS}, valid=False,
+                             reason=reason, background=bg, noise_sigma=sig_n, **kw)
+
+    if span == 0.0 or span <= 3.0 * sig_n:
+        return invalid(f"no object: the frame is blank (max |I - background| = {span:.3g}, "
+                       f"noise sigma = {sig_n:.3g})")
+    # a noiseless (synthetic) frame: take a floor of 1e-4 of the contrast
+    sig_eff = max(sig_n, 1e-4 * span)
+    g = _gauss(d, sigma)
+    e = _gauss(g * g, energy_sigma)
+    np.maximum(e, 0.0, out=e)
+    f = np.sqrt(e) / np.float32(sig_eff * _kernel_l2(sigma))
+
+    if isinstance(threshold, str):
+        if threshold == "noise":
+            thr = float(k_noise)
+        elif threshold == "otsu":
+            from skimage.filters import threshold_otsu
+            thr = max(float(threshold_otsu(f)), float(k_noise) / 2)
+        else:
+            raise ValueError(f"threshold: expected 'noise', 'otsu' or a number, got {threshold!r}")
+    else:
+        thr = float(threshold)
+        if not (np.isfinite(thr) and thr > 0):
+            raise ValueError(f"threshold: must be > 0 (noise units), got {threshold!r}")
+
+    raw = (f > thr).astype(np.uint8)
+    if closing_radius > 0:
+        k = 2 * closing_radius + 1
+        ker = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+        # pad so closing does not glue the object to the border artificially
+        pad = closing_radius + 1
+        rp = cv2.copyMakeBorder(raw, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
+        raw_c = cv2.morphologyEx(rp, cv2.MORPH_CLOSE, ker)[pad:-pad, pad:-pad]
+    else:
+        raw_c = raw
+    filled = _fill_holes(raw_c)
+    cands, _ = cv2.findContours(filled, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    if not cands:
+        return invalid(f"no object: nothing above the threshold ({thr:.3g} noise units)",
+                       threshold=thr, energy=f)
+    big = max(cands, key=cv2.contourArea)
+    x0, y0, bw, bh = cv2.boundingRect(big)
+    # work on the object's bounding box, framed by one background pixel
+    mask_c = np.zeros((bh + 2, bw + 2), np.uint8)
+    cv2.drawContours(mask_c, [big - np.array([x0 - 1, y0 - 1], np.int32)], -1, 1, cv2.FILLED)
+    if int(mask_c.sum()) < min_area:
+        return invalid(f"no object: largest region {int(mask_c.sum())} px < min_area = {min_area:g}",
+                       threshold=thr, energy=f)
+
+    def crop_of(arr):
+        out = np.zeros((bh + 2, bw + 2), arr.dtype)
+        out[1:-1, 1:-1] = arr[y0:y0 + bh, x0:x0 + bw]
+        return out
+
+    dist = cv2.distanceTransform(mask_c, cv2.DIST_L2, 5)
+    shift = 0.0
+    if boundary == "ridge":
+        shift = _ridge_depth(dist, crop_of(f), mask_c, max_depth=4.0 * (sigma + energy_sigma) + 2)
+        if shift > 0:
+            shrunk = (dist > shift).astype(np.uint8)
+            if int(shrunk.sum()) >= min_area:
+                mask_c = shrunk
+                dist = cv2.distanceTransform(mask_c, cv2.DIST_L2, 5)
+            else:
+                shift = 0.0
+
+    contours, _ = cv2.findContours(mask_c, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    off = np.array([x0 - 1, y0 - 1], float)
+    cont = max(contours, key=len).reshape(-1, 2).astype(float) + off
+    mom = cv2.moments(mask_c, binaryImage=True)
+    area = float(mom["m00"])
+    centroid = np.array([mom["m10"] / area, mom["m01"] / area]) + off
+    r, c = np.unravel_index(int(np.argmax(dist)), dist.shape)
+    (cx, cy), _rad = cv2.minEnclosingCircle(cont.astype(np.float32))
+    points = {"centroid": centroid, "distance_max": np.array([float(c), float(r)]) + off,
+              "enclosing_circle": np.array([cx, cy], dtype=float)}
+    mask = np.zeros((H, W), bool)
+    mask[y0:y0 + bh, x0:x0 + bw] = mask_c[1:-1, 1:-1].astype(bool)
+    rows = np.flatnonzero(mask_c.any(axis=1)) + (y0 - 1)
+    cols = np.flatnonzero(mask_c.any(axis=0)) + (x0 - 1)
+    bbox = np.array([cols[0], rows[0], cols[-1], rows[-1]], dtype=float)
+    # judged on the detected region before the boundary is moved inwards
+    touches = bool(x0 == 0 or y0 == 0 or x0 + bw == W or y0 + bh == H)
+    reason = ("object touches the image border: it is partly outside the field of view and "
+              "its centroid is biased") if touches else ""
+    return ContourResult(mask=mask, contour=cont, centroid=centroid,
+                         reference_point=points[reference], reference=reference, points=points,
+                         area=area, bbox=bbox, valid=not touches, reason=reason,
+                         touches_border=touches, background=bg, noise_sigma=sig_n,
+                         threshold=thr, boundary_shift_px=shift, energy=f)

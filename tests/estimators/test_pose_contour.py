@@ -1,0 +1,167 @@
+import cv2
+import numpy as np
+import pytest
+import shapely.geometry as sg
+import shapely.ops as so
+
+from scenes import Microscope, build_gear, euler_zyx_to_matrix
+from estimators.pose.contour import extract_contour, REFERENCE_POINTS
+from estimators.pose.silhouette import SilhouetteRenderer
+
+MIC = Microscope()
+GEAR = build_gear()
+
+
+def brightfield(coverage, seed=0, noise=10.0, bg=1000.0, rim=0.8, sig_a=1.2, sig_b=3.0,
+                interior=0.02, flip=False):
+    """Brightfield-like frame of a transparent object from its coverage map.
+
+    The edge gets a signed difference of Gaussians of the silhouette (a dark
+    rim on one side, a bright halo on the other; ``flip`` swaps them, as
+    defocus through focus does), the interior a 2 % attenuation, plus seeded
+    Gaussian noise.
+    """
+    cov = coverage.astype(np.float64)
+    ga = cv2.GaussianBlur(cov, (0, 0), sig_a)
+    gb = cv2.GaussianBlur(cov, (0, 0), sig_b)
+    s = -1.0 if flip else 1.0
+    img = bg * (1 - interior * gb + s * rim * (ga - gb))
+    return img + np.random.default_rng(seed).normal(0.0, noise, img.shape)
+
+
+def exact_filled_silhouette(model, R, t, mic):
+    """Shapely polygon of the filled outer silhouette (union of projected triangles), px."""
+    X = model.mesh.vertices @ R.T + t
+    s = mic.K[0, 0]
+    cu, cv = mic.camera.center
+    uv = np.stack([X[:, 0] * s + cu, X[:, 1] * s + cv], 1)
+    u = so.unary_union([p for p in (sg.Polygon(uv[f]) for f in model.mesh.faces) if p.area > 1e-9])
+    return sg.Polygon(u.exterior)
+
+
+def gear_frame(R, t, seed=0, **kw):
+    cov = SilhouetteRenderer(GEAR).render(R, t, MIC, shape=MIC.camera.shape, mode="coverage",
+                                          supersample=4)
+    return brightfield(cov, seed=seed, **kw)
+
+
+@pytest.mark.parametrize("angles,t,flip", [
+    ((-2.2081, 2.1893, -0.6422), (1.37, -0.83, 0.0), False),
+    ((17.0, 12.0, -5.0), (-3.11, 2.42, 0.0), True),
+    ((0.0, 35.0, 20.0), (2.5, 1.05, 0.0), False),
+])
+def test_centroid_matches_analytic_silhouette(angles, t, flip):
+    R = euler_zyx_to_matrix(*angles)
+    t = np.array(t)
+    poly = exact_filled_silhouette(GEAR, R, t, MIC)
+    res = extract_contour(gear_frame(R, t, seed=3, flip=flip))
+    assert res.valid and res.reason == "" and not res.touches_border
+    assert np.hypot(*(res.centroid - [poly.centroid.x, poly.centroid.y])) < 0.5
+    # filled mask close to the true silhouette (the ridge boundary sits on the edge)
+    assert abs(res.area / poly.area - 1) < 0.05
+    assert res.mask.dtype == bool and res.mask.shape == MIC.camera.shape
+    assert res.contour.ndim == 2 and res.contour.shape[1] == 2
+    assert 8 < res.noise_sigma < 12  # true noise 10
+    # contour points lie on the mask boundary, inside the image
+    assert res.contour[:, 0].min() >= 0 and res.contour[:, 1].max() < MIC.camera.height
+
+
+def test_outer_boundary_is_larger_than_ridge():
+    R, t = np.eye(3), np.zeros(3)
+    img = gear_frame(R, t, seed=1)
+    ridge = extract_contour(img)
+    outer = extract_contour(img, boundary="outer")
+    assert ridge.boundary_shift_px > 1 and outer.boundary_shift_px == 0
+    assert outer.area > ridge.area
+    assert np.allclose(outer.centroid, ridge.centroid, atol=0.3)
+
+
+def test_otsu_and_flat_field_agree():
+    R, t = euler_zyx_to_matrix(5, 3, 1), np.array([0.7, 0.2, 0])
+    img = gear_frame(R, t, seed=2)
+    a = extract_contour(img)
+    b = extract_contour(img, threshold="otsu")
+    c = extract_contour(img, background=np.full(img.shape, 1000.0))
+    for r in (b, c):
+        assert r.valid
+        assert np.hypot(*(r.centroid - a.centroid)) < 0.5
+
+
+def c_shape(shape=(200, 240)):
+    """A thick 'C' (annulus with a gap): its centroid lies outside the shape."""
+    yy, xx = np.mgrid[:shape[0], :shape[1]]
+    cx, cy = 121.3, 98.6
+    r = np.hypot(xx - cx, yy - cy)
+    ang = np.degrees(np.arctan2(yy - cy, xx - cx))
+    return ((r > 30) & (r < 60) & (np.abs(ang) > 40)).astype(float)
+
+
+def test_reference_points_non_convex():
+    m = c_shape()
+    img = brightfield(m, seed=4)
+    res = extract_contour(img, reference="distance_max")
+    assert res.valid
+    assert set(res.points) == set(REFERENCE_POINTS)
+    rows, cols = np.nonzero(m)
+    assert np.allclose(res.centroid, [cols.mean(), rows.mean()], atol=0.5)
+
+    def inside(p):
+        return bool(m[int(round(p[1])), int(round(p[0]))])
+
+    assert not inside(res.points["centroid"])            # the centroid falls in the hole
+    assert inside(res.points["distance_max"])             # the inscribed-circle centre does not
+    assert np.array_equal(res.reference_point, res.points["distance_max"])
+    # the minimum enclosing circle of the C is centred near the C's centre
+    assert np.hypot(*(res.points["enclosing_circle"] - [121.3, 98.6])) < 3
+
+
+def test_blank_frame_is_invalid():
+    rng = np.random.default_rng(0)
+    for img in (np.full((120, 160), 1000.0), 1000 + rng.normal(0, 10, (120, 160))):
+        res = extract_contour(img)
+        assert not res.valid and "no object" in res.reason
+        assert np.all(np.isnan(res.centroid)) and not res.mask.any()
+
+
+def test_object_touching_border_is_flagged():
+    t = np.array([MIC.field_of_view_um[0] / 2 - 4.0, 0.0, 0.0])  # hangs over the right edge
+    res = extract_contour(gear_frame(np.eye(3), t))
+    assert res.touches_border and not res.valid
+    assert "border" in res.reason
+    assert np.isfinite(res.centroid).all()
+
+
+def test_integer_frames_work():
+    R, t = np.eye(3), np.array([0.4, 0.3, 0.0])
+    img = np.clip(gear_frame(R, t, seed=5), 0, 4095).astype(np.uint16)
+    res = extract_contour(img)
+    poly = exact_filled_silhouette(GEAR, R, t, MIC)
+    assert res.valid and np.hypot(*(res.centroid - [poly.centroid.x, poly.centroid.y])) < 0.5
+
+
+def test_bad_input():
+    img = np.full((50, 50), 100.0)
+    with pytest.raises(ValueError, match="2-D"):
+        extract_contour(np.zeros((4, 50, 50)))
+    with pytest.raises(ValueError, match="dtype"):
+        extract_contour(np.zeros((50, 50), bool))
+    with pytest.raises(ValueError, match="dtype"):
+        extract_contour(np.zeros((50, 50), complex))
+    bad = img.copy()
+    bad[3, 4] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        extract_contour(bad)
+    with pytest.raises(ValueError, match="reference"):
+        extract_contour(img, reference="middle")
+    with pytest.raises(ValueError, match="boundary"):
+        extract_contour(img, boundary="inner")
+    with pytest.raises(ValueError, match="threshold"):
+        extract_contour(img + np.eye(50) * 50, threshold="li")
+    with pytest.raises(ValueError, match="sigma"):
+        extract_contour(img, sigma=0)
+    with pytest.raises(ValueError, match="background"):
+        extract_contour(img, background=np.zeros((10, 10)))
+    with pytest.raises(ValueError, match="closing_radius"):
+        extract_contour(img, closing_radius=-1)
+    with pytest.raises(ValueError, match="too small"):
+        extract_contour(np.zeros((4, 4)))
