@@ -53,14 +53,26 @@ def gllv(stack: np.ndarray, local_size: int = 5) -> np.ndarray:
     return var2(local_variance_valid(stack, n))
 
 
-def glvn(stack: np.ndarray) -> np.ndarray:
-    """Normalised gray-level variance: var(I) / mean(I), gray levels.
+def glvn(stack: np.ndarray, mean_power: float = 1.0) -> np.ndarray:
+    """Normalised gray-level variance: var(I) / mean(I)^mean_power.
 
-    Invariant to a gain on the image up to the gain itself
-    (var(gI)/mean(gI) = g var/mean); 0 for an image of mean 0. Meant for
-    intensity images (mean > 0).
+    Parameters
+    ----------
+    mean_power : float
+        1 (default) is Santos et al.'s GLVN and the paper's local measure,
+        in gray levels: it divides one power of a gain out of the variance,
+        so GLVN(g I) = g GLVN(I) exactly. 2 gives the squared coefficient of
+        variation var / mean^2, fully invariant to a gain (illumination,
+        exposure), dimensionless.
+
+    Images of mean 0 score 0. Meant for intensity images (mean > 0).
     """
-    return safe_ratio(var2(stack), stack.mean(axis=(-2, -1)))
+    p = float(mean_power)
+    if not np.isfinite(p) or p < 0:
+        raise ConfigError("mean_power", mean_power, "must be a finite number >= 0")
+    m = stack.mean(axis=(-2, -1))
+    den = np.abs(m) ** p * np.sign(m) if p != 0 else np.ones_like(m)
+    return safe_ratio(var2(stack), den)
 
 
 def histogram_counts(stack: np.ndarray, bins: int, value_range=None) -> np.ndarray:
@@ -118,7 +130,8 @@ def hise(stack: np.ndarray, bins: int = 256, value_range=None) -> np.ndarray:
     ``sharper_is_higher=False``, the behaviour on brightfield frames of the
     gear: flat background and object with thin edges. Defocus spreads each
     edge over many intermediate gray levels and the entropy *rises* (checked
-    in the tests on 15 px windows around edges, and on a natural image crop;
+    in the tests on 15 px windows around edges, until the blurred edge fills
+    the window, sigma ~ 2 px, where it plateaus; a natural image crop and
     sparse bright spots behave the same). On a fine texture with a fixed
     ``value_range`` the histogram narrows with blur and entropy *falls*;
     with the per-image range it first falls, then rises. Check on your own
@@ -161,7 +174,9 @@ register_stack_operator(
 register_stack_operator(
     "GLVN", "Gray-level normalised variance", glvn, family="statistics",
     reference="Santos et al., J. Microscopy 188 (1997) 264-272; " + _PERTUZ + " (GLVN): "
-              "var(I)/mean(I). The paper's local measure (Sec. II-D).")
+              "var(I)/mean(I) (mean_power=1; 2 makes it gain-invariant). The paper's local measure "
+              "(Sec. II-D).",
+    defaults={"mean_power": 1.0})
 register_stack_operator(
     "HISE", "Histogram entropy", hise, family="statistics",
     reference="Krotkov, IJCV 1 (1987); Firestone et al., Cytometry 12 (1991); " + _PERTUZ +
