@@ -11,7 +11,11 @@ Section II-E of the paper, on plain arrays:
 - :mod:`.kalman`: linear Kalman filter (pure functions and a small class).
 """
 from .contour import ContourResult, extract_contour, REFERENCE_POINTS
+from .registration import (PoseCandidate, RegistrationResult, register_orthographic,
+                           simulate_clicks, mirror_twin, geodesic_deg)
 from .silhouette import SilhouetteRenderer, render_silhouette, projected_bbox, window_around
 
 __all__ = ["ContourResult", "extract_contour", "REFERENCE_POINTS",
+           "PoseCandidate", "RegistrationResult", "register_orthographic", "simulate_clicks",
+           "mirror_twin", "geodesic_deg",
            "SilhouetteRenderer", "render_silhouette", "projected_bbox", "window_around"]
