@@ -172,15 +172,18 @@ class SilhouetteRenderer:
                                         shape=(len(self.edges), len(Fc)))
 
     # ------------------------------------------------------------------ core
-    def _crossings(self, R, t, microscope, window, supersample):
+    def _crossings(self, R, t, microscope, window, supersample, scale=1.0):
         """Signed scanline crossings of all poses: (k, row, x, weight)."""
         r0w, c0w, h, w = window
         K = microscope.K
         cu, cv = microscope.camera.center
         ss = int(supersample)
+        # frame pixel u maps to (u + 0.5) * scale - 0.5 on a grid of scale x the resolution
+        kx, ky = K[0, 0] * scale, K[1, 1] * scale
+        ou, ov = (cu + 0.5) * scale - 0.5 - c0w, (cv + 0.5) * scale - 0.5 - r0w
         Xw = np.einsum("vj,kij->kvi", self.vertices, R[:, :2, :])          # (K, V, 2)
-        u = Xw[..., 0] * K[0, 0] + (t[:, 0:1] * K[0, 0] + cu - c0w)
-        v = Xw[..., 1] * K[1, 1] + (t[:, 1:2] * K[1, 1] + cv - r0w)
+        u = Xw[..., 0] * kx + (t[:, 0:1] * kx + ou)
+        v = Xw[..., 1] * ky + (t[:, 1:2] * ky + ov)
         y = (v + 0.5) * ss - 0.5                                           # scanline coords
         nz = np.einsum("fj,kj->kf", self.face_normals, R[:, 2, :])           # (K, F)
         front = (nz < -1e-9).astype(float)
@@ -207,7 +210,7 @@ class SilhouetteRenderer:
 
     def render_batch(self, R, t, microscope: Microscope, shape=None, window=None,
                      mode: str = "binary", supersample: int = 1,
-                     fill_holes: bool = False) -> np.ndarray:
+                     fill_holes: bool = False, scale: float = 1.0) -> np.ndarray:
         """Silhouettes of K poses in one pass.
 
         Parameters
@@ -229,6 +232,11 @@ class SilhouetteRenderer:
             Scanlines per pixel row in ``"coverage"`` mode (1..16).
         fill_holes : bool
             Fill background regions not connected to the window border.
+        scale : float
+            Pixel-grid scale (0 < scale <= 4): 0.5 renders on the grid of the
+            frame downsampled 2x (frame pixel u maps to (u + 0.5) scale - 0.5,
+            as ``cv2.resize(..., interpolation=cv2.INTER_AREA)`` does);
+            ``shape``/``window`` are then on that grid.
 
         Returns
         -------
@@ -241,10 +249,12 @@ class SilhouetteRenderer:
             raise ValueError(f"supersample: expected an integer in [1, 16], got {supersample!r}")
         if not isinstance(microscope, Microscope):
             raise TypeError(f"microscope: expected scenes.camera.Microscope, got {type(microscope).__name__}")
+        if not (np.isfinite(scale) and 0 < scale <= 4):
+            raise ValueError(f"scale: expected a pixel-grid scale in (0, 4], got {scale!r}")
         R, t = _check_pose_batch(R, t)
         win = _check_window(window, shape)
         ss = 1 if mode == "binary" else int(supersample)
-        k, row, x, wt, Hs, w = self._crossings(R, t, microscope, win, ss)
+        k, row, x, wt, Hs, w = self._crossings(R, t, microscope, win, ss, float(scale))
         nK = len(R)
         stride = w + 2
         # Row-difference image D (each crossing adds its weight at its column),
@@ -281,13 +291,14 @@ class SilhouetteRenderer:
         return out
 
     def render(self, R, t, microscope: Microscope, shape=None, window=None,
-               mode: str = "binary", supersample: int = 1, fill_holes: bool = False) -> np.ndarray:
+               mode: str = "binary", supersample: int = 1, fill_holes: bool = False,
+               scale: float = 1.0) -> np.ndarray:
         """Silhouette of one pose: (h, w) array (see :meth:`render_batch`)."""
         R = np.asarray(R, dtype=float)
         if R.shape != (3, 3):
             raise ValueError(f"R: expected a (3, 3) rotation, got shape {R.shape}")
         return self.render_batch(R, t, microscope, shape=shape, window=window, mode=mode,
-                                 supersample=supersample, fill_holes=fill_holes)[0]
+                                 supersample=supersample, fill_holes=fill_holes, scale=scale)[0]
 
 
 def _fill_holes_stack(stack: np.ndarray) -> np.ndarray:

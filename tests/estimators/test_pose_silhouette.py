@@ -105,6 +105,17 @@ def test_translation_shifts_silhouette_exactly():
     assert np.array_equal(np.roll(np.roll(a, 5, axis=1), -3, axis=0), b)
 
 
+def test_scale_matches_area_downsampling():
+    import cv2
+    R, t = euler_zyx_to_matrix(12.0, 9.0, -6.0), np.array([0.9, -0.4, 0.0])
+    full = RENDERER.render(R, t, MIC, shape=MIC.camera.shape, mode="coverage", supersample=8)
+    half = RENDERER.render(R, t, MIC, shape=(240, 320), mode="coverage", supersample=4, scale=0.5)
+    ref = cv2.resize(full, (320, 240), interpolation=cv2.INTER_AREA)
+    assert np.abs(half - ref).max() < 0.15  # vertical sampling: 4 scanlines per row
+    assert np.abs(half - ref).mean() < 2e-3
+    assert abs(half.sum(dtype=float) * 4 / full.sum(dtype=float) - 1) < 1e-3
+
+
 def test_object_partly_outside_window_is_clipped():
     t = np.array([MIC.field_of_view_um[0] / 2, 0.0, 0.0])  # centre on the right border
     b = render_silhouette(GEAR, np.eye(3), t, MIC)
@@ -123,6 +134,8 @@ def test_bad_input():
         RENDERER.render(np.eye(3), np.zeros(3), MIC, shape=(10, 10), mode="soft")
     with pytest.raises(ValueError, match="supersample"):
         RENDERER.render(np.eye(3), np.zeros(3), MIC, shape=(10, 10), mode="coverage", supersample=0)
+    with pytest.raises(ValueError, match="scale"):
+        RENDERER.render(np.eye(3), np.zeros(3), MIC, shape=(10, 10), scale=0)
     with pytest.raises(ValueError, match="window"):
         RENDERER.render(np.eye(3), np.zeros(3), MIC, window=(0, 0, 0, 5))
     with pytest.raises(ValueError, match="shape"):
