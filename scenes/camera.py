@@ -146,8 +146,8 @@ class Camera:
         f = "camera"
         for name in ("width", "height"):
             v = getattr(self, name)
-            require(isinstance(v, (int, np.integer)) and 8 <= v <= 8192, f"{f}.{name}", v,
-                    "must be an integer number of pixels in [8, 8192]")
+            require(isinstance(v, (int, np.integer)) and 1 <= v <= 8192, f"{f}.{name}", v,
+                    "must be an integer number of pixels in [1, 8192]")
         require(self.pixel_pitch_um > 0, f"{f}.pixel_pitch_um", self.pixel_pitch_um, "must be > 0")
         require(self.gain_e_per_adu > 0, f"{f}.gain_e_per_adu", self.gain_e_per_adu, "must be > 0")
         require(self.full_well_e > 0, f"{f}.full_well_e", self.full_well_e, "must be > 0")
