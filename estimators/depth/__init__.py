@@ -12,8 +12,17 @@ from .gaussians import (GaussianSumFit, fit_gaussian_sum, gaussian_sum, gaussian
                         information_criteria)
 from .global_depth import (GlobalDepthCalibration, GlobalDepthEstimate, GlobalDepthTracker,
                            GlobalTrack, calibrate_global, global_sharpness, track_global)
+from .local_depth import (HELD, INVALID, OK, PEAK, STATUS_NAMES, UNCALIBRATED,
+                          LocalDepthCalibration, LocalDepthEstimate, LocalDepthTracker,
+                          WindowShiftResult, calibrate_local, calibrate_local_from_frames,
+                          feature_depths, local_sharpness, local_sharpness_series,
+                          solve_local_depth, solve_window_shift, windows_inside)
 
 __all__ = ["GaussianSumFit", "fit_gaussian_sum", "gaussian_sum", "gaussian_sum_derivative",
            "information_criteria", "GlobalDepthCalibration", "GlobalDepthEstimate",
            "GlobalDepthTracker", "GlobalTrack", "calibrate_global", "global_sharpness",
-           "track_global"]
+           "track_global", "OK", "HELD", "PEAK", "INVALID", "UNCALIBRATED", "STATUS_NAMES",
+           "LocalDepthCalibration", "LocalDepthEstimate", "LocalDepthTracker",
+           "WindowShiftResult", "calibrate_local", "calibrate_local_from_frames",
+           "feature_depths", "local_sharpness", "local_sharpness_series", "solve_local_depth",
+           "solve_window_shift", "windows_inside"]
