@@ -30,7 +30,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 from scenes.errors import ConfigError
 
 __all__ = ["need_size", "check_positive", "check_odd_size", "mean2", "var2",
-           "box_mean_valid", "local_variance_valid", "corr3_valid", "sobel_valid",
+           "box_mean_valid", "local_variance_valid", "local_mean_var_valid", "corr3_valid", "sobel_valid",
            "dct_basis", "daubechies_lowpass", "dwt2_valid_level", "safe_ratio"]
 
 
@@ -86,40 +86,87 @@ def safe_ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray:
 # ------------------------------------------------------------------ box filters
 
 def _box_sum_axis(x: np.ndarray, n: int, axis: int) -> np.ndarray:
-    """Valid running sum of length n along axis (cumulative-sum differences)."""
+    """Valid running sum of length n along axis -1 or -2 (cumulative-sum differences)."""
     c = np.cumsum(x, axis=axis)
-    zero = np.zeros_like(np.take(c, [0], axis=axis))
-    c = np.concatenate([zero, c], axis=axis)
-    L = x.shape[axis]
-    hi = np.take(c, np.arange(n, L + 1), axis=axis)
-    lo = np.take(c, np.arange(0, L - n + 1), axis=axis)
-    return hi - lo
+    if axis == -1:
+        out = c[..., n - 1:].copy()
+        out[..., 1:] -= c[..., :-n]
+    else:
+        out = c[..., n - 1:, :].copy()
+        out[..., 1:, :] -= c[..., :-n, :]
+    return out
+
+
+def _box_sum(x: np.ndarray, n: int) -> np.ndarray:
+    return _box_sum_axis(_box_sum_axis(x, n, -1), n, -2)
+
+
+def local_mean_var_valid(stack: np.ndarray, n: int):
+    """Mean and population variance of every n x n box wholly inside each image.
+
+    Parameters
+    ----------
+    stack : (K, H, W) ndarray
+    n : int
+        Box side, px.
+
+    Returns
+    -------
+    mean, var : (K, H-n+1, W-n+1) ndarrays
+        var = E[y^2] - E[y]^2 on y = I - mean(I): centring each image on its
+        own mean keeps the cancellation (and the cumulative-sum rounding)
+        independent of the intensity offset; clipped at 0.
+    """
+    m = stack.mean(axis=(-2, -1), keepdims=True)
+    y = stack - m
+    inv = 1.0 / (n * n)
+    s1 = _box_sum(y, n) * inv
+    s2 = _box_sum(y * y, n) * inv
+    var = s2 - s1 * s1
+    np.maximum(var, 0.0, out=var)
+    return s1 + m, var
 
 
 def box_mean_valid(stack: np.ndarray, n: int) -> np.ndarray:
-    """Mean over every n x n box wholly inside each image: (K, H, W) -> (K, H-n+1, W-n+1).
-
-    The images are centred on their own mean before the cumulative sums, so
-    rounding does not grow with the intensity offset.
-    """
+    """Mean over every n x n box wholly inside each image: (K, H, W) -> (K, H-n+1, W-n+1)."""
     m = stack.mean(axis=(-2, -1), keepdims=True)
-    s = _box_sum_axis(_box_sum_axis(stack - m, n, -1), n, -2)
-    return s / (n * n) + m
+    return _box_sum(stack - m, n) / (n * n) + m
 
 
 def local_variance_valid(stack: np.ndarray, n: int) -> np.ndarray:
-    """Population variance of every n x n box wholly inside each image.
-
-    Returns (K, H-n+1, W-n+1). Computed as E[y^2] - E[y]^2 on y = I - mean(I)
-    (image-wise centring keeps the cancellation small), clipped at 0.
-    """
-    y = stack - stack.mean(axis=(-2, -1), keepdims=True)
-    s1 = _box_sum_axis(_box_sum_axis(y, n, -1), n, -2) / (n * n)
-    s2 = _box_sum_axis(_box_sum_axis(y * y, n, -1), n, -2) / (n * n)
-    return np.maximum(s2 - s1 * s1, 0.0)
+    """Population variance of every n x n box wholly inside each image, (K, H-n+1, W-n+1)."""
+    return local_mean_var_valid(stack, n)[1]
 
 
 # ------------------------------------------------------------------ 3x3 stencils
+
+LARGE_IMAGE_PIXELS = 96 * 96
+"""Images with more pixels than this are filtered one by one with OpenCV
+(``cv2.filter2D``/``sepFilter2D``); smaller ones (windows) as one numpy
+expression over the whole stack. Both compute the same sums; they agree to
+rounding (~1e-15 relative)."""
+
+
+def is_large(stack: np.ndarray) -> bool:
+    return stack.shape[-2] * stack.shape[-1] > LARGE_IMAGE_PIXELS
+
+
+def filter2d_valid_cv2(stack: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """Valid 2-D correlation of each image with ``kernel`` (kh, kw) by ``cv2.filter2D``.
+
+    Returns (K, H-kh+1, W-kw+1): ``out[r, c] = sum_ij kernel[i, j] x[r+i, c+j]``.
+    """
+    import cv2
+    k = np.ascontiguousarray(kernel, dtype=np.float64)
+    kh, kw = k.shape
+    H, W = stack.shape[-2:]
+    out = np.empty((stack.shape[0], H - kh + 1, W - kw + 1))
+    for i in range(stack.shape[0]):
+        img = np.ascontiguousarray(stack[i])
+        full = cv2.filter2D(img, cv2.CV_64F, k, anchor=(0, 0), borderType=cv2.BORDER_CONSTANT)
+        out[i] = full[:H - kh + 1, :W - kw + 1]
+    return out
+
 
 def corr3_valid(stack: np.ndarray, kernel) -> np.ndarray:
     """Valid 2-D correlation with a 3 x 3 kernel: (K, H, W) -> (K, H-2, W-2).
@@ -129,6 +176,8 @@ def corr3_valid(stack: np.ndarray, kernel) -> np.ndarray:
     kernels used here, up to a sign that the operators square or take |.| of.)
     """
     k = np.asarray(kernel, dtype=float)
+    if is_large(stack):
+        return filter2d_valid_cv2(stack, k)
     H, W = stack.shape[-2:]
     out = np.zeros(stack.shape[:-2] + (H - 2, W - 2))
     for i in range(3):

@@ -7,12 +7,50 @@ toolbox's uint8 arithmetic does).
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
+import cv2
 import numpy as np
-from scipy import ndimage
 
 from ._common import check_positive, mean2, need_size, register_stack_operator, sobel_valid, var2
 
-__all__ = ["gaussian_gradient", "gder", "grae", "gras", "grat", "teng", "tenv"]
+__all__ = ["gaussian_kernels", "gaussian_gradient", "gder", "grae", "gras", "grat", "teng", "tenv"]
+
+
+def gaussian_kernels(sigma: float):
+    """1-D Gaussian and Gaussian-derivative *correlation* taps, truncated at 4 sigma.
+
+    Returns
+    -------
+    g, dg : (2r+1,) ndarrays, r = int(4 sigma + 0.5)
+        ``g = exp(-x^2 / 2 sigma^2) / sum``; ``dg`` = the correlation taps of
+        convolving with dG/dx = -x / sigma^2 g (i.e. +x / sigma^2 g), exactly
+        the kernels of ``scipy.ndimage.gaussian_filter(order=1)``. Not
+        renormalised by the ~0 sum of the derivative (the toolbox's slip).
+    """
+    sigma = check_positive("sigma", sigma)
+    r = int(4.0 * sigma + 0.5)
+    x = np.arange(-r, r + 1, dtype=float)
+    g = np.exp(-0.5 * x * x / (sigma * sigma))
+    g /= g.sum()
+    return g, x / (sigma * sigma) * g
+
+
+@lru_cache(maxsize=64)
+def _replicate_filter_matrix(n: int, sigma: float, derivative: bool) -> np.ndarray:
+    """(n, n) matrix M of 1-D correlation with replicate border: y = M @ x."""
+    g, dg = gaussian_kernels(sigma)
+    w = dg if derivative else g
+    r = w.size // 2
+    i = np.arange(n)[:, None]
+    j = np.clip(i + np.arange(-r, r + 1)[None, :], 0, n - 1)
+    M = np.zeros((n, n))
+    np.add.at(M, (np.broadcast_to(i, j.shape), j), np.broadcast_to(w, j.shape))
+    M.setflags(write=False)
+    return M
+
+
+_MATRIX_MAX_SIDE = 96      # up to here the dense (n, n) filter matrices beat a filter call
 
 
 def gaussian_gradient(stack: np.ndarray, sigma: float):
@@ -30,11 +68,35 @@ def gaussian_gradient(stack: np.ndarray, sigma: float):
         Convolution with dG/dx (along columns, u) and dG/dy (along rows, v) of
         the normalised Gaussian of paper eq. (3): the sampled analytic
         derivative, *not* renormalised by its own sum (that sum is ~0; the
-        toolbox divides by it).
+        toolbox divides by it). Border: replicate ('nearest'), each image on
+        its own.
+
+    Notes
+    -----
+    Two exact implementations of the same linear filter: windows up to
+    96 px are filtered as ``S_H @ X @ D_W^T`` with dense (n, n) filter
+    matrices that fold the replicate border in (one batched matmul for the
+    whole stack); larger images use ``cv2.sepFilter2D`` (BORDER_REPLICATE).
+    They agree with ``scipy.ndimage.gaussian_filter(order=1, mode='nearest')``
+    to rounding.
     """
     sigma = check_positive("sigma", sigma)
-    gx = ndimage.gaussian_filter(stack, (0, sigma, sigma), order=(0, 0, 1), mode="nearest")
-    gy = ndimage.gaussian_filter(stack, (0, sigma, sigma), order=(0, 1, 0), mode="nearest")
+    H, W = stack.shape[-2:]
+    if max(H, W) <= _MATRIX_MAX_SIDE:
+        SH = _replicate_filter_matrix(H, sigma, False)
+        DH = _replicate_filter_matrix(H, sigma, True)
+        SW = _replicate_filter_matrix(W, sigma, False)
+        DW = _replicate_filter_matrix(W, sigma, True)
+        gx = SH @ stack @ DW.T
+        gy = DH @ stack @ SW.T
+        return gx, gy
+    g, dg = gaussian_kernels(sigma)
+    gx = np.empty(stack.shape)
+    gy = np.empty(stack.shape)
+    for k in range(stack.shape[0]):
+        img = np.ascontiguousarray(stack[k])
+        gx[k] = cv2.sepFilter2D(img, cv2.CV_64F, dg, g, borderType=cv2.BORDER_REPLICATE)
+        gy[k] = cv2.sepFilter2D(img, cv2.CV_64F, g, dg, borderType=cv2.BORDER_REPLICATE)
     return gx, gy
 
 

@@ -37,14 +37,20 @@ def cont(stack: np.ndarray) -> np.ndarray:
     """
     need_size(stack, 3, 3, "CONT", "a 3x3 neighbourhood")
     H, W = stack.shape[-2:]
-    c = stack[..., 1:-1, 1:-1]
-    acc = np.zeros_like(c)
-    for i in range(3):
-        for j in range(3):
-            if i == 1 and j == 1:
-                continue
-            acc += np.abs(stack[..., i:H - 2 + i, j:W - 2 + j] - c)
-    return mean2(acc)
+    # Each neighbour pair is one absolute difference D of 4 directions; a
+    # centre's 8 terms are D at its forward and backward pairs, so the total
+    # over the valid centres is 8 sums of D over shifted crops.
+    I = stack
+    total = np.zeros(stack.shape[0])
+    d = np.abs(I[..., :, 1:] - I[..., :, :-1])             # (r, c)-(r, c+1)
+    total += d[..., 1:H - 1, 1:W - 1].sum(axis=(-2, -1)) + d[..., 1:H - 1, 0:W - 2].sum(axis=(-2, -1))
+    d = np.abs(I[..., 1:, :] - I[..., :-1, :])             # (r, c)-(r+1, c)
+    total += d[..., 1:H - 1, 1:W - 1].sum(axis=(-2, -1)) + d[..., 0:H - 2, 1:W - 1].sum(axis=(-2, -1))
+    d = np.abs(I[..., 1:, 1:] - I[..., :-1, :-1])          # (r, c)-(r+1, c+1)
+    total += d[..., 1:H - 1, 1:W - 1].sum(axis=(-2, -1)) + d[..., 0:H - 2, 0:W - 2].sum(axis=(-2, -1))
+    d = np.abs(I[..., 1:, :-1] - I[..., :-1, 1:])          # (r, c+1)-(r+1, c)
+    total += d[..., 1:H - 1, 0:W - 2].sum(axis=(-2, -1)) + d[..., 0:H - 2, 1:W - 1].sum(axis=(-2, -1))
+    return total / ((H - 2) * (W - 2))
 
 
 def curv(stack: np.ndarray) -> np.ndarray:
@@ -63,21 +69,15 @@ def curv(stack: np.ndarray) -> np.ndarray:
     invariant to an offset. Valid region (H-2) x (W-2).
     """
     need_size(stack, 3, 3, "CURV", "a 3x3 neighbourhood")
-    H, W = stack.shape[-2:]
-
-    def sh(i, j):
-        return stack[..., i:H - 2 + i, j:W - 2 + j]
-
-    left = sh(0, 0) + sh(1, 0) + sh(2, 0)
-    right = sh(0, 2) + sh(1, 2) + sh(2, 2)
-    top = sh(0, 0) + sh(0, 1) + sh(0, 2)
-    bottom = sh(2, 0) + sh(2, 1) + sh(2, 2)
-    total = left + right + sh(0, 1) + sh(1, 1) + sh(2, 1)
-    p0 = (right - left) / 6.0
-    p1 = (bottom - top) / 6.0
-    p2 = 0.5 * (right + left) - total / 3.0
-    p3 = 0.5 * (bottom + top) - total / 3.0
-    return mean2(np.abs(p0) + np.abs(p1) + np.abs(p2) + np.abs(p3))
+    v = stack[..., :-2, :] + stack[..., 1:-1, :] + stack[..., 2:, :]     # column 3-sums (H-2, W)
+    h = stack[..., :, :-2] + stack[..., :, 1:-1] + stack[..., :, 2:]     # row 3-sums (H, W-2)
+    left, mid, right = v[..., :, :-2], v[..., :, 1:-1], v[..., :, 2:]
+    top, bottom = h[..., :-2, :], h[..., 2:, :]
+    third = (left + mid + right) / 3.0
+    out = mean2(np.abs(right - left)) / 6.0 + mean2(np.abs(bottom - top)) / 6.0
+    out += mean2(np.abs(0.5 * (right + left) - third))
+    out += mean2(np.abs(0.5 * (bottom + top) - third))
+    return out
 
 
 def helm(stack: np.ndarray, local_size: int = 5) -> np.ndarray:
@@ -116,10 +116,18 @@ def sfil(stack: np.ndarray, sigma: float = 1.0, n_angles: int = 8) -> np.ndarray
     if m != n_angles or m < 1:
         raise ConfigError("n_angles", n_angles, "must be an integer >= 1")
     gx, gy = gaussian_gradient(stack, sigma)
-    best = gx.copy()                              # theta = 0
-    for k in range(1, m):
-        t = 2.0 * np.pi * k / m
-        np.maximum(best, np.cos(t) * gx + np.sin(t) * gy, out=best)
+    if m % 2 == 0:
+        # opposite directions give opposite responses: max over theta and
+        # theta + pi is |cos t Rx + sin t Ry|, so half the angles suffice
+        best = np.abs(gx)
+        for k in range(1, m // 2):
+            t = 2.0 * np.pi * k / m
+            np.maximum(best, np.abs(np.cos(t) * gx + np.sin(t) * gy), out=best)
+    else:
+        best = gx.copy()                          # theta = 0
+        for k in range(1, m):
+            t = 2.0 * np.pi * k / m
+            np.maximum(best, np.cos(t) * gx + np.sin(t) * gy, out=best)
     return mean2(best)
 
 

@@ -11,8 +11,8 @@ from numpy.lib.stride_tricks import sliding_window_view
 
 from scenes.errors import ConfigError
 
-from ._common import (box_mean_valid, dct_basis, dwt2_valid_level, local_variance_valid, mean2,
-                      need_size, register_stack_operator, var2, wavelet_filters)
+from ._common import (dct_basis, dwt2_valid_level, filter2d_valid_cv2, is_large, local_mean_var_valid,
+                      mean2, need_size, register_stack_operator, var2, wavelet_filters)
 
 __all__ = ["dcte", "dctr", "wavs", "wavv", "wavr", "dwt2_valid"]
 
@@ -38,8 +38,7 @@ def dcte(stack: np.ndarray, block: int = 8) -> np.ndarray:
     """
     b = _check_block(block)
     need_size(stack, b, b, "DCTE", f"one {b}x{b} DCT block")
-    var = local_variance_valid(stack, b)
-    mean = box_mean_valid(stack, b)
+    mean, var = local_mean_var_valid(stack, b)
     m2 = mean * mean
     ratio = np.divide(var, m2, out=np.zeros_like(var), where=m2 > 0)
     return mean2(ratio)
@@ -61,11 +60,21 @@ def dctr(stack: np.ndarray, block: int = 8) -> np.ndarray:
     b = _check_block(block)
     need_size(stack, b, b, "DCTR", f"one {b}x{b} DCT block")
     C = dct_basis(b)[:3]                                     # (3, b) frequencies 0..2
-    rows = sliding_window_view(stack, b, axis=-1) @ C.T      # (K, H, W', 3): column freq q
-    win = sliding_window_view(rows, b, axis=-3)              # (K, H', W', 3, b)
-    F = np.einsum("khwqm,pm->khwpq", win, C)                 # (K, H', W', 3 (p), 3 (q))
-    num = sum(F[..., p, q] ** 2 for p, q in _DCTR_COEFFS)
-    dc2 = F[..., 0, 0] ** 2
+    if is_large(stack):
+        # separable valid correlations, one per needed (p, q): 3 row + 6 column passes
+        F = {}
+        for q in range(3):
+            rows = filter2d_valid_cv2(stack, C[q][None, :])
+            for p in range(3 - q):
+                F[p, q] = filter2d_valid_cv2(rows, C[p][:, None])
+        num = sum(F[pq] ** 2 for pq in _DCTR_COEFFS)
+        dc2 = F[0, 0] ** 2
+    else:
+        rows = sliding_window_view(stack, b, axis=-1) @ C.T      # (K, H, W', 3): column freq q
+        win = sliding_window_view(rows, b, axis=-3)              # (K, H', W', 3, b)
+        F = np.einsum("khwqm,pm->khwpq", win, C)                 # (K, H', W', 3 (p), 3 (q))
+        num = sum(F[..., p, q] ** 2 for p, q in _DCTR_COEFFS)
+        dc2 = F[..., 0, 0] ** 2
     ratio = np.divide(num, dc2, out=np.zeros_like(num), where=dc2 > 0)
     return mean2(ratio)
 

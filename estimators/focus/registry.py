@@ -70,8 +70,8 @@ def get(code: str) -> FocusMeasure:
     return FOCUS_MEASURES[key]
 
 
-def as_float_image(image, name: str = "image") -> np.ndarray:
-    """Check a 2-D finite image and return it as float64 (no clipping)."""
+def _check_image(image, name: str = "image") -> np.ndarray:
+    """Check shape and dtype of a 2-D image; return it as an ndarray, not converted."""
     a = np.asarray(image)
     if a.ndim != 2:
         raise ValueError(f"{name}: expected a 2-D array (rows, cols), got shape {a.shape}")
@@ -80,10 +80,20 @@ def as_float_image(image, name: str = "image") -> np.ndarray:
     if not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)
             or a.dtype == bool):
         raise ValueError(f"{name}: unsupported dtype {a.dtype}")
+    return a
+
+
+def _to_float(a: np.ndarray, name: str = "image") -> np.ndarray:
+    """float64 view/copy of a checked array (integers are converted exactly: no clipping)."""
     a = a.astype(np.float64, copy=False)
     if not np.all(np.isfinite(a)):
         raise ValueError(f"{name}: contains NaN or infinite values")
     return a
+
+
+def as_float_image(image, name: str = "image") -> np.ndarray:
+    """Check a 2-D finite image and return it as float64 (no clipping)."""
+    return _to_float(_check_image(image, name), name)
 
 
 def _crop(a: np.ndarray, region) -> np.ndarray:
@@ -96,9 +106,26 @@ def _crop(a: np.ndarray, region) -> np.ndarray:
 
 
 def measure(code: str, image, region=None, **params) -> float:
-    """Focus value of ``image`` (optionally inside ``region``) by operator ``code``."""
+    """Focus value of ``image`` (optionally inside ``region``) by operator ``code``.
+
+    Parameters
+    ----------
+    code : str
+        Operator code (case-insensitive), see :func:`codes`.
+    image : (M, N) array_like
+        Float, integer or bool image; integers are converted to float64
+        exactly (no rescaling, no clipping).
+    region : (row0, row1, col0, col1) or None
+        Slice box to score; only its pixels are checked and used.
+    **params
+        Operator parameters, overriding ``get(code).defaults``.
+
+    Returns
+    -------
+    float
+    """
     fm = get(code)
-    a = _crop(as_float_image(image), region)
+    a = _to_float(_crop(_check_image(image), region))
     p = {**fm.defaults, **params}
     return float(fm.func(a, **p))
 
@@ -106,15 +133,18 @@ def measure(code: str, image, region=None, **params) -> float:
 def window_stack(image: np.ndarray, centers, size: int) -> np.ndarray:
     """Stack (K, size, size) of square windows centred on (u, v) pixel positions.
 
-    Centres are rounded to the nearest pixel. A window that is not wholly
-    inside the image raises ValueError naming it.
+    Centres are rounded to the nearest pixel; a window starts at
+    ``round(c) - size // 2`` (an odd ``size`` is centred exactly). A window that is not wholly inside
+    the image raises ValueError naming it. The stack is a copy in the
+    image's dtype.
     """
     size = int(size)
     if size < 3:
         raise ValueError(f"size: window size {size} must be >= 3 px")
     c = np.atleast_2d(np.asarray(centers, dtype=float))
-    if c.shape[-1] != 2 or not np.all(np.isfinite(c)):
-        raise ValueError(f"centers: expected finite (K, 2) (u, v) positions, got shape {c.shape}")
+    if c.ndim != 2 or c.shape[-1] != 2 or c.shape[0] == 0 or not np.all(np.isfinite(c)):
+        raise ValueError(f"centers: expected finite (K, 2) (u, v) positions, got {c.shape} "
+                         f"array{'' if np.all(np.isfinite(c)) else ' with NaN/inf'}")
     col0 = np.rint(c[:, 0]).astype(int) - size // 2
     row0 = np.rint(c[:, 1]).astype(int) - size // 2
     H, W = image.shape
@@ -129,10 +159,30 @@ def window_stack(image: np.ndarray, centers, size: int) -> np.ndarray:
 
 
 def measure_windows(code: str, image, centers, size: int = 15, **params) -> np.ndarray:
-    """Focus values (K,) of K square windows of one frame in one call."""
+    """Focus values (K,) of K square windows of one frame in one call.
+
+    Parameters
+    ----------
+    code : str
+        Operator code (case-insensitive).
+    image : (M, N) array_like
+        The frame (float, integer or bool).
+    centers : (K, 2) array_like
+        Window centres (u, v) = (col, row), px; rounded to the nearest pixel.
+    size : int
+        Window side, px (>= 3; the paper uses 15 = 1.1 um).
+    **params
+        Operator parameters, overriding ``get(code).defaults``.
+
+    Returns
+    -------
+    (K,) ndarray
+        Only the windows' pixels are converted and checked (NaN/inf inside a
+        window raise ValueError); the rest of the frame is not read.
+    """
     fm = get(code)
-    a = as_float_image(image)
-    stack = window_stack(a, centers, size)
+    a = _check_image(image)
+    stack = _to_float(window_stack(a, centers, size), "image (inside the windows)")
     p = {**fm.defaults, **params}
     if fm.batched is not None:
         return np.asarray(fm.batched(stack, **p), dtype=float)

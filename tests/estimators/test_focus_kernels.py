@@ -98,3 +98,25 @@ def test_corr3_and_sobel():
     gx, gy = sobel_valid(a)
     np.testing.assert_allclose(gx, corr3_valid(a, sx), rtol=1e-13, atol=1e-15)
     np.testing.assert_allclose(gy, corr3_valid(a, sx.T), rtol=1e-13, atol=1e-15)
+
+
+@pytest.mark.parametrize("shape", [(3, 15, 15), (2, 97, 50), (1, 120, 160), (1, 5, 40)])
+@pytest.mark.parametrize("sigma", [0.6, 1.0, 2.5])
+def test_gaussian_gradient_matrix_and_cv2_paths_match_scipy(shape, sigma):
+    from scipy import ndimage
+    from estimators.focus.operators_gradient import gaussian_gradient
+    a = np.random.default_rng(6).random(shape)
+    gx, gy = gaussian_gradient(a, sigma)
+    ex = ndimage.gaussian_filter(a, (0, sigma, sigma), order=(0, 0, 1), mode="nearest")
+    ey = ndimage.gaussian_filter(a, (0, sigma, sigma), order=(0, 1, 0), mode="nearest")
+    np.testing.assert_allclose(gx, ex, atol=1e-14)
+    np.testing.assert_allclose(gy, ey, atol=1e-14)
+
+
+def test_gaussian_derivative_taps_are_not_renormalised():
+    from estimators.focus.operators_gradient import gaussian_kernels
+    g, dg = gaussian_kernels(1.0)
+    x = np.arange(-4, 5)
+    assert g.sum() == pytest.approx(1.0)
+    assert dg.sum() == pytest.approx(0.0, abs=1e-15)          # the toolbox divides by this
+    assert np.dot(dg, x) == pytest.approx(1.0, rel=1e-4)      # unit ramp -> unit slope (4-sigma cut)

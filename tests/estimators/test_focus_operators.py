@@ -51,10 +51,18 @@ def test_matches_reference_formulation(code):
                                reference_windows(code, img, centers), rtol=1e-10, atol=1e-14)
 
 
+@pytest.mark.parametrize("code", ALL)
+def test_large_image_path_matches_reference(code):
+    """Images above 96 x 96 px take the OpenCV filter paths; same values."""
+    rng = np.random.default_rng(13)
+    img = 0.3 + rng.random((101, 130))
+    assert measure(code, img) == pytest.approx(reference_measure(code, img), rel=1e-10, abs=1e-14)
+
+
 @pytest.mark.parametrize("code, params", [
     ("WAVS", {"wavelet": "db2"}), ("WAVV", {"wavelet": "db3"}), ("WAVR", {"wavelet": "db2", "levels": 2}),
     ("DCTE", {"block": 4}), ("DCTR", {"block": 5}), ("GDER", {"sigma": 2.3}),
-    ("SFIL", {"sigma": 1.7, "n_angles": 16}), ("GLLV", {"local_size": 7}), ("HELM", {"local_size": 3}),
+    ("SFIL", {"sigma": 1.7, "n_angles": 16}), ("SFIL", {"n_angles": 5}), ("GLLV", {"local_size": 7}), ("HELM", {"local_size": 3}),
     ("HISE", {"bins": 16}), ("HISE", {"bins": 32, "value_range": (0.5, 1.0)}), ("LAPE", {"alpha": 0.0}),
     ("LAPV", {"alpha": 1.0}), ("GRAT", {"threshold": 0.3}), ("GLVN", {"mean_power": 2.0}),
 ])

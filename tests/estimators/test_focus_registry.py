@@ -162,3 +162,13 @@ def test_public_api_kept():
         assert hasattr(focus, name)
     with pytest.raises(ValueError, match="registered twice"):
         focus.register(get("GDER"))
+
+
+def test_only_scored_pixels_are_checked(image):
+    img = image.copy()
+    img[0, 0] = np.nan                                # outside both the windows and the region
+    np.testing.assert_array_equal(measure_windows("GLVN", img, [[30, 20]]),
+                                  measure_windows("GLVN", image, [[30, 20]]))
+    assert measure("TENG", img, region=(10, 40, 10, 50)) == measure("TENG", image, region=(10, 40, 10, 50))
+    with pytest.raises(ValueError, match="NaN"):
+        measure("TENG", img)

@@ -1,0 +1,175 @@
+"""Benchmark of the focus-measure registry, single core.
+
+For every operator: milliseconds per 640 x 480 frame and per batch of 24
+windows of 15 x 15 px (``measure_windows``), side by side with the
+straightforward reference formulation of the same operator
+(``estimators.focus.reference``: textbook scipy/numpy calls on one image,
+a Python loop over the windows), as a speed-up ratio.
+
+Usage::
+
+    python benchmarks/bench_focus.py [--budget 0.4] [--no-reference-frame] [--out results/benchmarks]
+
+Prints the table and writes ``focus_measures.md`` and ``focus_measures.csv``
+in the output folder, with the machine description.
+"""
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
+             "VECLIB_MAXIMUM_THREADS", "BLIS_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import csv  # noqa: E402
+import datetime  # noqa: E402
+import platform  # noqa: E402
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+import scipy  # noqa: E402
+from scipy import ndimage  # noqa: E402
+
+cv2.setNumThreads(1)
+try:                                     # optional: pins BLAS pools already loaded
+    from threadpoolctl import threadpool_limits
+    _POOLS = threadpool_limits(limits=1)
+    _THREADPOOLCTL = "threadpoolctl: limited to 1"
+except ImportError:
+    _THREADPOOLCTL = "threadpoolctl: not installed (environment variables only)"
+
+from estimators.focus import codes, get, measure, measure_windows  # noqa: E402
+from estimators.focus.reference import reference_measure, reference_windows  # noqa: E402
+
+H, W, K, S = 480, 640, 24, 15
+
+
+def test_frame(seed: int = 0):
+    """A textured 640 x 480 frame (float64, in [0.1, 0.9]) and 24 window centres."""
+    rng = np.random.default_rng(seed)
+    img = ndimage.gaussian_filter(rng.random((H, W)), 1.0)
+    img = 0.1 + 0.8 * (img - img.min()) / (img.max() - img.min())
+    centers = np.stack([rng.uniform(S, W - S, K), rng.uniform(S, H - S, K)], axis=1)
+    return img, centers
+
+
+def timeit(fn, budget: float) -> float:
+    """Median wall time of fn() in ms: one warm-up, then repeats until budget s (>= 3 runs unless slow)."""
+    t0 = time.perf_counter()
+    fn()
+    first = time.perf_counter() - t0
+    if first > budget:
+        return first * 1e3
+    times = []
+    start = time.perf_counter()
+    while len(times) < 3 or (time.perf_counter() - start < budget and len(times) < 2000):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times) * 1e3
+
+
+def machine() -> dict:
+    cpu = platform.processor() or "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {
+        "date (UTC)": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M"),
+        "cpu": cpu,
+        "logical cores": str(os.cpu_count()),
+        "threads used": "1 (OMP/OPENBLAS/MKL_NUM_THREADS=1, cv2.setNumThreads(1))",
+        "threadpoolctl": _THREADPOOLCTL,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "opencv": cv2.__version__,
+        "os": platform.platform(),
+    }
+
+
+def run(budget: float, reference_frame: bool):
+    img, centers = test_frame()
+    rows = []
+    for code in codes():
+        fm = get(code)
+        # sanity: fast and reference agree before they are timed
+        a, b = measure(code, img[:64, :64]), reference_measure(code, img[:64, :64])
+        if not np.isclose(a, b, rtol=1e-9, atol=1e-14):
+            raise RuntimeError(f"{code}: fast {a!r} != reference {b!r}")
+        frame = timeit(lambda: measure(code, img), budget)
+        wins = timeit(lambda: measure_windows(code, img, centers, S), budget)
+        ref_frame = timeit(lambda: reference_measure(code, img), budget) if reference_frame else float("nan")
+        ref_wins = timeit(lambda: reference_windows(code, img, centers, S), budget)
+        rows.append({
+            "code": code, "family": fm.family,
+            "frame_ms": frame, "ref_frame_ms": ref_frame, "frame_speedup": ref_frame / frame,
+            "windows_ms": wins, "ref_windows_ms": ref_wins, "windows_speedup": ref_wins / wins,
+            "us_per_window": wins * 1e3 / K,
+        })
+        r = rows[-1]
+        print(f"{code:5s} {fm.family:10s} frame {r['frame_ms']:8.2f} ms  ref {r['ref_frame_ms']:9.2f} ms "
+              f"x{r['frame_speedup']:7.1f} | 24 win {r['windows_ms']:6.3f} ms  ref {r['ref_windows_ms']:8.3f} ms "
+              f"x{r['windows_speedup']:6.1f}", flush=True)
+    return rows
+
+
+def write(rows, out: Path, info: dict, budget: float):
+    out.mkdir(parents=True, exist_ok=True)
+    fields = list(rows[0])
+    with open(out / "focus_measures.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=fields)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+    lines = [
+        "# Focus measures: speed (single core)",
+        "",
+        f"Generated by `benchmarks/bench_focus.py` (median of repeats, budget {budget} s per cell).",
+        f"Frame: {W} x {H} px float64 texture; windows: {K} of {S} x {S} px scored in one "
+        "`measure_windows` call. *ref* is the straightforward formulation in "
+        "`estimators/focus/reference.py` (textbook scipy/numpy on one image; a Python loop "
+        "over windows); *x* = ref / fast. Input checks and window extraction are included in "
+        "both columns.",
+        "",
+        "| code | family | frame ms | ref frame ms | x | 24 windows ms | us/window | ref 24 windows ms | x |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        lines.append(f"| {r['code']} | {r['family']} | {r['frame_ms']:.2f} | {r['ref_frame_ms']:.2f} | "
+                     f"{r['frame_speedup']:.1f} | {r['windows_ms']:.3f} | {r['us_per_window']:.1f} | "
+                     f"{r['ref_windows_ms']:.3f} | {r['windows_speedup']:.1f} |")
+    fr = np.array([r["frame_ms"] for r in rows])
+    wi = np.array([r["windows_ms"] for r in rows])
+    lines += ["", f"Median over operators: {np.median(fr):.2f} ms per frame, "
+                  f"{np.median(wi):.3f} ms per 24 windows.", "", "## Machine", ""]
+    lines += [f"- {k}: {v}" for k, v in info.items()]
+    (out / "focus_measures.md").write_text("\n".join(lines) + "\n")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--budget", type=float, default=0.4, help="seconds of repeats per timing cell")
+    ap.add_argument("--no-reference-frame", action="store_true",
+                    help="skip the (slow, several s for DCTE/DCTR) reference timings on the full frame")
+    ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[1] / "results" / "benchmarks")
+    args = ap.parse_args(argv)
+    info = machine()
+    print("\n".join(f"{k}: {v}" for k, v in info.items()), flush=True)
+    rows = run(args.budget, not args.no_reference_frame)
+    write(rows, args.out, info, args.budget)
+    print(f"wrote {args.out / 'focus_measures.md'} and focus_measures.csv")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
