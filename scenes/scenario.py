@@ -63,7 +63,8 @@ class RenderSettings:
     max_depth : int
         Longest light path (interactions) followed.
     integrator : str
-        Mitsuba integrator plugin (``path``).
+        Mitsuba integrator plugin: ``path`` (stock path tracer) or
+        ``brightfield`` (the bench's own, see simbench.integrator).
     psf : bool
         Convolve with the diffraction PSF of the objective.
     camera_noise : bool
@@ -87,8 +88,8 @@ class RenderSettings:
                 "must be an integer in [1, 65536]")
         require(isinstance(self.max_depth, int) and 2 <= self.max_depth <= 64, "render.max_depth",
                 self.max_depth, "must be an integer in [2, 64]")
-        require(self.integrator in ("path",), "render.integrator", self.integrator,
-                "must be 'path'")
+        require(self.integrator in ("path", "brightfield"), "render.integrator", self.integrator,
+                "must be 'path' or 'brightfield'")
         require(isinstance(self.workers, int) and 0 <= self.workers <= 256, "render.workers",
                 self.workers, "must be an integer in [0, 256]")
 

@@ -34,6 +34,10 @@ from . import sensor as _sensor  # noqa: E402,F401  (registers "telecentric")
 __all__ = ["SceneHandle", "build_body", "EMITTER_DISTANCE_UM", "SLAB_HALF_WIDTH_UM",
            "SLAB_THICKNESS_UM"]
 
+#: Integrator plugins the bench can render with (``path``: Mitsuba's stock
+#: path tracer; others are registered by simbench modules on import).
+INTEGRATORS = ["path"]
+
 EMITTER_DISTANCE_UM = 1.0e4     # condenser disk height above the field
 SLAB_HALF_WIDTH_UM = 250.0      # the glass slide, much wider than the field and cones
 SLAB_THICKNESS_UM = 60.0
@@ -76,12 +80,17 @@ class SceneHandle:
     @classmethod
     def build(cls, model, microscope, substrate: bool, spp: int, max_depth: int = 12,
               sampler: str = "stratified", extra_shapes: dict | None = None,
-              condenser_fraction: float = 0.5) -> "SceneHandle":
+              condenser_fraction: float = 0.5, integrator: str = "path") -> "SceneHandle":
         """Load the scene once.
 
         ``model`` may be None (empty field); ``extra_shapes`` adds Mitsuba
         shape dicts that do not move (test targets such as a knife edge).
+        ``integrator`` names a registered Mitsuba integrator plugin taking
+        ``max_depth`` (the stock ``path``, or the bench's own, see
+        :data:`INTEGRATORS`).
         """
+        if integrator not in INTEGRATORS:
+            raise ValueError(f"render.integrator = {integrator!r}: known: {', '.join(INTEGRATORS)}")
         opt = microscope.optics
         body = build_body(model, substrate)
         base = 0.0 if model is None else (
@@ -91,7 +100,7 @@ class SceneHandle:
         with tempfile.TemporaryDirectory() as tmp:
             T = mi.ScalarTransform4f
             sd = {"type": "scene",
-                  "integrator": {"type": "path", "max_depth": int(max_depth), "hide_emitters": False}}
+                  "integrator": {"type": integrator, "max_depth": int(max_depth)}}
             if body is not None:
                 path = os.path.join(tmp, "body.ply")
                 body.export(path)
