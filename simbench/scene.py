@@ -36,7 +36,7 @@ __all__ = ["SceneHandle", "build_body", "EMITTER_DISTANCE_UM", "SLAB_HALF_WIDTH_
 
 #: Integrator plugins the bench can render with (``path``: Mitsuba's stock
 #: path tracer; others are registered by simbench modules on import).
-INTEGRATORS = ["path"]
+INTEGRATORS = ["path", "brightfield"]
 
 EMITTER_DISTANCE_UM = 1.0e4     # condenser disk height above the field
 SLAB_HALF_WIDTH_UM = 250.0      # the glass slide, much wider than the field and cones
@@ -91,6 +91,8 @@ class SceneHandle:
         """
         if integrator not in INTEGRATORS:
             raise ValueError(f"render.integrator = {integrator!r}: known: {', '.join(INTEGRATORS)}")
+        if integrator == "brightfield":
+            from . import integrator as _integrator  # noqa: F401  (registers the plugin)
         opt = microscope.optics
         body = build_body(model, substrate)
         base = 0.0 if model is None else (
