@@ -677,6 +677,9 @@ class LocalDepthTracker:
     def update_phi(self, phi, uv=None) -> LocalDepthEstimate:
         """Advance one frame from measured window sharpness ``phi`` (F,)."""
         phi = np.asarray(phi, dtype=float).reshape(-1)
+        if phi.shape != self.z.shape:
+            raise ConfigError("phi", phi.shape, f"must have one value per feature "
+                              f"({self.z.shape[0]})")
         if self.branch_rule == "zone":
             fin = np.isfinite(phi)
             with np.errstate(invalid="ignore"):

@@ -341,6 +341,8 @@ def test_tracker_bad_parameters():
         LocalDepthTracker({"a": 1})
     with pytest.raises(ConfigError, match="model"):
         LocalDepthTracker(cal, model=np.zeros((2, 3)))
+    with pytest.raises(ConfigError, match="phi"):
+        LocalDepthTracker(cal).update_phi(np.ones(4))
 
 
 def test_blurred_texture_window_near_focus():
