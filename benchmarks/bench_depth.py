@@ -211,8 +211,8 @@ def main(argv=None):
                "The global step is dominated by the focus measure on the whole frame "
                "(the registry's GDER, see `bench_focus.py`); the "
                "tracker update itself costs microseconds; restricting the measure to the "
-               "object's bounding box (``global_sharpness(..., region=...)``) cuts it by the "
-               "area ratio. The local step is dominated by the "
+               "object's bounding box (``global_sharpness(..., region=...)``) cuts it more than in "
+               "proportion to the area (the 280x280 line). The local step is dominated by the "
                "window cut and the batched GLVN; the closed-form eq. (7) is tens of "
                "microseconds for all features, the BFGS reference path orders of magnitude "
                "more."]
