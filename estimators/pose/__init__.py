@@ -13,9 +13,13 @@ Section II-E of the paper, on plain arrays:
 from .contour import ContourResult, extract_contour, REFERENCE_POINTS
 from .registration import (PoseCandidate, RegistrationResult, register_orthographic,
                            simulate_clicks, mirror_twin, geodesic_deg)
+from .orientation import (OrientationResult, TemplateOrientationEstimator, estimate_orientation,
+                          canonical_rotation, symmetric_geodesic_deg, mask_iou)
 from .silhouette import SilhouetteRenderer, render_silhouette, projected_bbox, window_around
 
 __all__ = ["ContourResult", "extract_contour", "REFERENCE_POINTS",
            "PoseCandidate", "RegistrationResult", "register_orthographic", "simulate_clicks",
            "mirror_twin", "geodesic_deg",
+           "OrientationResult", "TemplateOrientationEstimator", "estimate_orientation",
+           "canonical_rotation", "symmetric_geodesic_deg", "mask_iou",
            "SilhouetteRenderer", "render_silhouette", "projected_bbox", "window_around"]

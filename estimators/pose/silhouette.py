@@ -170,6 +170,7 @@ class SilhouetteRenderer:
         # (E, F) signed incidence: edge weight = sum of its half-edges of front faces
         self._incidence = sp.csr_matrix((direction, (inv, face_of_he)),
                                         shape=(len(self.edges), len(Fc)))
+        self._ws: dict[str, np.ndarray] = {}
 
     # ------------------------------------------------------------------ core
     def _crossings(self, R, t, microscope, window, supersample, scale=1.0):
@@ -253,19 +254,38 @@ class SilhouetteRenderer:
             raise ValueError(f"scale: expected a pixel-grid scale in (0, 4], got {scale!r}")
         R, t = _check_pose_batch(R, t)
         win = _check_window(window, shape)
-        ss = 1 if mode == "binary" else int(supersample)
-        k, row, x, wt, Hs, w = self._crossings(R, t, microscope, win, ss, float(scale))
+        return self._render(R, t, microscope, win, mode, int(supersample), fill_holes,
+                            float(scale), copy=True)
+
+    def _buffer(self, name, size, dtype):
+        """A reused scratch buffer (fresh large arrays cost page faults)."""
+        buf = self._ws.get(name)
+        if buf is None or buf.size < size or buf.dtype != dtype:
+            buf = np.zeros(max(size, 1), dtype)
+            self._ws[name] = buf
+        return buf[:size]
+
+    def _render(self, R, t, microscope, win, mode, supersample, fill_holes, scale, copy):
+        """Core of :meth:`render_batch` on checked input.
+
+        With ``copy=False`` the result is a view into a scratch buffer, valid
+        until the next call (the orientation search uses that).
+        """
+        ss = 1 if mode == "binary" else supersample
+        k, row, x, wt, Hs, w = self._crossings(R, t, microscope, win, ss, scale)
         nK = len(R)
         stride = w + 2
-        # Row-difference image D (each crossing adds its weight at its column),
-        # then D2 = D - D shifted one row down, so the 2-D integral of D2 is the
-        # row-wise cumulative sum of D: the winding number (the K frames stack
-        # vertically; D2 cancels across frame boundaries).
+        # Each crossing adds its weight at its column of row r and subtracts it
+        # at the same column of row r + 1: a difference image D2 whose 2-D
+        # integral is the row-wise cumulative sum of the crossings, i.e. the
+        # winding number (the K frames stack vertically; the pairs cancel
+        # across frame boundaries). The scratch buffer is kept all-zero
+        # between calls by clearing only the entries written.
         base = (k * Hs + row) * stride
-        acc = np.zeros(nK * Hs * stride + stride, np.float32)
+        acc = self._buffer("acc", nK * Hs * stride + stride, np.float32)
         if mode == "binary":
-            col = np.clip(np.ceil(x), 0, w + 1).astype(np.int64)
-            np.add.at(acc, base + col, wt.astype(np.float32))
+            idx = base + np.clip(np.ceil(x), 0, w + 1).astype(np.int64)
+            val = wt.astype(np.float32)
         else:
             c0 = np.floor(x + 0.5)
             # coverage fractions on a 1/4096 grid: every partial sum is then a
@@ -274,21 +294,52 @@ class SilhouetteRenderer:
             f = np.round((c0 + 0.5 - x) * _FRAC_STEPS) / _FRAC_STEPS
             i0 = base + np.clip(c0, 0, w + 1).astype(np.int64)
             i1 = base + np.clip(c0 + 1, 0, w + 1).astype(np.int64)
-            np.add.at(acc, np.concatenate([i0, i1]),
-                      np.concatenate([wt * f, wt * (1.0 - f)]).astype(np.float32))
-        acc[stride:] -= acc[:-stride].copy()
-        integ = cv2.integral(acc.reshape(nK * Hs + 1, stride), sdepth=cv2.CV_32F)
+            idx = np.concatenate([i0, i1])
+            val = np.concatenate([wt * f, wt * (1.0 - f)]).astype(np.float32)
+        idx = np.concatenate([idx, idx + stride])
+        np.add.at(acc, idx, np.concatenate([val, -val]))
+        rows_all = nK * Hs + 1
+        integ = self._buffer("integ", (rows_all + 1) * (stride + 1), np.float32)
+        integ = integ.reshape(rows_all + 1, stride + 1)
+        cv2.integral(acc.reshape(rows_all, stride), integ, sdepth=cv2.CV_32F)
+        acc[idx] = 0.0
         wind = integ[1:nK * Hs + 1, 1:w + 1].reshape(nK, Hs, w)
         if mode == "binary":
             out = np.abs(wind) > 0.5
         else:
-            out = np.minimum(wind, 1.0)
-            np.maximum(out, 0.0, out=out)
+            cov = self._buffer("cov", nK * Hs * w, np.float32).reshape(nK, Hs, w)
+            # the winding of the front faces is a sum of triangle coverages, exact
+            # (dyadic) and so never negative: only the overlaps need clipping
+            np.minimum(wind, 1.0, out=cov)
+            out = cov
             if ss > 1:
                 out = out.reshape(nK, Hs // ss, ss, w).mean(axis=2, dtype=np.float32)
         if fill_holes:
-            out = _fill_holes_stack(out)
-        return out
+            self._fill_holes_stack(out)
+        return out.copy() if copy and out.base is not None else out
+
+    def _fill_holes_stack(self, stack: np.ndarray) -> np.ndarray:
+        """Fill holes of a (K, h, w) stack of masks/coverages in place, one flood fill.
+
+        The K frames are stacked into one canvas separated by background rows
+        and framed by a background border, so a single ``cv2.floodFill`` from
+        the corner reaches every frame's outside background; whatever
+        background it does not reach is a hole.
+        """
+        nK, h, w = stack.shape
+        canvas = self._buffer("canvas", (nK * (h + 1) + 1) * (w + 2), np.uint8)
+        canvas = canvas.reshape(nK * (h + 1) + 1, w + 2)
+        canvas[0] = 0
+        body = canvas[1:].reshape(nK, h + 1, w + 2)
+        body[:, h] = 0
+        body[:, :h, 0] = 0
+        body[:, :h, w + 1] = 0
+        np.greater(stack, 0.5, out=body[:, :h, 1:w + 1], casting="unsafe")
+        cv2.floodFill(canvas, None, (0, 0), 2, flags=4)
+        holes = self._buffer("holes", nK * h * w, bool).reshape(nK, h, w)
+        np.equal(body[:, :h, 1:w + 1], 0, out=holes)
+        np.copyto(stack, np.ones((), stack.dtype), where=holes)
+        return stack
 
     def render(self, R, t, microscope: Microscope, shape=None, window=None,
                mode: str = "binary", supersample: int = 1, fill_holes: bool = False,
@@ -299,25 +350,6 @@ class SilhouetteRenderer:
             raise ValueError(f"R: expected a (3, 3) rotation, got shape {R.shape}")
         return self.render_batch(R, t, microscope, shape=shape, window=window, mode=mode,
                                  supersample=supersample, fill_holes=fill_holes, scale=scale)[0]
-
-
-def _fill_holes_stack(stack: np.ndarray) -> np.ndarray:
-    """Fill holes of a (K, h, w) stack of masks/coverages in place, one flood fill.
-
-    The K frames are stacked into one canvas separated by background rows and
-    framed by a background border, so a single ``cv2.floodFill`` from the
-    corner reaches every frame's outside background; whatever background it
-    does not reach is a hole.
-    """
-    nK, h, w = stack.shape
-    fg = stack > 0.5
-    canvas = np.zeros((nK * (h + 1) + 1, w + 2), np.uint8)
-    body = canvas[1:].reshape(nK, h + 1, w + 2)
-    body[:, :h, 1:w + 1] = fg
-    cv2.floodFill(canvas, None, (0, 0), 2, flags=4)
-    holes = body[:, :h, 1:w + 1] == 0
-    np.copyto(stack, np.ones((), stack.dtype), where=holes)
-    return stack
 
 
 def render_silhouette(mesh, R, t, microscope: Microscope, shape=None, window=None,

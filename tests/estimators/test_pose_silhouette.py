@@ -97,6 +97,21 @@ def test_batch_equals_single_and_window_equals_crop():
     assert abs(crop.sum(dtype=float) - full[2].sum(dtype=float)) < 1e-2
 
 
+@pytest.mark.parametrize("mode", ["binary", "coverage"])
+def test_window_cutting_through_the_object(mode):
+    R, t = euler_zyx_to_matrix(8.0, 14.0, -3.0), np.array([0.31, 0.17, 0.0])
+    full = RENDERER.render(R, t, MIC, shape=MIC.camera.shape, mode=mode, supersample=2,
+                           fill_holes=True)
+    win = (230, 310, 60, 45)   # starts inside the gear
+    crop = RENDERER.render(R, t, MIC, window=win, mode=mode, supersample=2, fill_holes=False)
+    ref = RENDERER.render(R, t, MIC, shape=MIC.camera.shape, mode=mode, supersample=2)
+    assert np.allclose(crop, ref[230:290, 310:355], atol=1e-6)
+    assert full[230:290, 310:355].any()
+    # repeated calls reuse scratch buffers but return independent arrays
+    again = RENDERER.render(R, t, MIC, window=win, mode=mode, supersample=2)
+    assert np.array_equal(again, crop) and again is not crop
+
+
 def test_translation_shifts_silhouette_exactly():
     R = euler_zyx_to_matrix(3.0, 7.0, -4.0)
     a = RENDERER.render(R, np.zeros(3), MIC, shape=MIC.camera.shape)
