@@ -7,7 +7,11 @@ phi(z) with N chosen by an information criterion. The split depth z_s is the
 fitted function's dominant maximum, where it changes slope. The samples with
 z <= z_s (data set 1) and z > z_s (data set 2) are fitted separately by
 sums of Gaussians, and each one-sided curve is inverted numerically on a
-dense lookup table (Fig. 2).
+dense lookup table (Fig. 2). A one-sided curve is only invertible up to its
+first dip: a secondary peak beyond it (the other face of a transparent
+object) would give two depths for one sharpness. The tables stop there and
+the calibration reports that *monotone range*; sharpness below a table's
+range is flagged invalid by the tracker.
 
 Depth coordinates: whatever the caller's calibration z is. With the stage log
 as z (the paper's choice) the estimates are stage positions; to get the
@@ -63,25 +67,36 @@ def global_sharpness(frames, code: str = "GDER", region=None, **params) -> np.nd
 
 # ---------------------------------------------------------------- calibration
 
-def _monotone_lut(z_grid: np.ndarray, f: np.ndarray):
+def _monotone_lut(z_grid: np.ndarray, f: np.ndarray, tol: float):
     """Monotone lookup (phi increasing -> z) of one side of the peak.
 
     ``z_grid`` runs from the far end of the side towards z_s and ``f`` is the
-    side model there, expected to rise towards z_s. Beyond the side model's own
-    maximum the curve is held flat; before it, the running minimum taken from
-    the maximum outward removes dips (a secondary bump beyond a dip is cut to
-    the dip's level), so the table is exact near the peak, where the tracker
-    works hardest. A tiny strictly increasing ramp makes the table invertible.
-    Returns (phi_table increasing, z_table, fraction of the grid altered).
+    side model there, expected to rise towards z_s. Walking outward from the
+    side model's maximum, the table follows the curve down until it rises
+    again by more than ``tol`` (a secondary peak beyond a dip, e.g. the other
+    face of a transparent object): there the inverse would be ambiguous, so
+    the table, and the calibrated *monotone range*, end at the dip. Rises
+    smaller than ``tol`` are flattened (running minimum), and a tiny strictly
+    increasing ramp makes the table invertible. Between the side's maximum and
+    z_s (if they differ) the table holds the maximum's value, so sharpness at
+    or above it maps to z_s.
+
+    Returns (phi_table increasing, z_table, fraction of the side cut off).
     """
     j = int(np.argmax(f))
-    env = f.copy()
-    env[:j + 1] = np.minimum.accumulate(f[:j + 1][::-1])[::-1]
-    env[j + 1:] = f[j]
+    seg = f[:j + 1][::-1]                      # from the maximum outward
+    rmin = np.minimum.accumulate(seg)
+    rise = np.flatnonzero(seg - rmin > tol)
+    kmax = len(seg) - 1 if len(rise) == 0 else int(np.argmin(seg[:rise[0]]))
+    env = rmin[:kmax + 1][::-1]
+    zt = z_grid[j - kmax:j + 1]
+    if j < len(f) - 1:                         # the flat top up to z_s
+        env = np.append(env, env[-1])
+        zt = np.append(zt, z_grid[-1])
     scale = max(float(np.ptp(f)), abs(float(f[j])), 1e-300)
-    altered = float(np.mean(np.abs(env - f) > 1e-9 * scale))
     env = env + 1e-9 * scale * np.linspace(0.0, 1.0, len(env))
-    return env, z_grid.copy(), altered
+    cut = float(abs(zt[0] - z_grid[0]) / max(abs(z_grid[-1] - z_grid[0]), 1e-300))
+    return env, zt, cut
 
 
 @dataclass
@@ -110,9 +125,10 @@ class GlobalDepthCalibration:
         Calibration samples used, and non-finite ones left out.
     lut_size : int
         Points of each inverse lookup table.
-    nonmonotone_fraction : (float, float)
-        Fraction of each side's table where the fitted side curve was not
-        monotone and had to be flattened (0 for a clean one-sided curve).
+    cut_fraction : (float, float)
+        Fraction of each side's depth span beyond its monotone range (0 for
+        a clean one-sided curve; > 0 where a secondary peak makes the side
+        non-invertible, see :attr:`monotone_range`).
     peak_noise : float
         Rms residual of the global fit over the samples near the peak (model
         within the top 25 % of the peak's height; all samples if fewer than
@@ -135,7 +151,7 @@ class GlobalDepthCalibration:
     n_frames: int = 0
     n_dropped: int = 0
     lut_size: int = 4096
-    nonmonotone_fraction: tuple = (0.0, 0.0)
+    cut_fraction: tuple = (0.0, 0.0)
     peak_noise: float = math.nan
 
     def __post_init__(self):
@@ -146,15 +162,26 @@ class GlobalDepthCalibration:
         m = int(self.lut_size)
         g1 = np.linspace(z_lo, self.z_s, m)
         g2 = np.linspace(z_hi, self.z_s, m)         # far end -> z_s
-        p1, zz1, f1 = _monotone_lut(g1, self.side1(g1))
-        p2, zz2, f2 = _monotone_lut(g2, self.side2(g2))
-        self._lut = ((p1, zz1), (p2, zz2))
-        self.nonmonotone_fraction = (f1, f2)
+        luts, cuts = [], []
+        for side, g in ((self.side1, g1), (self.side2, g2)):
+            f = side(g)
+            rms = side.rmse if math.isfinite(side.rmse) else 0.0
+            tol = max(2.0 * rms, 1e-3 * float(np.ptp(f)))
+            p, zz, cut = _monotone_lut(g, f, tol)
+            luts.append((p, zz))
+            cuts.append(cut)
+        self._lut = tuple(luts)
+        self.cut_fraction = tuple(cuts)
 
     # -- model and inverse ---------------------------------------------------
     def model(self, z) -> np.ndarray:
         """Global sharpness model phi(z) (eq. 4), shape of ``z``."""
         return self.global_fit(z)
+
+    @property
+    def monotone_range(self) -> tuple[float, float]:
+        """(lowest, highest) depth the two inverses cover: the usable range."""
+        return float(self._lut[0][1][0]), float(self._lut[1][1][0])
 
     def phi_range(self, branch: int) -> tuple[float, float]:
         """(lowest, highest) sharpness the inverse of ``branch`` (1 or 2) covers."""
@@ -174,7 +201,7 @@ class GlobalDepthCalibration:
         ----------
         phi : array_like, any shape
             Sharpness values; outside the branch's range they are clamped to
-            its ends (the peak z_s, or the calibrated range end).
+            its ends (the peak z_s, or the end of the monotone range).
         branch : {1, 2}
 
         Returns
@@ -340,8 +367,8 @@ class GlobalDepthEstimate:
     branch : int
         Inverse curve used: 1 (z <= z_s) or 2 (z > z_s).
     valid : bool
-        False for a non-finite sharpness, or one below the branch's calibrated
-        range (then ``value`` is the clamped range end).
+        False for a non-finite sharpness, or one below the branch's table
+        (beyond the monotone range; ``value`` is then the range end).
     reason : str
         "ok", "switched to branch k", "clipped at the peak", or why invalid.
     phi, dphi, dz : float

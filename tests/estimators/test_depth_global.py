@@ -182,3 +182,37 @@ def test_global_sharpness_from_frames():
     assert global_sharpness(frames, "GLVN")[0] == pytest.approx(measure("GLVN", frames[0]))
     with pytest.raises(KeyError):
         global_sharpness(frames, "NOPE")
+
+
+def test_end_to_end_on_frames_of_a_two_faced_transparent_object():
+    """Frames -> GDER -> calibration -> tracking, with a blur-law focus curve.
+
+    Two textured layers 5.6 um apart (the top and bottom faces seen through a
+    transparent object), each blurred by sigma = 0.6 + 0.8 |z - z_face| px:
+    the global curve has a dominant peak and a secondary one, which makes
+    data set 1 non-invertible beyond the dip between them. The calibration
+    reports that monotone range; inside it the trajectory is recovered.
+    """
+    rng = np.random.default_rng(0)
+    t1, t2 = rng.random((64, 64)), rng.random((64, 64))
+    noise = np.random.default_rng(1)
+
+    def frame(z):
+        img = (100 + 30 * ndimage.gaussian_filter(t1, 0.6 + 0.8 * abs(z), mode="wrap")
+               + 15 * ndimage.gaussian_filter(t2, 0.6 + 0.8 * abs(z + 5.6), mode="wrap"))
+        return img + noise.normal(0, 0.05, img.shape)
+
+    zc = np.concatenate([np.linspace(-10, 6, 80), np.linspace(6, -10, 80)])
+    cal = calibrate_global(zc, global_sharpness([frame(z) for z in zc]))
+    assert cal.global_fit.n >= 2 and cal.global_fit.r2 > 0.99
+    assert cal.z_s == pytest.approx(0.0, abs=0.05)
+    lo, hi = cal.monotone_range
+    assert -4.0 < lo < -2.0 and hi == pytest.approx(6.0)
+    assert cal.cut_fraction[0] > 0.5 and cal.cut_fraction[1] == 0.0
+    t = np.arange(200)
+    z_true = np.interp(t, [0, 50, 100, 150, 200], [-2.0, 4.0, -2.0, 4.0, -2.0])
+    tr = track_global(cal, global_sharpness([frame(z) for z in z_true]), z0=z_true[0])
+    assert tr.valid.all() and tr.switched.sum() == 4
+    assert np.sqrt(np.mean((tr.z - z_true) ** 2)) < 0.1
+    far = GlobalDepthTracker(cal, z0=-2.0).update(global_sharpness([frame(-10.0)])[0])
+    assert not far.valid and far.value == pytest.approx(lo)
