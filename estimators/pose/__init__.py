@@ -15,6 +15,10 @@ from .registration import (PoseCandidate, RegistrationResult, register_orthograp
                            simulate_clicks, mirror_twin, geodesic_deg)
 from .orientation import (OrientationResult, TemplateOrientationEstimator, estimate_orientation,
                           canonical_rotation, symmetric_geodesic_deg, mask_iou)
+from .kalman import (KalmanPrediction, KalmanUpdate, predict, update, KalmanFilter, FilterResult,
+                     rts_smoother, LinearGaussianModel, constant_velocity_model,
+                     pose_constant_velocity_model, pose_to_measurement, state_to_pose, recentre,
+                     Pose, PoseChart)
 from .silhouette import SilhouetteRenderer, render_silhouette, projected_bbox, window_around
 
 __all__ = ["ContourResult", "extract_contour", "REFERENCE_POINTS",
@@ -22,4 +26,8 @@ __all__ = ["ContourResult", "extract_contour", "REFERENCE_POINTS",
            "mirror_twin", "geodesic_deg",
            "OrientationResult", "TemplateOrientationEstimator", "estimate_orientation",
            "canonical_rotation", "symmetric_geodesic_deg", "mask_iou",
+           "KalmanPrediction", "KalmanUpdate", "predict", "update", "KalmanFilter", "FilterResult",
+           "rts_smoother", "LinearGaussianModel", "constant_velocity_model",
+           "pose_constant_velocity_model", "pose_to_measurement", "state_to_pose", "recentre",
+           "Pose", "PoseChart",
            "SilhouetteRenderer", "render_silhouette", "projected_bbox", "window_around"]
