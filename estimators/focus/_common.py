@@ -85,6 +85,18 @@ def safe_ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray:
 
 # ------------------------------------------------------------------ box filters
 
+LARGE_IMAGE_PIXELS = 96 * 96
+"""Images with more pixels than this are filtered one by one with OpenCV
+(``cv2.filter2D``/``sepFilter2D``); smaller ones (windows) as one numpy
+expression over the whole stack. Both compute the same sums; they agree to
+rounding (~1e-15 relative)."""
+
+
+def is_large(stack: np.ndarray) -> bool:
+    return stack.shape[-2] * stack.shape[-1] > LARGE_IMAGE_PIXELS
+
+
+
 def _box_sum_axis(x: np.ndarray, n: int, axis: int) -> np.ndarray:
     """Valid running sum of length n along axis -1 or -2 (cumulative-sum differences)."""
     c = np.cumsum(x, axis=axis)
@@ -98,6 +110,14 @@ def _box_sum_axis(x: np.ndarray, n: int, axis: int) -> np.ndarray:
 
 
 def _box_sum(x: np.ndarray, n: int) -> np.ndarray:
+    """Valid n x n box sums of each image: cumulative sums for windows, cv2.boxFilter for frames."""
+    if is_large(x):
+        import cv2
+        H, W = x.shape[-2:]
+        outs = [cv2.boxFilter(np.ascontiguousarray(img), cv2.CV_64F, (n, n), anchor=(0, 0),
+                              normalize=False, borderType=cv2.BORDER_CONSTANT)[:H - n + 1, :W - n + 1]
+                for img in x]
+        return outs[0][None] if len(outs) == 1 else np.stack(outs)
     return _box_sum_axis(_box_sum_axis(x, n, -1), n, -2)
 
 
@@ -140,32 +160,22 @@ def local_variance_valid(stack: np.ndarray, n: int) -> np.ndarray:
 
 # ------------------------------------------------------------------ 3x3 stencils
 
-LARGE_IMAGE_PIXELS = 96 * 96
-"""Images with more pixels than this are filtered one by one with OpenCV
-(``cv2.filter2D``/``sepFilter2D``); smaller ones (windows) as one numpy
-expression over the whole stack. Both compute the same sums; they agree to
-rounding (~1e-15 relative)."""
+def filter2d_valid_cv2(stack: np.ndarray, kernel: np.ndarray, crop: bool = True) -> np.ndarray:
+    """2-D correlation of each image with ``kernel`` (kh, kw) by ``cv2.filter2D``.
 
-
-def is_large(stack: np.ndarray) -> bool:
-    return stack.shape[-2] * stack.shape[-1] > LARGE_IMAGE_PIXELS
-
-
-def filter2d_valid_cv2(stack: np.ndarray, kernel: np.ndarray) -> np.ndarray:
-    """Valid 2-D correlation of each image with ``kernel`` (kh, kw) by ``cv2.filter2D``.
-
-    Returns (K, H-kh+1, W-kw+1): ``out[r, c] = sum_ij kernel[i, j] x[r+i, c+j]``.
+    Returns (K, H-kh+1, W-kw+1) with ``out[r, c] = sum_ij kernel[i, j] x[r+i, c+j]``
+    (the valid part), or with ``crop=False`` the full (K, H, W) result whose
+    last kh-1 rows / kw-1 columns are zero-padded junk (for chaining
+    separable passes without copies). For K = 1 the result is a view.
     """
     import cv2
     k = np.ascontiguousarray(kernel, dtype=np.float64)
     kh, kw = k.shape
     H, W = stack.shape[-2:]
-    out = np.empty((stack.shape[0], H - kh + 1, W - kw + 1))
-    for i in range(stack.shape[0]):
-        img = np.ascontiguousarray(stack[i])
-        full = cv2.filter2D(img, cv2.CV_64F, k, anchor=(0, 0), borderType=cv2.BORDER_CONSTANT)
-        out[i] = full[:H - kh + 1, :W - kw + 1]
-    return out
+    h, w = (H - kh + 1, W - kw + 1) if crop else (H, W)
+    outs = [cv2.filter2D(np.ascontiguousarray(img), cv2.CV_64F, k, anchor=(0, 0),
+                         borderType=cv2.BORDER_CONSTANT)[:h, :w] for img in stack]
+    return outs[0][None] if len(outs) == 1 else np.stack(outs)
 
 
 def corr3_valid(stack: np.ndarray, kernel) -> np.ndarray:

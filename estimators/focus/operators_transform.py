@@ -64,9 +64,10 @@ def dctr(stack: np.ndarray, block: int = 8) -> np.ndarray:
         # separable valid correlations, one per needed (p, q): 3 row + 6 column passes
         F = {}
         for q in range(3):
-            rows = filter2d_valid_cv2(stack, C[q][None, :])
+            rows = filter2d_valid_cv2(stack, C[q][None, :], crop=False)   # junk in the last b-1 cols
             for p in range(3 - q):
-                F[p, q] = filter2d_valid_cv2(rows, C[p][:, None])
+                F[p, q] = filter2d_valid_cv2(rows, C[p][:, None], crop=False)[
+                    ..., :stack.shape[-2] - b + 1, :stack.shape[-1] - b + 1]
         num = sum(F[pq] ** 2 for pq in _DCTR_COEFFS)
         dc2 = F[0, 0] ** 2
     else:

@@ -80,9 +80,10 @@ def test_multilevel_dwt_shapes_and_minimum_size():
     assert approx.shape == (1, 1, 1)
 
 
-def test_box_filters_against_sliding_windows_with_large_offset():
+@pytest.mark.parametrize("shape", [(3, 20, 17), (1, 100, 110)])   # cumsum path, cv2 path
+def test_box_filters_against_sliding_windows_with_large_offset(shape):
     rng = np.random.default_rng(4)
-    a = 1e6 + rng.random((3, 20, 17))           # offset would ruin a naive E[x^2] - E[x]^2
+    a = 1e6 + rng.random(shape)                 # offset would ruin a naive E[x^2] - E[x]^2
     w = sliding_window_view(a, (5, 5), axis=(-2, -1))
     np.testing.assert_allclose(box_mean_valid(a, 5), w.mean(axis=(-2, -1)), rtol=1e-14)
     np.testing.assert_allclose(local_variance_valid(a, 5), w.var(axis=(-2, -1)), rtol=1e-8)
