@@ -19,15 +19,22 @@ Choices
   and, with ``directions="axes+diagonals"``, the 12 pairwise diagonals (which
   follow oblique valleys; 3x the templates, for a first frame far from the
   answer, e.g. with ``step_deg=2``). Each poll
-  renders all candidates and the current pose in one batch; the best move is
-  taken if it raises the IoU, otherwise the step is halved.
+  renders all candidates and the current pose in one batch; a per-axis
+  parabola through the (-h, 0, +h) scores proposes one combined move to its
+  vertex, scored with the next poll. The best candidate is taken if it
+  raises the IoU, otherwise the step is halved.
 - **Translation**: t_xy is not searched; each template is placed so that its
   silhouette centroid falls on the observed mask's centroid (paper II-E.1:
   the 2-D position comes from the contour). The centroid offset of the
   silhouette from the projected model origin is re-measured from the current
   template at every poll. t_z passes through unchanged (not observable).
 - **Coarse to fine**: steps above ``fine_step_deg`` are scored on a 2x
-  downsampled grid (``coarse_scale``), the rest at full resolution.
+  downsampled grid (``coarse_scale``; the observed mask is area-averaged
+  onto it, not re-binarised, which would bias the tilt by ~0.3 deg), the
+  rest at full resolution. The defaults (dtheta = 0.5 deg halved down to
+  0.1 deg, all on the coarse grid) are for frame-to-frame tracking; for a
+  first frame far from the answer use ``step_deg=2`` and
+  ``directions="axes+diagonals"``.
 
 Ambiguities, detected and reported
 ----------------------------------
@@ -205,7 +212,10 @@ class TemplateOrientationEstimator:
     directions : {"axes+diagonals", "axes"}
         Poll pattern (18 or 6 moves).
     fine_step_deg : float
-        Steps above this are scored on the coarse grid.
+        Steps above this are scored on the coarse grid, the others at full
+        resolution (0: all on the coarse grid; the final score and the twin
+        test are always at full resolution). For the last few hundredths of
+        a degree use e.g. ``min_step_deg=0.03, fine_step_deg=0.1``.
     coarse_scale : float
         Pixel-grid scale of the coarse stage (1.0 disables it).
     supersample : int
@@ -225,17 +235,19 @@ class TemplateOrientationEstimator:
     """
 
     def __init__(self, model, microscope: Microscope, *, step_deg: float = 0.5,
-                 min_step_deg: float = 0.05, directions: str = "axes",
-                 fine_step_deg: float = 0.1, coarse_scale: float = 0.5, supersample: int = 1,
+                 min_step_deg: float = 0.1, directions: str = "axes",
+                 fine_step_deg: float = 0.0, coarse_scale: float = 0.5, supersample: int = 1,
                  margin_px: float = 4.0, max_templates: int = 600,
                  mirror_normal=(0.0, 0.0, 1.0), ambiguity_tol: float = 2e-3,
                  twin_min_deg: float = 0.5, reference=None):
         if not isinstance(microscope, Microscope):
             raise TypeError(f"microscope: expected scenes.camera.Microscope, got {type(microscope).__name__}")
         for name, v in (("step_deg", step_deg), ("min_step_deg", min_step_deg),
-                        ("margin_px", margin_px), ("fine_step_deg", fine_step_deg)):
+                        ("margin_px", margin_px)):
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{name}: must be > 0, got {v!r}")
+        if not (np.isfinite(fine_step_deg) and fine_step_deg >= 0):
+            raise ValueError(f"fine_step_deg: must be >= 0, got {fine_step_deg!r}")
         if min_step_deg > step_deg:
             raise ValueError(f"min_step_deg: {min_step_deg} exceeds step_deg = {step_deg}")
         if coarse_scale not in (1.0, 0.5, 0.25):
@@ -307,7 +319,7 @@ class TemplateOrientationEstimator:
         h, w = crop.shape
         win = (r0 // f, c0 // f, h, w)
         gv, gu = np.mgrid[0:h, 0:w]   # window-relative coordinates (float32-exact)
-        mk = (crop >= 0.5).reshape(-1)
+        mk = (crop if f > 1 else (crop >= 0.5)).reshape(-1)  # area fractions on the coarse grid
         G = np.stack([mk, np.ones(h * w), gu.reshape(-1), gv.reshape(-1)], axis=1)
         return win, np.ascontiguousarray(G, dtype=np.float32), f, float(mk.sum())
 
@@ -373,16 +385,31 @@ class TemplateOrientationEstimator:
         _, off0 = self._score(Rc[None], t0, lv)
         off = off0[0]
         n_polls, n_tmp = 0, 1
-        while step >= self.min_step_deg and n_tmp + len(self.dirs) + 1 <= self.max_templates:
+        newton = None      # combined move proposed by the previous poll, scored in this one
+        while step >= self.min_step_deg and n_tmp + len(self.dirs) + 2 <= self.max_templates:
             lv = level(step <= self.fine_step_deg)
             tc = self._t_for(off, c_obs, tz)
-            Rs = np.concatenate([Rc[None], _expmap_batch(self.dirs * np.radians(step)) @ Rc])
+            h = np.radians(step)
+            cands = [Rc[None], _expmap_batch(self.dirs * h) @ Rc]
+            if newton is not None:
+                cands.append(newton[None])
+            Rs = np.concatenate(cands)
             iou, offs = self._score(Rs, tc, lv)
             n_polls += 1
             n_tmp += len(Rs)
             k = int(np.argmax(iou))
+            f0 = iou[0]
+            # per-axis parabola through (-h, 0, +h): a combined move to its vertex
+            fp, fm = iou[1:7:2], iou[2:7:2]
+            curv = fp + fm - 2.0 * f0
+            with np.errstate(divide="ignore", invalid="ignore"):
+                s_ax = np.where(curv < 0, -h * (fp - fm) / (2.0 * curv),
+                                np.where(np.maximum(fp, fm) > f0, h * np.sign(fp - fm), 0.0))
+            s_ax = np.clip(np.nan_to_num(s_ax), -2 * h, 2 * h)
+            newton = (_expmap_batch(s_ax[None])[0] @ Rc
+                      if np.count_nonzero(np.abs(s_ax) > 1e-3 * h) >= 2 else None)
             off = offs[k]
-            if k > 0 and iou[k] > iou[0] + 1e-6:
+            if k > 0 and iou[k] > f0 + 1e-6:
                 Rc = Rs[k]
             else:
                 step *= 0.5
@@ -393,11 +420,14 @@ class TemplateOrientationEstimator:
         tc = self._t_for(off, c_obs, tz)
         Rt = mirror_twin(Rc, self.mirror_normal)
         iou, offs = self._score(np.stack([Rc, Rt]), tc, lv)
+        n_tmp += 2
         t_best = self._t_for(offs[0], c_obs, tz)
         t_twin = self._t_for(offs[1], c_obs, tz)
-        iou2, _ = self._score(np.stack([Rc, Rt]), np.stack([t_best, t_twin]), lv)
-        n_tmp += 4
-        score, twin_score = float(iou2[0]), float(iou2[1])
+        score, twin_score = float(iou[0]), float(iou[1])
+        if np.abs(offs - off).max() > 0.02:   # re-centre the templates whose centroid moved
+            iou2, _ = self._score(np.stack([Rc, Rt]), np.stack([t_best, t_twin]), lv)
+            n_tmp += 2
+            score, twin_score = float(iou2[0]), float(iou2[1])
         twin_dist = symmetric_geodesic_deg(Rc, Rt, self.symmetries)
         ambiguous = bool(twin_dist > self.twin_min_deg and twin_score >= score - self.ambiguity_tol)
         R_out, t_out, R_tw, t_tw = Rc, t_best, Rt, t_twin
