@@ -2,12 +2,33 @@
 
 One family, one signature::
 
-    measure(image, region=None, **params) -> float          # one value
-    measure_windows(image, centers, size, **params) -> (K,) # batched
+    measure(code, image, region=None, **params) -> float              # one value
+    measure_windows(code, image, centers, size=15, **params) -> (K,)   # batched
 
-``image`` is a 2-D float or integer array (row, col); ``region`` an optional
-(row0, row1, col0, col1) slice box. ``centers`` are (u, v) = (col, row) pixel
-positions of K windows of ``size`` x ``size`` pixels.
+``image`` is a 2-D float, integer or bool array (row, col); integers are
+converted to float64 exactly (no rescaling, no clipping). ``region`` is an
+optional (row0, row1, col0, col1) slice box. ``centers`` are (u, v) =
+(col, row) pixel positions of K windows of ``size`` x ``size`` pixels, all
+scored in one vectorised call.
+
+The 28 operators of the toolbox's ``fmeasure.m``::
+
+    gradient    GDER GRAE GRAS GRAT TENG TENV
+    laplacian   LAPE LAPM LAPV LAPD
+    statistics  ACMO GLVA GLLV GLVN HISE HISR
+    transform   DCTE DCTR WAVS WAVV WAVR
+    misc        BREN CONT CURV HELM SFIL SFRQ VOLA
+
+All are higher when sharper except HISE (histogram entropy rises with
+defocus on edge scenes such as the gear on its background; its direction is
+scene-dependent: see its docstring). Each operator is written once on a
+(K, H, W) stack, so single and batched forms agree to rounding. Border rule:
+stencils, box windows, DCT blocks and wavelet filters are used only where
+they lie wholly inside the image or window ("valid"); the Gaussian-derivative
+operators GDER and SFIL pad by replicating the edge. Deviations from
+``fmeasure.m`` (its slips and our choices) are listed in each operator's
+docstring and ``reference``. ``estimators.focus.reference`` holds slow
+textbook formulations used by the tests and ``benchmarks/bench_focus.py``.
 
 Use :func:`get` or :data:`FOCUS_MEASURES` to look an operator up by code.
 

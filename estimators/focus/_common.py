@@ -22,6 +22,7 @@ Border rule (the same in single and batched forms)
 """
 from __future__ import annotations
 
+import inspect
 from functools import lru_cache
 
 import numpy as np
@@ -343,11 +344,18 @@ def register_stack_operator(code: str, name: str, stack_func, *, family: str, re
             raise ValueError(f"stack: expected a (K, S, S) array of windows, got shape {stack.shape}")
         return np.asarray(stack_func(stack, **params), dtype=np.float64)
 
-    for f, kind in ((single, "image (M, N) float64 -> float"),
-                    (batched, "stack (K, S, S) float64 -> (K,)")):
+    params = ", ".join(f"{k}={v!r}" for k, v in (defaults or {}).items()) or "none"
+    body = inspect.cleandoc(stack_func.__doc__ or "")
+    for f, arg, ret in ((single, "image : (M, N) float64 ndarray\n    One image or region.",
+                         "float"),
+                        (batched, "stack : (K, S, S) float64 ndarray\n    K windows of one frame.",
+                         "(K,) ndarray")):
         f.__name__ = f"{code.lower()}_{'single' if f is single else 'batched'}"
         f.__qualname__ = f.__name__
-        f.__doc__ = f"{code} ({kind}).\n\n" + (stack_func.__doc__ or "")
+        f.__doc__ = (f"{code}: {name}.\n\nParameters\n----------\n{arg}\n**params\n"
+                     f"    Operator parameters (defaults: {params}).\n\nReturns\n-------\n{ret}\n"
+                     f"    Focus value(s); {'higher' if sharper_is_higher else 'lower'} means sharper."
+                     f"\n\nNotes\n-----\n{body}\n")
     return register(FocusMeasure(code, name, single, batched, reference=reference,
                                  defaults=dict(defaults or {}), sharper_is_higher=sharper_is_higher,
                                  family=family))
