@@ -4,6 +4,7 @@ One family, one signature::
 
     measure(code, image, region=None, **params) -> float              # one value
     measure_windows(code, image, centers, size=15, **params) -> (K,)   # batched
+    measure_frames(code, frames, region=None, **params) -> (N,)       # a sweep
 
 ``image`` is a 2-D float, integer or bool array (row, col); integers are
 converted to float64 exactly (no rescaling, no clipping). ``region`` is an
@@ -35,7 +36,9 @@ Use :func:`get` or :data:`FOCUS_MEASURES` to look an operator up by code.
 Reference: S. Pertuz, D. Puig, M. A. Garcia, "Analysis of focus measure
 operators for shape-from-focus", Pattern Recognition 46 (2013) 1415-1432.
 """
-from .registry import FOCUS_MEASURES, FocusMeasure, get, register, measure, measure_windows, codes
+from .registry import (FOCUS_MEASURES, FocusMeasure, get, register, measure, measure_windows,
+                       measure_frames, codes)
 from . import operators as _operators  # noqa: F401  (registers the operators)
 
-__all__ = ["FOCUS_MEASURES", "FocusMeasure", "get", "register", "measure", "measure_windows", "codes"]
+__all__ = ["FOCUS_MEASURES", "FocusMeasure", "get", "register", "measure", "measure_windows",
+           "measure_frames", "codes"]

@@ -7,7 +7,7 @@ from typing import Callable
 import numpy as np
 
 __all__ = ["FocusMeasure", "FOCUS_MEASURES", "register", "get", "codes", "measure",
-           "measure_windows", "as_float_image", "window_stack"]
+           "measure_windows", "measure_frames", "as_float_image", "window_stack"]
 
 
 @dataclass(frozen=True)
@@ -187,3 +187,49 @@ def measure_windows(code: str, image, centers, size: int = 15, **params) -> np.n
     if fm.batched is not None:
         return np.asarray(fm.batched(stack, **p), dtype=float)
     return np.array([fm.func(w, **p) for w in stack], dtype=float)
+
+
+def measure_frames(code: str, frames, region=None, chunk: int = 16, **params) -> np.ndarray:
+    """Focus values (N,) of N frames (e.g. a calibration sweep) with the batched form.
+
+    Parameters
+    ----------
+    code : str
+        Operator code (case-insensitive).
+    frames : (N, M, L) array_like
+        N frames of equal shape (float, integer or bool).
+    region : (row0, row1, col0, col1) or None
+        Slice box applied to every frame.
+    chunk : int
+        Frames scored per vectorised call (bounds the temporaries: about
+        ``chunk`` x a few frame-sized float64 arrays).
+    **params
+        Operator parameters, overriding ``get(code).defaults``.
+
+    Returns
+    -------
+    (N,) ndarray
+        The same values as ``[measure(code, f, region, **params) for f in frames]``.
+    """
+    fm = get(code)
+    a = np.asarray(frames)
+    if a.ndim != 3:
+        raise ValueError(f"frames: expected a (N, rows, cols) stack, got shape {a.shape}")
+    if a.shape[0] == 0:
+        raise ValueError("frames: empty stack (N = 0)")
+    n = int(chunk)
+    if n != chunk or n < 1:
+        from scenes.errors import ConfigError
+        raise ConfigError("chunk", chunk, "must be an integer >= 1")
+    _check_image(a[0], "frames[0]")
+    if region is not None:
+        r0, r1, c0, c1 = (int(x) for x in region)
+        _crop(a[0], region)                       # raises with the image shape
+        a = a[:, r0:r1, c0:c1]
+    p = {**fm.defaults, **params}
+    out = np.empty(a.shape[0])
+    for i in range(0, a.shape[0], n):
+        block = _to_float(a[i:i + n], f"frames[{i}:{i + n}]")
+        out[i:i + n] = fm.batched(block, **p) if fm.batched is not None else \
+            [fm.func(f, **p) for f in block]
+    return out

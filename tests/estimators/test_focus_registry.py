@@ -157,7 +157,7 @@ def test_batched_rejects_non_stack():
 
 
 def test_public_api_kept():
-    for name in ("measure", "measure_windows", "get", "codes", "register", "FocusMeasure",
+    for name in ("measure", "measure_windows", "measure_frames", "get", "codes", "register", "FocusMeasure",
                  "FOCUS_MEASURES"):
         assert hasattr(focus, name)
     with pytest.raises(ValueError, match="registered twice"):
@@ -172,3 +172,31 @@ def test_only_scored_pixels_are_checked(image):
     assert measure("TENG", img, region=(10, 40, 10, 50)) == measure("TENG", image, region=(10, 40, 10, 50))
     with pytest.raises(ValueError, match="NaN"):
         measure("TENG", img)
+
+
+@pytest.mark.parametrize("code", PERTUZ_CODES)
+def test_measure_frames_equals_per_frame(code):
+    rng = np.random.default_rng(9)
+    frames = (rng.random((5, 30, 34)) * 200).astype(np.uint8)
+    per = [measure(code, f, region=(2, 28, 3, 33)) for f in frames]
+    np.testing.assert_allclose(focus.measure_frames(code, frames, region=(2, 28, 3, 33), chunk=2),
+                               per, rtol=1e-10)
+
+
+def test_measure_frames_large_frames_and_bad_input():
+    rng = np.random.default_rng(10)
+    frames = rng.random((3, 100, 120))
+    np.testing.assert_allclose(focus.measure_frames("DCTR", frames), [measure("DCTR", f) for f in frames],
+                               rtol=1e-12)
+    with pytest.raises(ValueError, match="frames"):
+        focus.measure_frames("GDER", frames[0])
+    with pytest.raises(ValueError, match="empty"):
+        focus.measure_frames("GDER", np.ones((0, 5, 5)))
+    bad = frames.copy()
+    bad[2, 5, 5] = np.nan
+    with pytest.raises(ValueError, match=r"frames\[2:3\].*NaN"):
+        focus.measure_frames("GDER", bad, chunk=1)
+    with pytest.raises(ValueError, match="region"):
+        focus.measure_frames("GDER", frames, region=(0, 200, 0, 5))
+    with pytest.raises(ConfigError, match="chunk"):
+        focus.measure_frames("GDER", frames, chunk=0)
