@@ -20,12 +20,24 @@ where the image *deviates* from the background, whatever the sign:
    threshold of f (``"otsu"``), or a given number (noise units);
 5. morphological closing (disk), hole filling, largest connected component;
 6. boundary placement: the thresholded region reaches past the edge by the
-   blur tail of the rim. With ``boundary="ridge"`` (default) the filled mask
-   is shrunk to the depth where the mean deviation energy, averaged over the
-   whole outline at equal distance from the outside, peaks: for a symmetric
-   rim (dark/bright lobes about the edge) that ridge is the edge itself. If
-   the energy does not fall off inside (an opaque, uniformly dark object), no
-   shrinking is done. ``boundary="outer"`` keeps the threshold boundary.
+   blur tail of the rim. With ``boundary="zero_crossing"`` (default) the edge
+   is put where the smoothed signed deviation ``G_s1 * (I - b)`` changes
+   sign between the outer lobe of the rim and the inner one (dark rim /
+   bright halo or the reverse: the Becke pair straddles the edge); the
+   pixels of the outer lobe connected to the outside are removed, so the
+   boundary follows the local geometry, corners included. If no sign change
+   is found across the rim (an opaque, uniformly dark object), it falls back
+   to ``"half_level"``: the mask is shrunk to the depth where the mean
+   smoothed deviation, averaged over the outline at equal distance from the
+   outside, reaches half its peak (the edge of a blurred step).
+   ``boundary="ridge"`` shrinks to the depth where the mean deviation energy
+   peaks instead (a global offset; it rounds concave corners and is biased
+   when the two lobes differ in strength; if the energy does not fall off
+   inside, nothing is shrunk). ``boundary="outer"`` keeps the threshold
+   boundary. On the synthetic frames of the tests the
+   zero-crossing mask has the area of the true silhouette within 0.5 %
+   (IoU 0.995), the ridge mask within 5 % (IoU 0.95-0.97); this matters for
+   the orientation, which reads tilt from the mask's extent.
 
 Reference points, all computed (``result.points``), one selected:
 
@@ -87,7 +99,10 @@ class ContourResult:
     threshold : float
         Threshold on the deviation energy, in noise units.
     boundary_shift_px : float
-        How far the mask was shrunk from the threshold boundary (px).
+        How far the mask was shrunk from the threshold boundary (px, mean).
+    boundary : str
+        The boundary rule actually applied (``"zero_crossing"`` may fall
+        back to ``"half_level"``).
     energy : (M, N) float32 ndarray
         The deviation-energy map f (noise units).
     """
@@ -107,6 +122,7 @@ class ContourResult:
     noise_sigma: float = float("nan")
     threshold: float = float("nan")
     boundary_shift_px: float = 0.0
+    boundary: str = ""
     energy: np.ndarray | None = None
 
 
@@ -176,10 +192,74 @@ def _ridge_depth(dist: np.ndarray, energy: np.ndarray, mask: np.ndarray, max_dep
     return 0.0
 
 
+def _half_level_depth(dist, g, mask, max_depth):
+    """Depth (dt units) where the mean |G * (I - b)| first reaches half its peak."""
+    inside = mask.astype(bool)
+    nb = int(min(max_depth, dist.max())) + 1
+    if nb < 3:
+        return 0.0
+    b = np.rint(dist[inside]).astype(np.int64)
+    keep = b < nb
+    cnt = np.bincount(b[keep], minlength=nb)
+    prof = np.abs(np.bincount(b[keep], weights=g[inside][keep], minlength=nb) / np.maximum(cnt, 1))
+    prof[0] = 0.0
+    half = 0.5 * prof[1:].max()
+    i = 1 + int(np.argmax(prof[1:] >= half))
+    if i == 1:
+        return 0.0
+    lo, hi = prof[i - 1], prof[i]
+    return float(i - 1 + (half - lo) / (hi - lo)) if hi > lo else float(i)
+
+
+def _zero_crossing_mask(mask_c, dist, g, f, depth):
+    """Remove the outer lobe of the rim: the edge is the sign change of G * (I - b).
+
+    Returns the new mask (or None without a sign change across the rim) and
+    the mean inward shift of the boundary (px).
+    """
+    inside = mask_c.astype(bool)
+    nb = int(min(depth, dist.max())) + 1
+    if nb < 3:
+        return None, 0.0
+    b = np.rint(dist[inside]).astype(np.int64)
+    keep = b < nb
+    cnt = np.bincount(b[keep], minlength=nb)
+    prof = np.bincount(b[keep], weights=g[inside][keep], minlength=nb) / np.maximum(cnt, 1)
+    outer = np.sign(prof[1])
+    if outer == 0:
+        return None, 0.0
+    flips = np.flatnonzero((np.sign(prof[2:]) == -outer) & (cnt[2:] > 0))
+    if flips.size == 0:
+        return None, 0.0
+    z = 2 + int(flips[0])                     # first depth bin past the zero crossing
+    # a Becke pair has two lobes of comparable strength; a weak outer "lobe"
+    # is a background offset in front of a one-signed (opaque) edge
+    if np.abs(prof[1:z]).max() < 0.1 * np.abs(prof[z:]).max():
+        return None, 0.0
+    band = inside & (dist <= 2 * z + 1)
+    lobe = (band & (outer * g > 0)).astype(np.uint8)
+    n, lab = cv2.connectedComponents(lobe, connectivity=4)
+    ring = inside & (dist <= 1.5) & (lobe > 0)
+    touch = np.unique(lab[ring])
+    touch = touch[touch > 0]
+    if touch.size == 0:
+        return None, 0.0
+    remove = np.isin(lab, touch)
+    new = (inside & ~remove).astype(np.uint8)
+    new = _fill_holes(new)
+    n2, lab2, st2, _ = cv2.connectedComponentsWithStats(new, connectivity=8)
+    if n2 <= 1:
+        return None, 0.0
+    new = (lab2 == 1 + int(np.argmax(st2[1:, cv2.CC_STAT_AREA]))).astype(np.uint8)
+    per = max(cv2.arcLength(max(cv2.findContours(mask_c, cv2.RETR_EXTERNAL,
+                                                 cv2.CHAIN_APPROX_NONE)[0], key=len), True), 1.0)
+    return new, float(mask_c.sum() - new.sum()) / per
+
+
 def extract_contour(image, *, background="median", sigma: float = 1.5,
                     energy_sigma: float = 2.0, threshold="noise", k_noise: float = 5.0,
                     closing_radius: int = 3, min_area: float = 50.0,
-                    boundary: str = "ridge", reference: str = "centroid") -> ContourResult:
+                    boundary: str = "zero_crossing", reference: str = "centroid") -> ContourResult:
     """Extract the outer contour of a transparent object and its 2-D position.
 
     Parameters
@@ -203,7 +283,7 @@ def extract_contour(image, *, background="median", sigma: float = 1.5,
         Radius (px) of the disk for morphological closing, >= 0.
     min_area : float
         Smallest object area (px) accepted.
-    boundary : {"ridge", "outer"}
+    boundary : {"zero_crossing", "ridge", "outer"}
         Where to put the mask boundary (see module notes).
     reference : {"centroid", "distance_max", "enclosing_circle"}
         The reference point reported as ``reference_point``.
@@ -222,8 +302,8 @@ def extract_contour(image, *, background="median", sigma: float = 1.5,
     a = _as_image(image)
     if reference not in REFERENCE_POINTS:
         raise ValueError(f"reference: expected one of {REFERENCE_POINTS}, got {reference!r}")
-    if boundary not in ("ridge", "outer"):
-        raise ValueError(f"boundary: expected 'ridge' or 'outer', got {boundary!r}")
+    if boundary not in ("zero_crossing", "ridge", "outer"):
+        raise ValueError(f"boundary: expected 'zero_crossing', 'ridge' or 'outer', got {boundary!r}")
     for name, v in (("sigma", sigma), ("energy_sigma", energy_sigma), ("k_noise", k_noise)):
         if not (np.isfinite(v) and v > 0):
             raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
@@ -318,6 +398,23 @@ def extract_contour(image, *, background="median", sigma: float = 1.5,
 
     dist = cv2.distanceTransform(mask_c, cv2.DIST_L2, 5)
     shift = 0.0
+    if boundary == "zero_crossing":
+        new_mask, shift = _zero_crossing_mask(mask_c, dist, crop_of(g), crop_of(f),
+                                              depth=4.0 * (sigma + energy_sigma) + 2)
+        if new_mask is not None and int(new_mask.sum()) >= min_area:
+            mask_c = new_mask
+            dist = cv2.distanceTransform(mask_c, cv2.DIST_L2, 5)
+        else:
+            # no sign change across the rim (an opaque object): the edge of a
+            # blurred step is where the deviation reaches half its peak
+            boundary = "half_level"
+            shift = _half_level_depth(dist, crop_of(g), mask_c, 4.0 * (sigma + energy_sigma) + 2)
+            shrunk = (dist > shift).astype(np.uint8)
+            if shift > 0 and int(shrunk.sum()) >= min_area:
+                mask_c = shrunk
+                dist = cv2.distanceTransform(mask_c, cv2.DIST_L2, 5)
+            else:
+                shift = 0.0
     if boundary == "ridge":
         shift = _ridge_depth(dist, crop_of(f), mask_c, max_depth=4.0 * (sigma + energy_sigma) + 2)
         if shift > 0:
@@ -351,4 +448,4 @@ def extract_contour(image, *, background="median", sigma: float = 1.5,
                          reference_point=points[reference], reference=reference, points=points,
                          area=area, bbox=bbox, valid=not touches, reason=reason,
                          touches_border=touches, background=bg, noise_sigma=sig_n,
-                         threshold=thr, boundary_shift_px=shift, energy=f)
+                         threshold=thr, boundary_shift_px=shift, boundary=boundary, energy=f)

@@ -57,8 +57,9 @@ def test_centroid_matches_analytic_silhouette(angles, t, flip):
     res = extract_contour(gear_frame(R, t, seed=3, flip=flip))
     assert res.valid and res.reason == "" and not res.touches_border
     assert np.hypot(*(res.centroid - [poly.centroid.x, poly.centroid.y])) < 0.5
-    # filled mask close to the true silhouette (the ridge boundary sits on the edge)
-    assert abs(res.area / poly.area - 1) < 0.05
+    # filled mask close to the true silhouette (the zero crossing sits on the edge)
+    assert res.boundary == "zero_crossing"
+    assert abs(res.area / poly.area - 1) < 0.01
     assert res.mask.dtype == bool and res.mask.shape == MIC.camera.shape
     assert res.contour.ndim == 2 and res.contour.shape[1] == 2
     assert 8 < res.noise_sigma < 12  # true noise 10
@@ -66,14 +67,31 @@ def test_centroid_matches_analytic_silhouette(angles, t, flip):
     assert res.contour[:, 0].min() >= 0 and res.contour[:, 1].max() < MIC.camera.height
 
 
-def test_outer_boundary_is_larger_than_ridge():
+def test_boundary_rules():
     R, t = np.eye(3), np.zeros(3)
+    poly = exact_filled_silhouette(GEAR, R, t, MIC)
     img = gear_frame(R, t, seed=1)
-    ridge = extract_contour(img)
+    zc = extract_contour(img)
+    ridge = extract_contour(img, boundary="ridge")
     outer = extract_contour(img, boundary="outer")
     assert ridge.boundary_shift_px > 1 and outer.boundary_shift_px == 0
-    assert outer.area > ridge.area
-    assert np.allclose(outer.centroid, ridge.centroid, atol=0.3)
+    assert outer.area > ridge.area and outer.area > zc.area
+    assert abs(ridge.area / poly.area - 1) < 0.05
+    assert abs(zc.area / poly.area - 1) < abs(ridge.area / poly.area - 1)
+    for r in (ridge, outer):
+        assert np.allclose(r.centroid, zc.centroid, atol=0.3)
+
+
+def test_opaque_blob_falls_back_from_zero_crossing():
+    yy, xx = np.mgrid[:160, :200]
+    disk = (np.hypot(xx - 97.3, yy - 81.6) < 40).astype(float)
+    img = 1000 - 600 * cv2.GaussianBlur(disk, (0, 0), 1.5)
+    img += np.random.default_rng(0).normal(0, 5, img.shape)
+    res = extract_contour(img)
+    assert res.valid and res.boundary == "half_level"
+    assert np.allclose(res.centroid, [97.3, 81.6], atol=0.3)
+    assert abs(res.area / (np.pi * 40 ** 2) - 1) < 0.03
+    assert extract_contour(img, boundary="outer").area > 1.2 * res.area
 
 
 def test_otsu_and_flat_field_agree():

@@ -108,6 +108,23 @@ def test_asymmetric_model_twin_is_rejected():
     assert not res.ambiguous and res.twin_score < res.score - 0.01
 
 
+@pytest.mark.parametrize("flip", [False, True])
+def test_end_to_end_from_brightfield_frame(flip):
+    """Synthetic brightfield frame -> filled contour -> template orientation."""
+    import cv2
+    from estimators.pose.contour import extract_contour
+    R_true = euler_zyx_to_matrix(20.0, -15.0, 8.0)
+    cov = REND.render(R_true, T_TRUE, MIC, shape=MIC.camera.shape, mode="coverage",
+                      supersample=4).astype(float)
+    ga, gb = cv2.GaussianBlur(cov, (0, 0), 1.2), cv2.GaussianBlur(cov, (0, 0), 3.0)
+    img = 1000 * (1 - 0.02 * gb + (-0.8 if flip else 0.8) * (ga - gb))
+    img += np.random.default_rng(5).normal(0, 10, img.shape)
+    c = extract_contour(img)
+    res = EST_WIDE.update(c.mask, np.eye(3), np.zeros(3), centroid=c.centroid)
+    assert min(err_pair(res, R_true)) < 1.0
+    assert np.allclose(res.t[:2], T_TRUE[:2], atol=0.5 * MIC.um_per_px)
+
+
 def test_mask_iou():
     m = np.zeros((10, 10), bool)
     m[2:6, 2:6] = True
