@@ -330,8 +330,10 @@ def fit_gaussian_sum(z, phi, n: int | None = None, *, n_max: int = 4, criterion:
     offset : bool
         Also fit a constant baseline d.
     c_min : float, optional
-        Smallest allowed width (um); default half the median sample spacing
-        of the distinct depths (a narrower bump cannot be resolved).
+        Smallest allowed width (um); default twice the median spacing of the
+        distinct depths: a narrower bump spans fewer than about four samples
+        at half height, cannot be told from an outlier, and would let the
+        criterion buy a term for one noisy sample.
     max_nfev : int
         Function-evaluation budget of each least-squares run.
 
@@ -380,7 +382,7 @@ def fit_gaussian_sum(z, phi, n: int | None = None, *, n_max: int = 4, criterion:
     pn = phi / pscale
     zu = np.unique(zs)
     if c_min is None:
-        c_min = 0.5 * float(np.median(np.diff(zu))) if len(zu) > 1 else 1e-3 * zspan
+        c_min = 2.0 * float(np.median(np.diff(zu))) if len(zu) > 1 else 1e-3 * zspan
     cmin_n = max(c_min / zspan, 1e-6)
     zc, pc = _smoothed_profile((zs - z0) / zspan, ps / pscale)
     base = float(np.min(pc)) if offset else 0.0

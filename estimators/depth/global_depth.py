@@ -405,22 +405,30 @@ class GlobalDepthTracker:
        sharpness then falls, i.e. it has passed its peak (Delta z towards
        z_s, then Delta phi < 0). Near the flat top single-frame signs are
        pure noise (a 1 % noise on phi moves the inverse by tenths of a um
-       there), so both signs are taken with a dead band: moving towards z_s
-       on a branch means phi *rising* into the peak zone
-       ``phi >= phi_s - zone_enter * noise``; having passed the peak means
-       phi then *falling* out of it, ``phi < phi_s - zone_exit * noise``
-       (zone_exit > zone_enter). Leaving the zone after entering it from a
-       branch switches to the other branch.
-    3. Fast crossing: a trajectory may jump over the zone between two frames.
+       there), so both signs are taken with dead bands (levels below phi_s
+       in units of the sharpness ``noise``): moving towards z_s on a branch
+       means phi *rising* into the peak zone, ``phi >= phi_s - zone_enter *
+       noise``; having passed the peak means phi then *falling* out of it,
+       ``phi < phi_s - zone_exit * noise``. Leaving the zone after an
+       approach switches to the other branch.
+    3. Re-arming: after leaving the zone, a new entry counts as an approach
+       only once phi has dropped below ``phi_s - zone_rearm * noise`` (the
+       object went away and came back); a noise flicker back into the zone
+       right after a passage is a "retreat" and switches nothing.
+    4. Fast crossing: a trajectory may jump over the zone between two frames.
        Outside the zone, if the velocity v points towards z_s, the
        constant-velocity prediction z_prev + v lies beyond z_s and the other
        branch's depth is closer to that prediction, switch.
 
     The velocity is an exponential average of the updates of eq. (6),
-    ``v <- (1 - beta) v + beta Delta z``. A turn-around inside the peak zone
-    cannot be told from a crossing by the sharpness alone: the tracker then
-    assumes the motion continued (``reason`` says so). Inside the zone the
-    estimate is the current branch's inverse (within the zone's width of z_s).
+    ``v <- (1 - beta) v + beta Delta z``. Inside the zone (after an
+    approach) it is frozen at its entry value and the reported depth is the
+    inverse on the side where the entry depth plus |v| per frame towards
+    (then past) z_s puts the object; the branch state itself only changes
+    on leaving the zone. A turn-around inside the zone cannot be told from a
+    crossing by the sharpness alone: the tracker assumes the motion
+    continued (``reason`` says so). If the sequence starts inside the zone
+    the entry is "unknown" and the exit switches if v then points to z_s.
 
     Parameters
     ----------
@@ -433,15 +441,17 @@ class GlobalDepthTracker:
         Sharpness noise (rms, phi units) near the peak; default the
         calibration's ``peak_noise`` (its overall residual rms if unknown),
         floored at 0.1 % of the peak height.
-    zone_enter, zone_exit : float
-        The peak zone's entry and exit levels below phi_s, in ``noise`` units.
+    zone_enter, zone_exit, zone_rearm : float
+        The peak zone's entry, exit and re-arming levels below phi_s, in
+        ``noise`` units (0 <= zone_enter < zone_exit <= zone_rearm); the
+        re-arming level is kept above both branches' lowest sharpness.
     velocity_smoothing : float
         beta in (0, 1] of the velocity average.
     """
 
     def __init__(self, calibration: GlobalDepthCalibration, z0: float | None = None,
                  initial_branch: int = 1, noise: float | None = None,
-                 zone_enter: float = 2.0, zone_exit: float = 5.0,
+                 zone_enter: float = 2.0, zone_exit: float = 5.0, zone_rearm: float = 8.0,
                  velocity_smoothing: float = 0.3):
         if not isinstance(calibration, GlobalDepthCalibration):
             raise ConfigError("calibration", type(calibration).__name__,
@@ -451,6 +461,8 @@ class GlobalDepthTracker:
         if not (0 <= zone_enter < zone_exit):
             raise ConfigError("zone_exit", zone_exit,
                               f"must exceed zone_enter = {zone_enter} >= 0")
+        if not (zone_rearm >= zone_exit):
+            raise ConfigError("zone_rearm", zone_rearm, f"must be >= zone_exit = {zone_exit}")
         if not (0 < velocity_smoothing <= 1):
             raise ConfigError("velocity_smoothing", velocity_smoothing, "must be in (0, 1]")
         c = calibration
@@ -470,6 +482,9 @@ class GlobalDepthTracker:
         self.noise = max(float(noise), 1e-3 * height)
         self.zone_hi = c.phi_s - zone_enter * self.noise
         self.zone_lo = c.phi_s - zone_exit * self.noise
+        floor = max(self._pmin)
+        self.zone_rearm = max(c.phi_s - zone_rearm * self.noise,
+                              0.5 * (floor + min(self.zone_lo, c.phi_s)))
         self.reset(z0)
 
     def reset(self, z0: float | None = None) -> None:
@@ -481,7 +496,9 @@ class GlobalDepthTracker:
         self.phi = None
         self.v = 0.0
         self.in_zone = False
-        self._entered = False   # entered the zone from outside (a known approach)
+        self._entry = "unknown"   # how the peak zone was entered: approach/retreat/unknown
+        self._armed = True        # a new entry into the zone counts as an approach
+        self._z_entry, self._v_entry, self._n_zone = 0.0, 0.0, 0
 
     def _inv(self, phi: float, k: int) -> float:
         p, zz = self._tables[k - 1]
@@ -499,16 +516,23 @@ class GlobalDepthTracker:
         k = self.branch
         switched = False
         note = ""
+        towards = (self.v > 0) if k == 1 else (self.v < 0)
         if self.in_zone:
             if phi < self.zone_lo:
                 self.in_zone = False
-                towards = (self.v > 0) if k == 1 else (self.v < 0)
-                if self._entered or towards:
+                if self._entry == "approach" or (self._entry == "unknown" and towards):
                     k, switched = 3 - k, True
                     note = "passed the peak (assumed no turn-around at the peak)"
+                self._armed = False
         elif phi >= self.zone_hi:
             self.in_zone = True
-            self._entered = self.phi is not None
+            if self.z is None or self.phi is None:
+                self._entry = "unknown"
+            else:
+                self._entry = "approach" if self._armed else "retreat"
+            self._z_entry = self.z if self.z is not None else self._z_s
+            self._v_entry = self.v
+            self._n_zone = 0
         elif self.z is not None:
             towards = (self.v > 0) if k == 1 else (self.v < 0)
             z_pred = self.z + self.v
@@ -518,8 +542,18 @@ class GlobalDepthTracker:
                 if abs(z_other - z_pred) < abs(z_same - z_pred):
                     k, switched = 3 - k, True
                     note = "jumped over the peak"
-        z = self._inv(phi, k)
-        ki = k - 1
+        if not self.in_zone and phi < self.zone_rearm:
+            self._armed = True
+        k_report = k
+        approaching = self.in_zone and self._entry == "approach"
+        if approaching:
+            # inside the zone: report on the side the entry motion predicts
+            self._n_zone += 1
+            toward = 1.0 if k == 1 else -1.0
+            z_pred = self._z_entry + toward * abs(self._v_entry) * self._n_zone
+            k_report = 1 if z_pred <= self._z_s else 2
+        z = self._inv(phi, k_report)
+        ki = k_report - 1
         if phi < self._pmin[ki]:
             valid, reason = False, (f"sharpness {phi:.6g} below the calibrated range of branch {k} "
                                     f"(>= {self._pmin[ki]:.6g}): depth clamped to the range end")
@@ -530,9 +564,10 @@ class GlobalDepthTracker:
         else:
             valid, reason = True, ("in the peak zone" if self.in_zone else "ok")
         dz = 0.0 if self.z is None else z - self.z
-        self.v = (1.0 - self.beta) * self.v + self.beta * dz
+        if not approaching:
+            self.v = (1.0 - self.beta) * self.v + self.beta * dz
         self.z, self.phi, self.branch = z, phi, k
-        return GlobalDepthEstimate(z, k, valid, reason, phi, dphi, dz, switched)
+        return GlobalDepthEstimate(z, k_report, valid, reason, phi, dphi, dz, switched)
 
 
 @dataclass

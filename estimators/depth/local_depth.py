@@ -611,13 +611,17 @@ class LocalDepthTracker:
     - ``"previous"``: the side of b the previous estimate is on (what BFGS
       started at the previous estimate finds; a feature only changes side
       through the peak, where z = b counts as the far side).
-    - ``"zone"`` (default): hysteresis through the peak, as for the global
-      tracker: a feature whose sharpness rises into its peak zone
+    - ``"zone"`` (default): hysteresis through the peak, the rules of
+      :class:`~estimators.depth.global_depth.GlobalDepthTracker` per
+      feature: a feature whose sharpness rises into its peak zone
       (``phi >= d + a - zone_enter * rmse``) and later falls out of it
       (``phi < d + a - zone_exit * rmse``) has passed through focus and
-      changes side. (A turn-around inside the zone is taken for a passage; a
-      feature already inside its zone at the first frame after ``reset``
-      keeps the side of its z0.)
+      changes side; an entry counts only once the sharpness has been below
+      ``d + a - zone_rearm * rmse`` since the last passage (no switching on
+      noise flickers at the zone's edge). Inside the zone the reported depth
+      follows the entry velocity through b. A turn-around inside the zone
+      is taken for a passage; a feature already inside its zone at the first
+      frame after ``reset`` keeps the side of its z0.
 
     Held features (the tail, see :func:`solve_local_depth`) keep their value;
     invalid ones (off-image window, NaN) too, and both lose their zone state.
@@ -634,14 +638,18 @@ class LocalDepthTracker:
         Initial depths.
     branch_rule : {"zone", "previous"}
     hold_fraction : float
-    zone_enter, zone_exit : float
+    zone_enter, zone_exit, zone_rearm : float
         In units of each feature's calibration rmse (floored at 0.1 % of a).
+    velocity_smoothing : float
+        beta in (0, 1] of the per-feature velocity average
+        ``v <- (1 - beta) v + beta Delta z``.
     method : {"closed", "bfgs"}
     """
 
     def __init__(self, calibration: LocalDepthCalibration, model=None,
                  microscope: Microscope | None = None, z0=0.0, *, branch_rule: str = "zone",
                  hold_fraction: float = 0.05, zone_enter: float = 2.0, zone_exit: float = 5.0,
+                 zone_rearm: float = 8.0, velocity_smoothing: float = 0.3,
                  method: str = "closed"):
         if not isinstance(calibration, LocalDepthCalibration):
             raise ConfigError("calibration", type(calibration).__name__,
@@ -650,6 +658,11 @@ class LocalDepthTracker:
             raise ConfigError("branch_rule", branch_rule, "must be 'zone' or 'previous'")
         if not (0 <= zone_enter < zone_exit):
             raise ConfigError("zone_exit", zone_exit, f"must exceed zone_enter = {zone_enter} >= 0")
+        if not (zone_rearm >= zone_exit):
+            raise ConfigError("zone_rearm", zone_rearm, f"must be >= zone_exit = {zone_exit}")
+        if not (0 < velocity_smoothing <= 1):
+            raise ConfigError("velocity_smoothing", velocity_smoothing, "must be in (0, 1]")
+        self.beta = float(velocity_smoothing)
         self.calibration = cal = calibration
         self.points = None if model is None else _feature_points(model, cal.feature_names)
         self.microscope = microscope or Microscope()
@@ -661,6 +674,9 @@ class LocalDepthTracker:
         top = cal.offset + cal.a
         self.zone_hi = top - zone_enter * noise
         self.zone_lo = top - zone_exit * noise
+        self.zone_rearm = np.maximum(top - zone_rearm * noise,
+                                     cal.offset + 0.5 * (self.hold_fraction * cal.a
+                                                         + (self.zone_lo - cal.offset)))
         self.reset(z0)
 
     def reset(self, z0=0.0) -> None:
@@ -670,8 +686,14 @@ class LocalDepthTracker:
             raise ConfigError("z0", z0.tolist(), "initial depths must be finite")
         self.z = z0.copy()
         self.branch = np.where(self.z >= self.calibration.b, 1, -1)
-        self.in_zone = np.zeros(len(self.z), dtype=bool)
-        self.entered = np.zeros(len(self.z), dtype=bool)
+        F = len(self.z)
+        self.in_zone = np.zeros(F, dtype=bool)
+        self.approach = np.zeros(F, dtype=bool)    # the zone was entered by an approach
+        self.armed = np.ones(F, dtype=bool)        # a new entry would count as one
+        self.v = np.zeros(F)
+        self._z_entry = self.z.copy()
+        self._v_entry = np.zeros(F)
+        self._n_zone = np.zeros(F)
         self._first = True
 
     def update_phi(self, phi, uv=None) -> LocalDepthEstimate:
@@ -680,27 +702,45 @@ class LocalDepthTracker:
         if phi.shape != self.z.shape:
             raise ConfigError("phi", phi.shape, f"must have one value per feature "
                               f"({self.z.shape[0]})")
+        b = self.calibration.b
         if self.branch_rule == "zone":
             fin = np.isfinite(phi)
             with np.errstate(invalid="ignore"):
                 leave = self.in_zone & fin & (phi < self.zone_lo)
                 enter = ~self.in_zone & fin & (phi >= self.zone_hi)
-            # a passage needs an entry seen from outside; a feature already in
-            # its zone at the first frame keeps the side z0 gave it
-            self.branch = np.where(leave & self.entered, -self.branch, self.branch)
-            if self._first:
-                self.entered = np.where(enter, False, self.entered)
-            else:
-                self.entered = np.where(enter, True, self.entered)
+                rearm = ~self.in_zone & fin & (phi < self.zone_rearm)
+            self.armed |= rearm
+            # leaving after an approach = a passage through focus
+            self.branch = np.where(leave & self.approach, -self.branch, self.branch)
+            self.armed &= ~leave
+            self.approach = np.where(leave, False, self.approach)
+            # an entry is an approach if armed (a feature already in its zone at
+            # the first frame keeps the side z0 gave it)
+            new = enter & self.armed & (not self._first)
+            self.approach |= new
+            self._z_entry = np.where(new, self.z, self._z_entry)
+            self._v_entry = np.where(new, np.abs(self.v), self._v_entry)
+            self._n_zone = np.where(new, 0.0, self._n_zone)
             self.in_zone = (self.in_zone | enter) & ~leave & fin
-            est = solve_local_depth(phi, self.calibration, self.z, branch=self.branch,
+            # inside the zone after an approach: report on the side the entry
+            # velocity has carried the feature to (towards b is -branch)
+            inz = self.in_zone & self.approach
+            self._n_zone = np.where(inz, self._n_zone + 1.0, self._n_zone)
+            z_pred = self._z_entry - self.branch * self._v_entry * self._n_zone
+            report = np.where(inz, np.where(z_pred >= b, 1, -1), self.branch)
+            est = solve_local_depth(phi, self.calibration, self.z, branch=report,
                                     method=self.method, hold_fraction=self.hold_fraction)
         else:
+            inz = np.zeros(len(phi), dtype=bool)
             est = solve_local_depth(phi, self.calibration, self.z, method=self.method,
                                     hold_fraction=self.hold_fraction)
-            self.branch = np.where(est.z >= self.calibration.b, 1, -1)
+            self.branch = np.where(est.z >= b, 1, -1)
         lost = (est.status == HELD) | (est.status == INVALID)
         self.in_zone &= ~lost
+        self.approach &= ~lost
+        dz = est.z - self.z
+        self.v = np.where(lost, 0.0, np.where(inz, self.v, (1 - self.beta) * self.v
+                                              + self.beta * dz))
         self._first = False
         self.z = est.z.copy()
         est.uv = uv

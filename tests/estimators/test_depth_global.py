@@ -74,24 +74,38 @@ def test_calibration_json_roundtrip(cal, tmp_path):
         GlobalDepthCalibration.load(tmp_path / "missing.json")
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_triangular_trajectory_through_the_peak(seed):
-    cal = calibrate_global(*_calibration(seed))
+@pytest.mark.parametrize("seed,noise,bound", [(0, 0.01, 0.2), (1, 0.01, 0.2), (2, 0.01, 0.2),
+                                              (3, 0.03, 0.6)])
+def test_triangular_trajectory_through_the_peak(seed, noise, bound):
+    cal = calibrate_global(*_calibration(seed, noise))
     rng = np.random.default_rng(100 + seed)
     t = np.arange(400)
     z_true = np.interp(t, [0, 100, 200, 300, 400], [-6, 6, -6, 6, -6])
-    phi = gaussian_sum(z_true, A, B, C) * (1 + 0.01 * rng.normal(size=t.size))
+    phi = gaussian_sum(z_true, A, B, C) * (1 + noise * rng.normal(size=t.size))
     tr = track_global(cal, phi, z0=z_true[0])
     err = tr.z - z_true
     rmse = float(np.sqrt(np.mean(err ** 2)))
-    assert rmse < 0.35, rmse
+    assert rmse < bound, rmse
     assert tr.switched.sum() == 4          # four passages through z_s
     assert tr.valid.all()
     # away from the peak zone the estimate is good to noise level
     far = np.abs(z_true - cal.z_s) > 1.5
-    assert np.sqrt(np.mean(err[far] ** 2)) < 0.15
+    assert np.sqrt(np.mean(err[far] ** 2)) < 15 * noise
     assert np.all(tr.branch[z_true < cal.z_s - 1.5] == 1)
     assert np.all(tr.branch[z_true > cal.z_s + 1.5] == 2)
+
+
+def test_hovering_past_the_peak_switches_once():
+    # cross the peak, then stay near the zone's edge: noise flickers back into
+    # the zone must not switch back (re-arming rule)
+    cal = calibrate_global(*_calibration(4, 0.02))
+    rng = np.random.default_rng(4)
+    z = np.concatenate([np.linspace(-6, 0.9, 60), np.full(200, 0.9)])
+    phi = gaussian_sum(z, A, B, C) * (1 + 0.02 * rng.normal(size=z.size))
+    tr = track_global(cal, phi, z0=-6.0)
+    assert tr.switched.sum() == 1
+    assert np.all(tr.branch[70:] == 2)
+    assert np.abs(tr.z[70:] - 0.9).max() < 0.5
 
 
 def test_fast_motion_jumps_over_the_peak(cal):
@@ -165,6 +179,8 @@ def test_tracker_bad_parameters(cal):
         GlobalDepthTracker({"z_s": 0})
     with pytest.raises(ConfigError, match="zone_exit"):
         GlobalDepthTracker(cal, zone_enter=3, zone_exit=2)
+    with pytest.raises(ConfigError, match="zone_rearm"):
+        GlobalDepthTracker(cal, zone_rearm=1.0)
     with pytest.raises(ConfigError, match="velocity_smoothing"):
         GlobalDepthTracker(cal, velocity_smoothing=0)
     with pytest.raises(ConfigError, match="z0"):

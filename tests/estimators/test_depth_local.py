@@ -160,8 +160,8 @@ def test_sine_trajectory_per_feature():
     assert 0.1 < held.mean() < 0.5               # the focal plane leaves some features
     err = np.where(held, 0.0, Z - z)
     per_feature = np.sqrt((err ** 2).sum(0) / (~held).sum(0))
-    assert per_feature.max() < 0.3, per_feature
-    assert np.sqrt(np.mean(err[~held] ** 2)) < 0.2
+    assert per_feature.max() < 0.2, per_feature
+    assert np.sqrt(np.mean(err[~held] ** 2)) < 0.12
     # the held value is the last estimate before the feature left the focal range
     for i in range(cal.n_features):
         for k in np.flatnonzero(held[:, i]):
@@ -169,6 +169,26 @@ def test_sine_trajectory_per_feature():
                 assert Z[k, i] == Z[k - 1, i]
     # and features resume tracking once back in range
     assert np.all((S[-20:] == OK) | (S[-20:] == PEAK) | (S[-20:] == HELD))
+
+
+def test_hovering_past_focus_changes_side_once():
+    cal = _analytic_cal(F=8, seed=9, rel_noise=0.02)
+    rng = np.random.default_rng(9)
+    # every feature passes through its focus depth b, then hovers 0.3 c beyond,
+    # at its peak zone's edge: noise flickers back into the zone must not flip
+    # it back (re-arming rule; with zone_rearm = zone_exit they do)
+    path = np.concatenate([np.linspace(-1.5, 0.3, 40), np.full(300, 0.3)])
+    z = cal.b + path[:, None] * cal.c
+    phi = cal.model(z) + 0.02 * cal.a * rng.normal(size=z.shape)
+    tr = LocalDepthTracker(cal, z0=z[0])
+    flips = np.zeros(cal.n_features, dtype=int)
+    last = tr.branch.copy()
+    for p in phi:
+        tr.update_phi(p)
+        flips += tr.branch != last
+        last = tr.branch.copy()
+    np.testing.assert_array_equal(flips, 1)
+    np.testing.assert_array_equal(tr.branch, 1)
 
 
 def test_previous_side_rule_cannot_pass_through_focus():
@@ -335,6 +355,10 @@ def test_tracker_bad_parameters():
         LocalDepthTracker(cal, branch_rule="nearest")
     with pytest.raises(ConfigError, match="zone_exit"):
         LocalDepthTracker(cal, zone_enter=4.0, zone_exit=1.0)
+    with pytest.raises(ConfigError, match="zone_rearm"):
+        LocalDepthTracker(cal, zone_rearm=2.0)
+    with pytest.raises(ConfigError, match="velocity_smoothing"):
+        LocalDepthTracker(cal, velocity_smoothing=1.5)
     with pytest.raises(ConfigError, match="z0"):
         LocalDepthTracker(cal, z0=[0.0, np.nan, 0.0])
     with pytest.raises(ConfigError, match="calibration"):
