@@ -555,7 +555,7 @@ class GlobalDepthTracker:
         z = self._inv(phi, k_report)
         ki = k_report - 1
         if phi < self._pmin[ki]:
-            valid, reason = False, (f"sharpness {phi:.6g} below the calibrated range of branch {k} "
+            valid, reason = False, (f"sharpness {phi:.6g} below the calibrated range of branch {k_report} "
                                     f"(>= {self._pmin[ki]:.6g}): depth clamped to the range end")
         elif phi > self._pmax[ki]:
             valid, reason = True, "clipped at the peak z_s"
