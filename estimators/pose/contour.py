@@ -17,7 +17,8 @@ where the image *deviates* from the background, whatever the sign:
    in units of the noise of ``G_s1 * noise`` (``sigma_g`` computed from the
    discrete kernel), so pure noise gives f ~ 1 whatever the camera;
 4. threshold f > k (``threshold="noise"``, k = ``k_noise``), or Otsu's
-   threshold of f (``"otsu"``), or a given number (noise units);
+   threshold of f (``"otsu"``), or a given number (noise units), with
+   hysteresis: connected regions above k/2 that contain a pixel above k;
 5. morphological closing (disk), hole filling, largest connected component;
 6. boundary placement: the thresholded region reaches past the edge by the
    blur tail of the rim. With ``boundary="zero_crossing"`` (default) the edge
@@ -225,18 +226,22 @@ def _zero_crossing_mask(mask_c, dist, g, f, depth):
     keep = b < nb
     cnt = np.bincount(b[keep], minlength=nb)
     prof = np.bincount(b[keep], weights=g[inside][keep], minlength=nb) / np.maximum(cnt, 1)
-    outer = np.sign(prof[1])
+    prof[0] = 0.0
+    # the outer lobe: the first depth where the profile is significant (the
+    # faint fringe of the threshold region carries the background offset)
+    first = int(np.argmax(np.abs(prof) >= 0.25 * np.abs(prof).max()))
+    outer = np.sign(prof[first])
     if outer == 0:
         return None, 0.0
-    flips = np.flatnonzero((np.sign(prof[2:]) == -outer) & (cnt[2:] > 0))
+    flips = np.flatnonzero((np.sign(prof[first + 1:]) == -outer) & (cnt[first + 1:] > 0))
     if flips.size == 0:
         return None, 0.0
-    z = 2 + int(flips[0])                     # first depth bin past the zero crossing
+    z = first + 1 + int(flips[0])             # first depth bin past the zero crossing
     # a Becke pair has two lobes of comparable strength; a weak outer "lobe"
     # is a background offset in front of a one-signed (opaque) edge
     if np.abs(prof[1:z]).max() < 0.1 * np.abs(prof[z:]).max():
         return None, 0.0
-    band = inside & (dist <= 2 * z + 1)
+    band = inside & (dist <= z + 2)   # no deeper: an interior offset of the same sign must not leak in
     lobe = (band & (outer * g > 0)).astype(np.uint8)
     n, lab = cv2.connectedComponents(lobe, connectivity=4)
     ring = inside & (dist <= 1.5) & (lobe > 0)
@@ -367,7 +372,14 @@ def extract_contour(image, *, background="median", sigma: float = 1.5,
         if not (np.isfinite(thr) and thr > 0):
             raise ValueError(f"threshold: must be > 0 (noise units), got {threshold!r}")
 
-    raw = (f > thr).astype(np.uint8)
+    # hysteresis: regions above half the threshold that hold a pixel above it
+    # (joins the pieces of a weak, broken rim without admitting noise specks)
+    lo = (f > 0.5 * thr).astype(np.uint8)
+    n_lo, lab_lo = cv2.connectedComponents(lo, connectivity=8)
+    lut = np.zeros(n_lo, np.uint8)
+    lut[np.unique(lab_lo[f > thr])] = 1
+    lut[0] = 0
+    raw = lut[lab_lo]
     if closing_radius > 0:
         k = 2 * closing_radius + 1
         ker = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
@@ -400,7 +412,8 @@ def extract_contour(image, *, background="median", sigma: float = 1.5,
     shift = 0.0
     if boundary == "zero_crossing":
         new_mask, shift = _zero_crossing_mask(mask_c, dist, crop_of(g), crop_of(f),
-                                              depth=4.0 * (sigma + energy_sigma) + 2)
+                                              depth=max(4.0 * (sigma + energy_sigma) + 2,
+                                                        0.3 * float(dist.max())))
         if new_mask is not None and int(new_mask.sum()) >= min_area:
             mask_c = new_mask
             dist = cv2.distanceTransform(mask_c, cv2.DIST_L2, 5)

@@ -67,6 +67,20 @@ def test_centroid_matches_analytic_silhouette(angles, t, flip):
     assert res.contour[:, 0].min() >= 0 and res.contour[:, 1].max() < MIC.camera.height
 
 
+@pytest.mark.parametrize("kw,tol_px", [
+    (dict(noise=60.0), 0.5), (dict(rim=0.2), 0.5), (dict(sig_a=2.5, sig_b=6.0), 0.5),
+    (dict(sig_a=4.0, sig_b=9.0), 0.5), (dict(interior=0.1), 0.5),
+    (dict(rim=0.15, noise=20.0), 1.0),   # rim peak ~2 noise sigmas: near the detection limit
+], ids=["noise6%", "weak-rim", "defocus", "strong-defocus", "interior10%", "weak-and-noisy"])
+def test_robust_to_appearance(kw, tol_px):
+    R, t = euler_zyx_to_matrix(10.0, 8.0, -4.0), np.array([0.9, 1.1, 0.0])
+    poly = exact_filled_silhouette(GEAR, R, t, MIC)
+    res = extract_contour(gear_frame(R, t, seed=2, **kw))
+    assert res.valid
+    assert np.hypot(*(res.centroid - [poly.centroid.x, poly.centroid.y])) < tol_px
+    assert abs(res.area / poly.area - 1) < 0.03
+
+
 def test_boundary_rules():
     R, t = np.eye(3), np.zeros(3)
     poly = exact_filled_silhouette(GEAR, R, t, MIC)
