@@ -11,7 +11,7 @@ Section II-E of the paper, on plain arrays:
 - :mod:`.kalman`: linear Kalman filter (pure functions and a small class).
 """
 from .contour import ContourResult, extract_contour, REFERENCE_POINTS
-from .registration import (PoseCandidate, RegistrationResult, register_orthographic,
+from .registration import (PoseCandidate, RegistrationResult, register_orthographic, register_features,
                            simulate_clicks, mirror_twin, geodesic_deg)
 from .orientation import (OrientationResult, TemplateOrientationEstimator, estimate_orientation,
                           canonical_rotation, symmetric_geodesic_deg, mask_iou)
@@ -22,7 +22,8 @@ from .kalman import (KalmanPrediction, KalmanUpdate, predict, update, KalmanFilt
 from .silhouette import SilhouetteRenderer, render_silhouette, projected_bbox, window_around
 
 __all__ = ["ContourResult", "extract_contour", "REFERENCE_POINTS",
-           "PoseCandidate", "RegistrationResult", "register_orthographic", "simulate_clicks",
+           "PoseCandidate", "RegistrationResult", "register_orthographic", "register_features",
+           "simulate_clicks",
            "mirror_twin", "geodesic_deg",
            "OrientationResult", "TemplateOrientationEstimator", "estimate_orientation",
            "canonical_rotation", "symmetric_geodesic_deg", "mask_iou",

@@ -334,7 +334,7 @@ class TemplateOrientationEstimator:
         R : (3, 3) ndarray
             Current (prior) rotation estimate.
         t : (3,) ndarray
-            Current translation, um; t_z passes through.
+            Current translation, um; t_z passes through (NaN allowed).
         centroid : (2,) array-like, optional
             Observed centroid (u, v) px; computed from ``mask`` if omitted.
 
@@ -355,8 +355,9 @@ class TemplateOrientationEstimator:
         t0 = np.asarray(t, dtype=float)
         if R0.shape != (3, 3) or not np.allclose(R0.T @ R0, np.eye(3), atol=1e-6):
             raise ValueError(f"R: expected a (3, 3) rotation matrix, got {R0!r}")
-        if t0.shape != (3,) or not np.all(np.isfinite(t0)):
-            raise ValueError(f"t: expected a finite (3,) translation (um), got {t0!r}")
+        if t0.shape != (3,) or not np.all(np.isfinite(t0[:2])) or np.isinf(t0[2]):
+            raise ValueError(f"t: expected a (3,) translation (um), x and y finite, z finite or "
+                             f"NaN (unknown), got {t0!r}")
         if centroid is None:
             mom = cv2.moments(mask.astype(np.uint8), binaryImage=True)
             c_obs = np.array([mom["m10"] / mom["m00"], mom["m01"] / mom["m00"]])

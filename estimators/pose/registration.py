@@ -61,8 +61,8 @@ from scipy.optimize import least_squares
 from scenes.camera import Microscope, project
 from scenes.geometry import axis_angle_to_matrix
 
-__all__ = ["PoseCandidate", "RegistrationResult", "register_orthographic", "simulate_clicks",
-           "mirror_twin", "geodesic_deg"]
+__all__ = ["PoseCandidate", "RegistrationResult", "register_orthographic", "register_features",
+           "simulate_clicks", "mirror_twin", "geodesic_deg"]
 
 _D = np.diag([1.0, 1.0, -1.0])
 
@@ -205,7 +205,8 @@ def register_orthographic(model_points, pixel_points, microscope: Microscope, *,
     microscope : Microscope
         Supplies K and the principal point.
     t_z : float
-        Value returned as t[2] (um): not observable from the image.
+        Value returned as t[2] (um): not observable from the image (NaN
+        allowed: "unknown").
     R_prior : (3, 3) ndarray, optional
         Breaks the mirror tie when the data cannot.
     sigma_px : float, optional
@@ -225,8 +226,8 @@ def register_orthographic(model_points, pixel_points, microscope: Microscope, *,
     if not isinstance(microscope, Microscope):
         raise TypeError(f"microscope: expected scenes.camera.Microscope, got {type(microscope).__name__}")
     X, uv = _check(model_points, pixel_points)
-    if not np.isfinite(t_z):
-        raise ValueError(f"t_z: must be finite, got {t_z!r}")
+    if np.isinf(t_z):
+        raise ValueError(f"t_z: must be finite or NaN (unknown), got {t_z!r}")
     if sigma_px is not None and not (np.isfinite(sigma_px) and sigma_px > 0):
         raise ValueError(f"sigma_px: must be > 0, got {sigma_px!r}")
     if R_prior is not None:
@@ -302,6 +303,27 @@ def register_orthographic(model_points, pixel_points, microscope: Microscope, *,
                               success=all(k.success for k in cands), message=msg, candidates=cands,
                               chosen=chosen, ambiguous=ambiguous, distinct=bool(distinct),
                               planar=planar, sigma_px=sig, t_z_observable=False, nfev=nfev)
+
+
+def register_features(model, names, pixel_points, microscope: Microscope,
+                      **kwargs) -> RegistrationResult:
+    """Eq. (8) from clicks on named model features (e.g. ``protocol.Clicks``).
+
+    Parameters
+    ----------
+    model : ObjectModel
+        Supplies the feature points by name.
+    names : sequence of str
+        Clicked feature names.
+    pixel_points : (N, 2) ndarray
+        Clicked (u, v), px, in the order of ``names``.
+    microscope : Microscope
+    **kwargs
+        Passed to :func:`register_orthographic`.
+    """
+    names = list(names)
+    X = model.feature_points[model.feature_index(names)]
+    return register_orthographic(X, pixel_points, microscope, **kwargs)
 
 
 def simulate_clicks(model_points, R, t, microscope: Microscope, sigma_px: float = 1.0,

@@ -64,8 +64,8 @@ def _check_pose_batch(R, t):
         R = np.repeat(R, len(t), axis=0)
     if len(R) != len(t):
         raise ValueError(f"R and t: {len(R)} rotations but {len(t)} translations")
-    if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))):
-        raise ValueError("R, t: pose contains NaN or inf")
+    if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t[:, :2]))):
+        raise ValueError("R, t: pose contains NaN or inf (only t_z may be NaN: it is not used)")
     return R, t
 
 
@@ -147,6 +147,12 @@ class SilhouetteRenderer:
         Outward unit normals (model frame).
     edges : (E, 2) ndarray of int
         Unique undirected edges (a < b).
+
+    Notes
+    -----
+    Scratch buffers are kept between calls for speed (fresh large arrays
+    cost page faults), so one renderer must not be used from two threads at
+    once; make one per thread.
     """
 
     def __init__(self, mesh):

@@ -147,6 +147,10 @@ def test_bad_input():
         EST.update(M, 2 * np.eye(3), np.zeros(3))
     with pytest.raises(ValueError, match="translation"):
         EST.update(M, np.eye(3), np.zeros(2))
+    with pytest.raises(ValueError, match="translation"):
+        EST.update(M, np.eye(3), np.array([np.nan, 0.0, 0.0]))
+    # an unknown depth passes through
+    assert np.isnan(EST.update(M, np.eye(3), np.array([0.0, 0.0, np.nan])).t[2])
     with pytest.raises(ValueError, match="directions"):
         TemplateOrientationEstimator(GEAR, MIC, directions="random")
     with pytest.raises(ValueError, match="step_deg"):

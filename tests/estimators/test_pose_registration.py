@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from scenes import Microscope, build_gear, euler_zyx_to_matrix, project
-from estimators.pose.registration import (register_orthographic, simulate_clicks, mirror_twin,
-                                          geodesic_deg)
+from estimators.pose.registration import (register_orthographic, register_features,
+                                          simulate_clicks, mirror_twin, geodesic_deg)
 
 MIC = Microscope()
 GEAR = build_gear()
@@ -81,6 +81,16 @@ def test_twin_rejected_when_points_are_not_planar():
     r = register_orthographic(X, uv, MIC, R_prior=mirror_twin(R))
     assert not r.ambiguous
     assert geodesic_deg(r.R, R) < 0.5   # the wrong prior is overruled by the data
+
+
+def test_register_named_features_and_unknown_depth():
+    R, t = euler_zyx_to_matrix(12.0, -6.0, 3.0), np.array([0.5, -1.5, 0.0])
+    names = [f"t{k:02d}_tip_a_top" for k in (0, 2, 4, 6)] + [f"t{k:02d}_tip_b_bot" for k in (1, 3, 5)]
+    uv = project(GEAR.feature_points[GEAR.feature_index(names)], R, t, MIC)
+    r = register_features(GEAR, names, uv, MIC, t_z=np.nan)
+    assert geodesic_deg(r.R, R) < 1e-6 and np.isnan(r.t[2])
+    with pytest.raises(ValueError, match="no such feature"):
+        register_features(GEAR, names[:-1] + ["t99_tip_a_top"], uv, MIC)
 
 
 def test_simulate_clicks_statistics_and_seed():

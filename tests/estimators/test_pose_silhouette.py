@@ -145,6 +145,8 @@ def test_bad_input():
         RENDERER.render(np.eye(3), np.zeros(2), MIC, shape=(10, 10))
     with pytest.raises(ValueError, match="NaN"):
         RENDERER.render(np.eye(3), np.array([np.nan, 0, 0]), MIC, shape=(10, 10))
+    # t_z is not used by the projection: NaN ("unknown depth") is fine
+    assert RENDERER.render(np.eye(3), np.array([0, 0, np.nan]), MIC, shape=MIC.camera.shape).any()
     with pytest.raises(ValueError, match="mode"):
         RENDERER.render(np.eye(3), np.zeros(3), MIC, shape=(10, 10), mode="soft")
     with pytest.raises(ValueError, match="supersample"):
