@@ -61,7 +61,7 @@ import cv2
 import numpy as np
 
 from scenes.camera import Microscope
-from .registration import geodesic_deg, mirror_twin
+from .registration import mirror_twin
 from .silhouette import SilhouetteRenderer
 
 __all__ = ["OrientationResult", "TemplateOrientationEstimator", "estimate_orientation",
