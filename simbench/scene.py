@@ -65,6 +65,23 @@ def build_body(model, substrate: bool, base_z: float = 0.0) -> trimesh.Trimesh |
     return body
 
 
+def _sampler_for(requested: str, spp: int) -> str:
+    """A sampler that honours ``spp`` exactly.
+
+    Mitsuba's ``stratified`` sampler needs a square power of two and
+    ``ldsampler`` a power of two; other counts fall back to ``independent``
+    rather than being silently rounded.
+    """
+    pow2 = spp > 0 and spp & (spp - 1) == 0
+    if requested == "stratified":
+        if pow2 and int(round(spp ** 0.5)) ** 2 == spp:
+            return "stratified"
+        requested = "ldsampler"
+    if requested == "ldsampler" and not pow2:
+        return "independent"
+    return requested
+
+
 @dataclass
 class SceneHandle:
     """A loaded scene with its sensor and the handles to change per frame."""
@@ -120,7 +137,7 @@ class SceneHandle:
                 }
             scene = mi.load_dict(sd)
         sdict = _sensor.sensor_dict(microscope, substrate, condenser_fraction=condenser_fraction)
-        sdict["sampler"] = {"type": sampler, "sample_count": int(spp)}
+        sdict["sampler"] = {"type": _sampler_for(sampler, int(spp)), "sample_count": int(spp)}
         sensor = mi.load_dict(sdict)
         params = mi.traverse(scene)
         return cls(scene=scene, sensor=sensor, params=params,

@@ -1,0 +1,229 @@
+"""The harness: run any estimator on a dataset and score it against ground truth.
+
+Stages, each rerunnable on its own (BOP style):
+
+1. :func:`track`    calibrate on a calibration dataset, reset with simulated
+                    operator clicks, one ``estimate`` call per frame (timed);
+                    :func:`write_estimates` -> ``estimates.csv``.
+2. :func:`score`    estimates + ground truth -> ``errors.json`` (per frame)
+                    and ``scores.json`` (summaries) via :mod:`simbench.metrics`.
+
+The estimator sees only what a real set-up gives it (see
+:mod:`estimators.protocol`): frames, camera, model, the calibration run's stage
+log, and clicks simulated from the ground truth plus click noise. Ground truth
+is read here, for the clicks and for scoring, never handed over.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from estimators.protocol import CalibrationRun, Clicks, Estimate, InitialGuess, load_estimator
+from scenes.camera import project
+from scenes.errors import ConfigError
+
+from . import metrics
+from .dataset import Dataset
+
+__all__ = ["simulate_clicks", "calibration_run", "TrackResult", "track", "write_estimates",
+           "read_estimates", "ground_truth_fields", "score", "DEFAULT_CLICK_FEATURES"]
+
+#: Features an operator clicks by default: the top-face tooth-tip corners.
+DEFAULT_CLICK_FEATURES = "*_tip_*_top"
+
+
+def simulate_clicks(ds: Dataset, frame: int = 0, pattern: str = DEFAULT_CLICK_FEATURES,
+                    sigma_px: float = 1.0, seed: int = 0, max_points: int | None = 8) -> Clicks:
+    """The operator's manual clicks on ``frame``: true positions plus noise.
+
+    ``pattern`` selects features (``*`` separated parts all in the name);
+    only features visible in that frame are clicked, at most ``max_points``
+    of them, spread over the list.
+    """
+    model = ds.model
+    names = model.select(pattern)
+    if not names:
+        raise ConfigError("clicks.pattern", pattern, "selects no model feature")
+    gt = ds.frame_truth(frame)
+    idx = model.feature_index(names)
+    idx = idx[gt.feature_visible[idx]]
+    if len(idx) < 4:
+        raise ConfigError("clicks.pattern", pattern, f"only {len(idx)} selected features are visible in "
+                          f"frame {frame}; registration needs at least 4")
+    if max_points is not None and len(idx) > max_points:
+        idx = idx[np.linspace(0, len(idx) - 1, max_points).round().astype(int)]
+    rng = np.random.default_rng([int(seed), int(frame), 7])
+    uv = gt.feature_uv[idx] + rng.normal(0.0, sigma_px, size=(len(idx), 2))
+    return Clicks(names=[model.feature_names[i] for i in idx], uv=uv)
+
+
+def calibration_run(ds: Dataset, clicks: Clicks | None = None) -> CalibrationRun:
+    """What an experimenter has of a calibration dataset (no ground truth)."""
+    frames = np.stack([ds.frame(i) for i in range(len(ds))])
+    return CalibrationRun(frames=frames, stage_z=np.asarray(ds.stage_log.stage_z, float),
+                          microscope=ds.microscope, model=ds.model, clicks=clicks)
+
+
+@dataclass
+class TrackResult:
+    """Per-frame estimates of a sequence, as arrays (NaN where not estimated)."""
+
+    stage_z: np.ndarray          # (N,)
+    uv: np.ndarray               # (N, 2)
+    R: np.ndarray                # (N, 3, 3)
+    t: np.ndarray                # (N, 3)
+    feature_depth: np.ndarray    # (N, F)
+    valid: np.ndarray            # (N,) bool
+    reason: list                 # (N,) str
+    seconds: np.ndarray          # (N,)
+    feature_names: list
+    calibration: dict
+
+    @classmethod
+    def from_estimates(cls, ests: list[Estimate], feature_names: list, calibration: dict | None = None):
+        F = len(feature_names)
+        fd = np.full((len(ests), F), np.nan)
+        for i, e in enumerate(ests):
+            d = np.asarray(e.feature_depth, float)
+            if d.size == F:
+                fd[i] = d
+            elif d.size not in (0,):
+                raise ConfigError(f"estimate[{i}].feature_depth", d.shape,
+                                  f"must hold one depth per model feature ({F}) or be empty")
+        return cls(stage_z=np.array([float(e.stage_z) for e in ests]),
+                   uv=np.array([np.asarray(e.uv, float).reshape(2) for e in ests]),
+                   R=np.array([np.asarray(e.R, float).reshape(3, 3) for e in ests]),
+                   t=np.array([np.asarray(e.t, float).reshape(3) for e in ests]),
+                   feature_depth=fd, valid=np.array([bool(e.valid) for e in ests]),
+                   reason=[str(e.reason) for e in ests], seconds=np.array([e.seconds for e in ests]),
+                   feature_names=list(feature_names), calibration=calibration or {})
+
+
+def track(estimator, dataset: Dataset, calibration: Dataset | None = None, *,
+          estimator_options: dict | None = None, click_sigma_px: float = 1.0, seed: int = 0,
+          progress: bool = False) -> TrackResult:
+    """Calibrate (if a calibration dataset is given), reset, estimate every frame.
+
+    ``estimator`` is an object implementing the protocol or an import path
+    ``"package.module:Class"``.
+    """
+    if isinstance(estimator, str):
+        estimator = load_estimator(estimator, **(estimator_options or {}))
+    cal_info = {}
+    if calibration is not None:
+        cal_clicks = simulate_clicks(calibration, 0, sigma_px=click_sigma_px, seed=seed + 1)
+        cal_info = estimator.calibrate(calibration_run(calibration, cal_clicks)) or {}
+    clicks = simulate_clicks(dataset, 0, sigma_px=click_sigma_px, seed=seed)
+    estimator.reset(InitialGuess(microscope=dataset.microscope, model=dataset.model, clicks=clicks,
+                                 stage_z=float(dataset.stage_log.stage_z[0])))
+    ests = []
+    from tqdm import tqdm
+    for i in tqdm(range(len(dataset)), desc="track", unit="frame", disable=not progress):
+        frame = dataset.frame(i)
+        t0 = time.perf_counter()
+        e = estimator.estimate(frame)
+        e.seconds = time.perf_counter() - t0
+        ests.append(e)
+    return TrackResult.from_estimates(ests, dataset.model.feature_names, cal_info)
+
+
+_POSE_COLS = ["stage_z", "u", "v"] + [f"R{i}{j}" for i in range(3) for j in range(3)] + ["tx", "ty", "tz"]
+
+
+def write_estimates(result: TrackResult, path: str | Path) -> Path:
+    """``estimates.csv``: one row per frame; feature depths as ``fd:<name>`` columns."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".csv.tmp")
+    with open(tmp, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["frame", "valid", "reason", "seconds"] + _POSE_COLS
+                   + [f"fd:{n}" for n in result.feature_names])
+        for i in range(len(result.valid)):
+            row = [i, int(result.valid[i]), result.reason[i], f"{result.seconds[i]:.6g}",
+                   result.stage_z[i], *result.uv[i], *result.R[i].ravel(), *result.t[i],
+                   *result.feature_depth[i]]
+            w.writerow([f"{x:.9g}" if isinstance(x, float) else x for x in row])
+    tmp.replace(path)
+    return path
+
+
+def read_estimates(path: str | Path) -> TrackResult:
+    """Read ``estimates.csv`` back."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"estimates {path}: no such file")
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    head, body = rows[0], rows[1:]
+    col = {h: k for k, h in enumerate(head)}
+    for c in ["frame", "valid"] + _POSE_COLS:
+        if c not in col:
+            raise ConfigError(f"{path}", c, "column missing: not an estimates.csv")
+    fnames = [h[3:] for h in head if h.startswith("fd:")]
+    A = np.array([[float(r[col[c]]) for c in _POSE_COLS] for r in body]).reshape(len(body), -1)
+    fd = np.array([[float(r[col["fd:" + n]]) for n in fnames] for r in body]).reshape(len(body), len(fnames))
+    return TrackResult(stage_z=A[:, 0], uv=A[:, 1:3], R=A[:, 3:12].reshape(-1, 3, 3), t=A[:, 12:15],
+                       feature_depth=fd, valid=np.array([r[col["valid"]] == "1" for r in body]),
+                       reason=[r[col["reason"]] for r in body],
+                       seconds=np.array([float(r[col["seconds"]]) for r in body]),
+                       feature_names=fnames, calibration={})
+
+
+def ground_truth_fields(ds: Dataset) -> dict:
+    """Ground truth in the fields :func:`simbench.metrics.score_trajectory` reads."""
+    if not ds.has_ground_truth:
+        raise ConfigError("dataset", str(ds.root), "has no ground truth to score against")
+    gt = ds.ground_truth
+    uv = np.stack([project(np.zeros((1, 3)), gt.R[i], gt.t[i], ds.microscope)[0] for i in range(len(gt.R))])
+    return {"z": gt.stage_z, "uv": uv, "R": gt.R, "t": gt.t, "feature_z": gt.feature_depth}
+
+
+def _estimated_fields(r: TrackResult) -> dict:
+    """The fields an estimator filled (finite somewhere), invalid frames as NaN."""
+    out = {}
+    bad = ~r.valid
+    for key, arr in (("z", r.stage_z), ("uv", r.uv), ("R", r.R), ("t", r.t), ("feature_z", r.feature_depth)):
+        a = np.array(arr, dtype=float, copy=True)
+        if a.size == 0 or not np.isfinite(a).any():
+            continue
+        a[bad] = np.nan
+        out[key] = a
+    return out
+
+
+def score(result: TrackResult, ds: Dataset, out_dir: str | Path | None = None, *,
+          period_frames: float | None = None, feature_in_range=None) -> dict:
+    """Score estimates against the dataset's ground truth; write the JSON files.
+
+    Returns the scores dict (``scores.json``); ``errors.json`` holds the
+    per-frame error series.
+    """
+    gt = ground_truth_fields(ds)
+    est = _estimated_fields(result)
+    if not est:
+        raise ConfigError("estimates", "all NaN", "the estimator filled no field to score")
+    if len(result.valid) != len(ds):
+        raise ConfigError("estimates", f"{len(result.valid)} frames",
+                          f"the dataset has {len(ds)} frames")
+    if feature_in_range is not None:
+        gt = {**gt, "feature_in_range": np.asarray(feature_in_range, bool)}
+    full = metrics.score_trajectory(est, gt, ds.model, ds.microscope, period_frames=period_frames,
+                                    per_frame=True)
+    per_frame = full.pop("per_frame", None)
+    secs = result.seconds[np.isfinite(result.seconds)]
+    full["timing"] = {"ms_per_frame_mean": float(secs.mean() * 1e3) if secs.size else None,
+                      "ms_per_frame_median": float(np.median(secs) * 1e3) if secs.size else None,
+                      "frames_per_second": float(1.0 / secs.mean()) if secs.size and secs.mean() > 0 else None}
+    full["valid_fraction"] = float(result.valid.mean()) if result.valid.size else None
+    if out_dir is not None:
+        out_dir = Path(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / "errors.json").write_text(json.dumps(per_frame, indent=1, allow_nan=False))
+        (out_dir / "scores.json").write_text(json.dumps(full, indent=1, allow_nan=False))
+    return full
