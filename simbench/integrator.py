@@ -1,0 +1,474 @@
+"""``brightfield``: a low-noise integrator for transparent objects under Koehler light.
+
+Registered as the Mitsuba integrator plugin ``brightfield`` (on import of
+this module; :meth:`simbench.scene.SceneHandle.build` imports it when asked
+for it). It renders the same image as Mitsuba's stock ``path`` integrator on
+the bench's scenes (a dielectric body, a distant condenser disk, the
+telecentric sensor), with far less Monte Carlo noise per unit of time.
+
+Where the stock path tracer's noise comes from, and what replaces it
+---------------------------------------------------------------------
+
+1. **Pupil hit-or-miss.** A pixel is the mean, over the objective's pupil
+   disk (rho = n sin theta <= NA), of the radiance carried back along each
+   direction: a lit/unlit pattern (the condenser cone, distorted by the
+   object's refraction) times Fresnel factors. The sensor's own sampler
+   draws a mixture of the condenser disk and the whole pupil (MIS weights),
+   so even an empty field is noisy (a sample of the whole pupil is lit or
+   not). Here, with the :class:`simbench.sensor.TelecentricSensor`, the
+   integrator draws its own pupil samples from two **disjoint strata**: the
+   condenser disk rho < NA_c (``cone_fraction`` of the samples) and the
+   annulus NA_c <= rho < NA (the rest), each weighted by its area fraction
+   over its sample count. Inside each stratum the samples of a pixel form a
+   **randomly shifted rank-1 (Korobov/Fibonacci) lattice** in (r^2, phi)
+   (Cranley-Patterson rotation, one random shift per pixel and stratum), so
+   every sample is uniform in its stratum (unbiased) and the set is
+   evenly spread (variance of a lit/unlit boundary falls like N^-1.5
+   instead of N^-1). An unobstructed pixel, lit exactly on the first
+   stratum, then has no pupil noise at all. The position inside the pixel
+   is jittered uniformly (box filter, as the film of the stock path).
+   Other sensors, or ``spp < 2``, fall back to the sensor's own sampling
+   through Mitsuba's render loop (:meth:`BrightfieldIntegrator.sample`).
+
+2. **Random choice between reflection and transmission** at each
+   dielectric interface. Here refraction is **deterministic**: the ray
+   follows the transmitted direction with weight T (Fresnel, unpolarised,
+   from the scene's own ``dielectric`` BSDF, times its eta^2 radiance
+   scaling: Mitsuba's dielectric is called with sample1 = 1, so its lobe
+   selection always picks transmission except under total internal
+   reflection, which it returns with weight 1 and which is followed
+   exactly). The reflected branch (weight R = 1 - T) is handled by
+   ``reflection``:
+
+   - ``"toward"`` (default): where the reflected ray heads towards the
+     condenser (its direction has a positive component along the condenser
+     axis), the branch is sampled as the stock dielectric does (reflect with
+     probability R, weight 1; else transmit, weight T / (1 - R) = 1):
+     unbiased. Where it heads away from the condenser (e.g. off the slide's
+     top or the gear's top face, back towards the objective), it is
+     **dropped**: such a branch can reach the light only after a second
+     partial reflection, so the bias is of order R1 R2 (< 1e-4 for the
+     R ~ 0.4-5 % of IP-L/water and glass/water at the pupil's angles);
+     measured below.
+   - ``"all"``: the stock choice at every interface (unbiased, noisier).
+   - ``"none"``: transmission only (drops every partial reflection; biased
+     where grazing reflections off the gear's walls are bright).
+
+3. **Hit-or-miss of the condenser disk.** With ``condenser = "cone"``
+   (default) a ray that leaves the scene's geometry (or reaches the emitter
+   disk) is lit when its direction lies inside the cone that the condenser
+   disk subtends from the field centre (the world origin), with the disk's
+   radiance: the ideal Koehler condenser that the disk stands for, the same
+   cone at every field point, a hard edge (no smoothing, no bias beyond the
+   geometry). Its edge then coincides exactly with the pupil strata's
+   boundary for unrefracted rays. The stock path tracer intersects the disk
+   at 1e4 um: off-axis field points see its cone shifted by (field
+   offset)/(1e4 um), about 0.2 % of theta_c at 24 um off axis; the
+   background level differs at second order (~1e-5), edges by a sliver.
+   ``condenser = "disk"`` intersects the disk like the stock integrator
+   (exact, ``si.emitter(scene).eval``).
+
+Other approximations (all measured in results/benchmarks/integrator.md
+against the stock ``path`` on the same scene and sensor): no Russian
+roulette (paths end at ``max_depth`` vertices, the stock convention: light
+is collected at vertices 0 .. max_depth - 1); the emitter disk ends a path
+(the stock path tracer bounces off the disk's default diffuse BSDF, which
+can reach the light only through a further reflection off the sample: <
+1e-6); non-dielectric surfaces (e.g. a black knife edge) are BSDF-sampled
+once per vertex, without emitter sampling (unbiased; only the variance
+differs from the stock integrator).
+
+The path loop is one Dr.Jit symbolic loop (:func:`drjit.while_loop`): one
+kernel per render, no Python per-sample work; the seed enters as an opaque
+value, so frames after the first reuse the compiled kernel.
+"""
+from __future__ import annotations
+
+import math
+
+from .backend import mitsuba
+
+mi = mitsuba()
+import drjit as dr  # noqa: E402  (after the backend chose the libLLVM)
+
+from .sensor import TelecentricSensor  # noqa: E402
+
+__all__ = ["BrightfieldIntegrator", "korobov_generator", "REFLECTION_MODES", "CONDENSER_MODES"]
+
+REFLECTION_MODES = ("toward", "all", "none")
+CONDENSER_MODES = ("cone", "disk")
+
+
+def korobov_generator(n: int) -> int:
+    """Generator g of the rank-1 lattice {(k/n, k g/n mod 1)}: g ~ n / golden ratio, coprime to n.
+
+    For Fibonacci n this is the Fibonacci lattice; for other n, the nearest
+    coprime integer to n / phi keeps the points evenly spread.
+    """
+    if n <= 2:
+        return 1
+    g0 = int(round(n / ((1.0 + math.sqrt(5.0)) / 2.0)))
+    for d in range(n):
+        for g in (g0 - d, g0 + d):
+            if 0 < g < n and math.gcd(g, n) == 1:
+                return g
+    return 1
+
+
+class BrightfieldIntegrator(mi.SamplingIntegrator):
+    """Deterministic-refraction path tracer with stratified pupil sampling.
+
+    Plugin properties: ``max_depth`` (int, 12: path vertices at which light
+    is collected), ``reflection`` (``"toward"``, ``"all"`` or ``"none"``,
+    see the module docstring), ``condenser`` (``"cone"`` or ``"disk"``),
+    ``cone_fraction`` (float in (0, 1), 0.5: share of a pixel's samples in
+    the condenser stratum of the pupil), ``pupil`` (``"strata"`` or
+    ``"sensor"``: the sensor's own mixture sampling through Mitsuba's
+    render loop).
+    """
+
+    def __init__(self, props):
+        mi.SamplingIntegrator.__init__(self, props)
+        self.max_depth = int(props.get("max_depth", 12))
+        if self.max_depth < 1:
+            raise ValueError(f"brightfield: max_depth = {self.max_depth} must be >= 1")
+        self.reflection = str(props.get("reflection", "toward"))
+        if self.reflection not in REFLECTION_MODES:
+            raise ValueError(f"brightfield: reflection = {self.reflection!r}: one of {REFLECTION_MODES}")
+        self.condenser = str(props.get("condenser", "cone"))
+        if self.condenser not in CONDENSER_MODES:
+            raise ValueError(f"brightfield: condenser = {self.condenser!r}: one of {CONDENSER_MODES}")
+        self.cone_fraction = float(props.get("cone_fraction", 0.25))
+        if not 0.0 < self.cone_fraction < 1.0:
+            raise ValueError(f"brightfield: cone_fraction = {self.cone_fraction} must be in (0, 1)")
+        self.split = int(props.get("split", 1))
+        if not 0 <= self.split <= 4:
+            raise ValueError(f"brightfield: split = {self.split} must be in [0, 4]")
+        self.rings = int(props.get("rings", 8))
+        self.pilot = bool(props.get("pilot", True))
+        self.pilot_stride = int(props.get("pilot_stride", 8))
+        self.pilot_samples = int(props.get("pilot_samples", 64))
+        self.defensive = float(props.get("defensive", 0.1))
+        if self.rings < 1 or self.pilot_stride < 1 or self.pilot_samples < 4:
+            raise ValueError("brightfield: rings, pilot_stride >= 1, pilot_samples >= 4")
+        if not 0.0 < self.defensive <= 1.0:
+            raise ValueError(f"brightfield: defensive = {self.defensive} must be in (0, 1]")
+        self.pupil = str(props.get("pupil", "strata"))
+        if self.pupil not in ("strata", "sensor"):
+            raise ValueError(f"brightfield: pupil = {self.pupil!r}: 'strata' or 'sensor'")
+
+    # ------------------------------------------------------------ condenser
+    @staticmethod
+    def condenser_cone(scene):
+        """(axis, cos of the half-angle, radiance) of the condenser seen from the origin.
+
+        The condenser is the scene's one area emitter on a disk; ``None``
+        where the scene has another kind of light (then only ``"disk"`` mode
+        applies).
+        """
+        ems = [e for e in scene.emitters() if e.get_shape() is not None]
+        if len(ems) != 1 or len(scene.emitters()) != 1:
+            return None
+        em = ems[0]
+        box = em.get_shape().bbox()
+        c = [0.5 * (float(box.min[i]) + float(box.max[i])) for i in range(3)]
+        ext = [float(box.max[i]) - float(box.min[i]) for i in range(3)]
+        dist = math.sqrt(sum(v * v for v in c))
+        radius = 0.5 * max(ext)
+        if dist <= 0.0 or radius <= 0.0:
+            return None
+        params = mi.traverse(em)
+        if "radiance.value" not in params:
+            return None
+        Le = float(dr.ravel(params["radiance.value"])[0])
+        axis = [v / dist for v in c]
+        return axis, dist / math.sqrt(dist * dist + radius * radius), Le
+
+    # ------------------------------------------------------------ path loop
+    def trace(self, scene, ray, rng, active):
+        """Radiance along ``ray`` (Float), deterministic refraction, one symbolic loop."""
+        cone = self.condenser_cone(scene) if self.condenser == "cone" else None
+        use_cone = cone is not None
+        if use_cone:
+            axis = mi.Vector3f(*cone[0])
+            cos_c, Le_c = cone[1], cone[2]
+        else:
+            axis = mi.Vector3f(0.0, 0.0, 1.0)
+            cos_c, Le_c = 1.0, 0.0
+        mode = self.reflection
+        max_depth = self.max_depth
+        ctx = mi.BSDFContext()
+
+        n_slots = self.split
+
+        def cond(ray, beta, L, depth, rng, active, slots, nint):
+            alive = mi.Bool(active)
+            for s in slots:
+                alive |= s[3]
+            return alive
+
+        def body(ray, beta, L, depth, rng, active, slots, nint):
+            # a finished path resumes from the last stored reflected branch
+            for s in reversed(slots):
+                load = ~active & s[3]
+                ray = dr.select(load, s[0], ray)
+                beta = dr.select(load, s[1], beta)
+                depth = dr.select(load, s[2], depth)
+                s[3] = s[3] & ~load
+                active = active | load
+            si = scene.ray_intersect(ray, active)
+            valid = si.is_valid()
+            emitter = si.emitter(scene, active)
+            on_em = active & valid & (emitter != None)  # noqa: E711  (Dr.Jit pointer test)
+            if use_cone:
+                out = active & (~valid | on_em)
+                lit = out & (dr.dot(ray.d, axis) >= cos_c)
+                L = dr.select(lit, L + beta * Le_c, L)
+            else:
+                Le = emitter.eval(si, on_em)[0]
+                L = dr.select(on_em, L + beta * Le, L)
+            active = active & valid & ~on_em & (depth + 1 < max_depth)
+
+            bsdf = si.bsdf(ray)
+            flags = bsdf.flags()
+            dielectric = mi.has_flag(flags, mi.BSDFFlags.DeltaTransmission) & \
+                mi.has_flag(flags, mi.BSDFFlags.DeltaReflection)
+            u = rng.next_float32(active)
+            u2 = mi.Point2f(rng.next_float32(active), rng.next_float32(active))
+            # sample1 = 1: Mitsuba's dielectric picks transmission unless T = 0 (TIR)
+            s1 = dr.select(dielectric, 1.0, u)
+            bs, w = bsdf.sample(ctx, si, s1, u2, active)
+            w = w[0]
+            d_main = si.to_world(bs.wo)
+            tir = dielectric & mi.has_flag(bs.sampled_type, mi.BSDFFlags.DeltaReflection)
+            refr = active & dielectric & ~tir
+            T = bs.pdf                      # transmittance of the selected (transmitted) lobe
+            R = 1.0 - T
+            d_refl = si.to_world(mi.reflect(si.wi))
+            if mode == "all":
+                wanted = refr
+            elif mode == "toward":
+                wanted = refr & (dr.dot(d_refl, axis) > 0.0)
+            else:
+                wanted = mi.Bool(False)
+            # splitting: the reflected branch goes to the first free slot (weight R) ...
+            split = mi.Bool(False)
+            for s in slots:
+                put = wanted & ~split & ~s[3]
+                s[0] = dr.select(put, si.spawn_ray(d_refl), s[0])
+                s[1] = dr.select(put, beta * R, s[1])
+                s[2] = dr.select(put, depth + 1, s[2])
+                s[3] = s[3] | put
+                split = split | put
+            # ... or, with no slot free, the stock random choice (reflect w.p. R, weight 1)
+            sampled = wanted & ~split
+            take_r = sampled & (u < R)
+            # transmitted: weight T (split or dropped branch), T / (1 - R) = 1 (sampled)
+            w_main = dr.select(refr & ~sampled, w * T, w)
+            beta = dr.select(take_r, beta, beta * w_main)
+            d = dr.select(take_r, d_refl, d_main)
+            ray = si.spawn_ray(d)
+            depth = depth + 1
+            active = active & (beta != 0.0)
+            nint = dr.select(refr | tir, nint + dr.select(split | tir, 2, 1), nint)
+            return ray, beta, L, depth, rng, active, slots, nint
+
+        slots = [[dr.zeros(mi.Ray3f), mi.Float(0.0), mi.UInt32(0), mi.Bool(False)]
+                 for _ in range(n_slots)]
+        state = (mi.Ray3f(ray), mi.Float(1.0), mi.Float(0.0), mi.UInt32(0), rng, mi.Bool(active), slots,
+                 mi.UInt32(0))
+        state = dr.while_loop(state, cond, body,
+                              labels=("ray", "beta", "L", "depth", "rng", "active", "slots", "nint"),
+                              label="brightfield")
+        return state[2], state[7]
+
+    # ------------------------------------------------------------ interfaces
+    def sample(self, scene, sampler, ray, medium=None, active=True):
+        """Mitsuba's per-ray interface (used for non-telecentric sensors and ``pupil="sensor"``)."""
+        n = dr.width(ray.o)
+        a = mi.UInt32(sampler.next_1d() * 4294967296.0)
+        b = mi.UInt32(sampler.next_1d() * 4294967296.0)
+        rng = mi.PCG32(n, mi.UInt64(a), mi.UInt64(b))
+        L, _ = self.trace(scene, mi.Ray3f(ray), rng, active)
+        return mi.Color1f(L), mi.Bool(True), []
+
+    def aov_names(self):
+        return []
+
+    # ------------------------------------------------------------ pupil plan
+    def ring_bounds(self, na: float, na_c: float):
+        """r^2 bounds (NA units) of the annulus's equal-area rings, ``rings + 1`` values."""
+        K = self.rings
+        return [na_c * na_c + (na * na - na_c * na_c) * i / K for i in range(K + 1)]
+
+    def default_plan(self, spp: int):
+        """Plan without a pilot: ``cone_fraction`` in the cone, the annulus uniform."""
+        n_c = min(spp - 1, max(1, int(round(self.cone_fraction * spp))))
+        q = [1.0 / self.rings] * self.rings
+        return n_c, q
+
+    def plan_from_pilot(self, values, stratum, spp: int, frac_c: float):
+        """Neyman allocation from pilot samples.
+
+        ``values`` (P, M): radiance of M uniform pupil samples at P pixels;
+        ``stratum`` (P, M): 0 for the cone, 1 + i for annulus ring i. The cone
+        gets n_c samples and ring i a share q_i of the annulus's samples,
+        proportional to area x within-pixel standard deviation, each ring
+        keeping ``defensive`` of its uniform share (so every part of the pupil
+        keeps a positive density: unbiased whatever the pilot missed).
+        """
+        import numpy as np
+        K = self.rings
+        area = np.array([frac_c] + [(1.0 - frac_c) / K] * K)
+        sd = np.zeros(K + 1)
+        for s in range(K + 1):
+            m = stratum == s
+            cnt = m.sum(axis=1)
+            ok = cnt >= 2
+            if not ok.any():
+                continue
+            x = np.where(m, values, 0.0)
+            mean = x.sum(axis=1) / np.maximum(cnt, 1)
+            var = (np.where(m, (values - mean[:, None]) ** 2, 0.0).sum(axis=1) / np.maximum(cnt - 1, 1))
+            sd[s] = np.sqrt(var[ok].mean())
+        a = area * sd
+        if a.sum() <= 0.0:
+            return self.default_plan(spp)
+        share_c = a[0] / a.sum()
+        share_c = min(max(share_c, 0.5 * self.cone_fraction), 0.75)
+        n_c = min(spp - 1, max(1, int(round(share_c * spp))))
+        ar = a[1:]
+        uni = np.full(K, 1.0 / K)
+        q = uni if ar.sum() <= 0.0 else (1.0 - self.defensive) * ar / ar.sum() + self.defensive * uni
+        return n_c, [float(v) for v in q / q.sum()]
+
+    def _pilot(self, scene, sensor, seed_o):
+        """Uniform pupil samples on a sparse pixel grid (the pilot of :meth:`plan_from_pilot`)."""
+        import numpy as np
+        W, H = sensor.width, sensor.height
+        st, M = self.pilot_stride, self.pilot_samples
+        ys, xs = np.meshgrid(np.arange(st // 2, H, st), np.arange(st // 2, W, st), indexing="ij")
+        pix = mi.UInt32((ys * W + xs).ravel().astype(np.uint32))
+        P = dr.width(pix)
+        n = P * M
+        idx = dr.arange(mi.UInt32, n)
+        p = dr.gather(mi.UInt32, pix, idx // M)
+        v0, v1 = mi.sample_tea_32(seed_o ^ 0x2545F491, idx)
+        rng = mi.PCG32(n, mi.UInt64(v0), mi.UInt64(v1))
+        py = p // W
+        px = p - py * W
+        s2 = mi.Point2f((mi.Float(px) + rng.next_float32()) / W, (mi.Float(py) + rng.next_float32()) / H)
+        na, na_c = sensor.na, sensor.na_c
+        r2 = rng.next_float32() * (na * na)
+        r = dr.sqrt(r2)
+        sphi, cphi = dr.sincos(2.0 * math.pi * rng.next_float32())
+        L, _ = self.trace(scene, sensor._ray(s2, mi.Point2f(r * cphi, r * sphi)), rng, mi.Bool(True))
+        ring = mi.UInt32(dr.clip((r2 - na_c * na_c) / (na * na - na_c * na_c) * self.rings,
+                                 0, self.rings - 1))
+        stratum = dr.select(r2 < na_c * na_c, mi.UInt32(0), ring + 1)
+        dr.eval(L, stratum)
+        return (np.asarray(L, dtype=np.float64).reshape(P, M), np.asarray(stratum).reshape(P, M))
+
+    def _pass(self, scene, sensor, seed_o, spp: int, plan):
+        """Mean radiance of every pixel at ``spp`` samples with the pupil ``plan``.
+
+        The plan's numbers enter as opaque values: a new plan reuses the kernel.
+        """
+        W, H = sensor.width, sensor.height
+        n = W * H * spp
+        if n > 2 ** 32:
+            raise ValueError(f"brightfield: {W}x{H} x {spp} spp = {n} samples exceeds 2^32")
+        n_c, q = plan
+        n_a = spp - n_c
+        K = self.rings
+        na, na_c = sensor.na, sensor.na_c
+        frac_c = (na_c / na) ** 2
+        nc_o = dr.opaque(mi.UInt32, n_c)
+        na_o = dr.opaque(mi.UInt32, n_a)
+        gc_o = dr.opaque(mi.UInt32, korobov_generator(n_c))
+        ga_o = dr.opaque(mi.UInt32, korobov_generator(n_a))
+        cdf = [0.0]
+        for v in q:
+            cdf.append(cdf[-1] + v)
+        cdf[-1] = 1.0
+        cdf_o = [dr.opaque(mi.Float, c) for c in cdf]
+        wring_o = [dr.opaque(mi.Float, (1.0 - frac_c) / K / max(v, 1e-12) * spp / n_a) for v in q]
+        wc_o = dr.opaque(mi.Float, frac_c * spp / n_c)
+        r2b = self.ring_bounds(na, na_c)
+
+        idx = dr.arange(mi.UInt32, n)
+        pix = idx // spp
+        j = idx - pix * spp
+        py = pix // W
+        px = pix - py * W
+        v0, v1 = mi.sample_tea_32(seed_o, idx)
+        rng = mi.PCG32(n, mi.UInt64(v0), mi.UInt64(v1))
+        # film position: uniform jitter in the pixel (box filter)
+        jx = rng.next_float32()
+        jy = rng.next_float32()
+        s2 = mi.Point2f((mi.Float(px) + jx) / W, (mi.Float(py) + jy) / H)
+        # pupil: cone and annulus strata, each a randomly shifted rank-1 lattice
+        in_c = j < nc_o
+        k = dr.select(in_c, j, j - nc_o)
+        N = dr.select(in_c, nc_o, na_o)
+        g = dr.select(in_c, gc_o, ga_o)
+        s0, s1 = mi.sample_tea_32(seed_o ^ 0x5BD1E995, pix * 2 + dr.select(in_c, 0, 1))
+        sx = mi.Float(s0 >> 8) * (1.0 / 16777216.0)
+        sy = mi.Float(s1 >> 8) * (1.0 / 16777216.0)
+        Nf = mi.Float(N)
+        x = mi.Float(k) / Nf + sx
+        x = x - dr.floor(x)
+        y = mi.Float((k * g) % N) / Nf + sy
+        y = y - dr.floor(y)
+        # annulus: x through the rings' CDF (piecewise-uniform density in r^2)
+        r2_a = mi.Float(r2b[0])
+        w_a = mi.Float(wring_o[0])
+        for i in range(K):
+            lo, hi = cdf_o[i], cdf_o[i + 1]
+            here = (x >= lo) & (x < hi) if i < K - 1 else (x >= lo)
+            t = (x - lo) / dr.maximum(hi - lo, 1e-12)
+            r2_a = dr.select(here, r2b[i] + t * (r2b[i + 1] - r2b[i]), r2_a)
+            w_a = dr.select(here, wring_o[i], w_a)
+        r2 = dr.select(in_c, x * (na_c * na_c), r2_a)
+        r = dr.safe_sqrt(dr.minimum(r2, na * na * 0.99999994))
+        sphi, cphi = dr.sincos(2.0 * math.pi * y)
+        ray = sensor._ray(s2, mi.Point2f(r * cphi, r * sphi))
+        wgt = dr.select(in_c, wc_o, w_a)
+        L, _ = self.trace(scene, ray, rng, mi.Bool(True))
+        L = dr.select(dr.isfinite(L), L, 0.0)
+        return dr.block_sum(wgt * L, spp) * (1.0 / spp)
+
+    def plan(self, scene, sensor, seed, spp: int):
+        """The pupil plan of a frame: (n_cone, ring shares), from a pilot when enabled."""
+        if not self.pilot or spp < 4:
+            return self.default_plan(spp)
+        seed_o = mi.UInt32(seed)
+        dr.make_opaque(seed_o)
+        vals, strata = self._pilot(scene, sensor, seed_o)
+        return self.plan_from_pilot(vals, strata, spp, (sensor.na_c / sensor.na) ** 2)
+
+    def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
+        if isinstance(sensor, int):
+            sensor = scene.sensors()[sensor]
+        spp = int(spp) if spp else int(sensor.sampler().sample_count())
+        if (not isinstance(sensor, TelecentricSensor) or self.pupil != "strata" or spp < 2
+                or sensor.na_c <= 0.0 or not develop):
+            return mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop, evaluate)
+        W, H = sensor.width, sensor.height
+        with dr.suspend_grad():
+            plan = self.plan(scene, sensor, seed, spp)
+            self.last_plan = plan
+            seed_o = mi.UInt32(seed)
+            dr.make_opaque(seed_o)
+            img = self._pass(scene, sensor, seed_o, spp, plan)
+            out = mi.TensorXf(img, shape=(H, W, 1))
+            if evaluate:
+                dr.eval(out)
+            return out
+
+    def to_string(self):
+        return (f"BrightfieldIntegrator[max_depth={self.max_depth}, reflection={self.reflection}, "
+                f"condenser={self.condenser}, cone_fraction={self.cone_fraction}, pupil={self.pupil}]")
+
+
+mi.register_integrator("brightfield", lambda props: BrightfieldIntegrator(props))
