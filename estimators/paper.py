@@ -26,14 +26,18 @@ class GlobalDepthEstimator:
     focus : str
         Focus-measure code (GDER, eq. 3, as in the paper).
     focus_params : dict
-        Operator parameters (``sigma`` for GDER).
+        Operator parameters. The paper does not give GDER's sigma; the
+        default 2.5 px (0.19 um at 0.074 um/px) keeps the edges' detail
+        while averaging pixel-scale noise (camera and Monte Carlo), which at
+        sigma = 1 px reads as sharpness and flattens the calibration peak.
     n_max : int
         Largest number of Gaussians tried in the calibration fit.
     """
 
     def __init__(self, focus: str = "GDER", focus_params: dict | None = None, n_max: int = 4):
         self.focus = focus
-        self.focus_params = dict(focus_params or {})
+        self.focus_params = dict({"sigma": 2.5} if focus_params is None and focus.upper() == "GDER"
+                                 else (focus_params or {}))
         self.n_max = n_max
         self.calibration = None
         self.tracker = None

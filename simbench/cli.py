@@ -3,9 +3,14 @@
     simbench render SCENARIO --out DIR [--frames N] [--resolution WxH] [--spp N]
                                        [--workers N] [--seed N] [--no-noise-check]
     simbench presets                  list the bundled scenario presets
-    simbench main [--out DIR]         the README's main job: render the
-                                      embedded default scenario and summarise it
     simbench info DATASET             summarise a dataset (frames, noise, checksums)
+    simbench calibrate --estimator SPEC --calibration DS --out DIR
+    simbench track --estimator SPEC --dataset DS [--calibration DS] --out DIR
+    simbench score --estimates DIR/estimates.csv --dataset DS --out DIR
+    simbench run EXPERIMENT [--out results] [--cache cache]
+    simbench experiments              list the named experiments
+    simbench main                     the README's main job: the small default
+                                      experiment end to end; prints its report's path
 
 Bad input ends with a non-zero exit status and a one-line reason.
 """
@@ -48,11 +53,45 @@ def build_parser() -> argparse.ArgumentParser:
                    help="skip the Monte Carlo noise estimate (one extra frame render)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     sub.add_parser("presets", help="list bundled scenario presets")
-    m = sub.add_parser("main", help="the main job: render the embedded default and summarise it")
-    m.add_argument("--out", type=Path, default=DEFAULT_CACHE / "smoke", help="dataset directory")
+    m = sub.add_parser("main", help="the main job: the small default experiment end to end",
+                       description="Render (cached), calibrate, track, score and report the 'smoke' "
+                       "experiment; prints where its report is.")
+    m.add_argument("--out", type=Path, default=Path("results"), help="results root")
+    m.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="dataset cache")
     m.add_argument("--workers", type=int, help="render processes (0 = one per core)")
     i = sub.add_parser("info", help="summarise a dataset")
     i.add_argument("dataset", type=Path)
+    c = sub.add_parser("calibrate", help="calibrate an estimator on a calibration dataset",
+                       description="Run an estimator's calibrate() on a calibration dataset and write "
+                       "what it reports to DIR/calibration.json.")
+    c.add_argument("--estimator", required=True, help="package.module:Class")
+    c.add_argument("--options", default="{}", help="estimator options as JSON")
+    c.add_argument("--calibration", required=True, type=Path, help="calibration dataset")
+    c.add_argument("--out", required=True, type=Path)
+    t = sub.add_parser("track", help="run an estimator over a dataset -> estimates.csv",
+                       description="Calibrate (optional), reset with simulated operator clicks, "
+                       "estimate every frame; writes DIR/estimates.csv and DIR/calibration.json.")
+    t.add_argument("--estimator", required=True, help="package.module:Class")
+    t.add_argument("--options", default="{}", help="estimator options as JSON")
+    t.add_argument("--dataset", required=True, type=Path)
+    t.add_argument("--calibration", type=Path, help="calibration dataset")
+    t.add_argument("--click-sigma", type=float, default=1.0, help="click noise (px)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--out", required=True, type=Path)
+    sc = sub.add_parser("score", help="score estimates against a dataset's ground truth",
+                        description="Writes DIR/errors.json (per frame) and DIR/scores.json.")
+    sc.add_argument("--estimates", required=True, type=Path)
+    sc.add_argument("--dataset", required=True, type=Path)
+    sc.add_argument("--period-frames", type=float, help="period of a periodic trajectory (frames)")
+    sc.add_argument("--out", required=True, type=Path)
+    r2 = sub.add_parser("run", help="run a named experiment end to end",
+                        description="Render (or reuse cached) datasets, calibrate, track, score and "
+                        "write OUT/EXPERIMENT/report.md with scores and figures.")
+    r2.add_argument("experiment")
+    r2.add_argument("--out", type=Path, default=Path("results"))
+    r2.add_argument("--cache", type=Path, default=DEFAULT_CACHE)
+    r2.add_argument("--workers", type=int)
+    sub.add_parser("experiments", help="list the named experiments")
     return p
 
 
@@ -91,13 +130,68 @@ def _cmd_render(args) -> int:
     return 0
 
 
-def _cmd_main(args) -> int:
-    from scenes.scenario import load_scenario
-    from simbench.render import render_dataset
-    sc = load_scenario("smoke")
-    ds = render_dataset(sc, args.out, workers=args.workers)
-    print(_summary(ds))
-    print(f"frames: {Path(args.out) / 'frames'}  manifest: {Path(args.out) / 'manifest.json'}")
+def _cmd_run(name: str, out: Path, cache: Path, workers) -> int:
+    from simbench.experiments import run_experiment
+    report = run_experiment(name, out=out, cache=cache, workers=workers)
+    print(f"report: {report}")
+    return 0
+
+
+def _options(text: str) -> dict:
+    try:
+        d = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ConfigErrorProxy("--options", text, f"not JSON: {exc}")
+    if not isinstance(d, dict):
+        raise ConfigErrorProxy("--options", text, "must be a JSON object")
+    return d
+
+
+def ConfigErrorProxy(field, value, reason):
+    from scenes.errors import ConfigError
+    return ConfigError(field, value, reason)
+
+
+def _dataset(path: Path, what: str):
+    from simbench.dataset import Dataset
+    if not Path(path).exists():
+        raise FileNotFoundError(f"{what} {path}: no such dataset directory")
+    return Dataset(path)
+
+
+def _cmd_calibrate(args) -> int:
+    from estimators.protocol import load_estimator
+    from simbench import harness
+    est = load_estimator(args.estimator, **_options(args.options))
+    cal = _dataset(args.calibration, "--calibration")
+    info = est.calibrate(harness.calibration_run(cal, harness.simulate_clicks(cal, 0, seed=1)))
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "calibration.json").write_text(json.dumps(info, indent=1, default=float))
+    print(f"calibration: {args.out / 'calibration.json'}")
+    return 0
+
+
+def _cmd_track(args) -> int:
+    from simbench import harness
+    ds = _dataset(args.dataset, "--dataset")
+    cal = _dataset(args.calibration, "--calibration") if args.calibration else None
+    r = harness.track(args.estimator, ds, cal, estimator_options=_options(args.options),
+                      click_sigma_px=args.click_sigma, seed=args.seed, progress=True)
+    p = harness.write_estimates(r, args.out / "estimates.csv")
+    (args.out / "calibration.json").write_text(json.dumps(r.calibration, indent=1, default=float))
+    print(f"estimates: {p} ({int(r.valid.sum())} of {len(r.valid)} frames valid)")
+    return 0
+
+
+def _cmd_score(args) -> int:
+    from simbench import harness
+    ds = _dataset(args.dataset, "--dataset")
+    r = harness.read_estimates(args.estimates)
+    s = harness.score(r, ds, args.out, period_frames=args.period_frames)
+    d = s.get("depth") or {}
+    if d:
+        print(f"depth RMSE {d.get('rmse')} um over {d.get('n_valid')} valid frames")
+    print(f"scores: {args.out / 'scores.json'}")
     return 0
 
 
@@ -110,6 +204,11 @@ def _cmd_info(args) -> int:
     return 0 if not bad else 1
 
 
+def _debug() -> bool:
+    import os
+    return bool(os.environ.get("SIMBENCH_DEBUG"))
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from scenes.errors import ConfigError
@@ -117,7 +216,20 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "render":
             return _cmd_render(args)
         if args.command == "main":
-            return _cmd_main(args)
+            return _cmd_run("smoke", args.out, args.cache, args.workers)
+        if args.command == "run":
+            return _cmd_run(args.experiment, args.out, args.cache, args.workers)
+        if args.command == "calibrate":
+            return _cmd_calibrate(args)
+        if args.command == "track":
+            return _cmd_track(args)
+        if args.command == "score":
+            return _cmd_score(args)
+        if args.command == "experiments":
+            from simbench.experiments import EXPERIMENTS
+            for name, ex in sorted(EXPERIMENTS.items()):
+                print(f"{name:20s} {ex.description}")
+            return 0
         if args.command == "info":
             return _cmd_info(args)
         if args.command == "presets":
@@ -133,7 +245,8 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # one line, never a traceback, for expected failures
         from simbench.backend import BackendError
         from simbench.dataset import DatasetError
-        if isinstance(exc, (BackendError, DatasetError, FileNotFoundError)):
+        if isinstance(exc, (BackendError, DatasetError, FileNotFoundError, ImportError,
+                            AttributeError, TypeError)) and not _debug():
             print(f"simbench: error: {exc}", file=sys.stderr)
             return 2
         raise

@@ -83,6 +83,7 @@ class TrackResult:
     seconds: np.ndarray          # (N,)
     feature_names: list
     calibration: dict
+    extra: list | None = None    # (N,) per-frame diagnostics dicts (not written to CSV)
 
     @classmethod
     def from_estimates(cls, ests: list[Estimate], feature_names: list, calibration: dict | None = None):
@@ -101,7 +102,8 @@ class TrackResult:
                    t=np.array([np.asarray(e.t, float).reshape(3) for e in ests]),
                    feature_depth=fd, valid=np.array([bool(e.valid) for e in ests]),
                    reason=[str(e.reason) for e in ests], seconds=np.array([e.seconds for e in ests]),
-                   feature_names=list(feature_names), calibration=calibration or {})
+                   feature_names=list(feature_names), calibration=calibration or {},
+                   extra=[dict(e.extra) for e in ests])
 
 
 def track(estimator, dataset: Dataset, calibration: Dataset | None = None, *,

@@ -68,16 +68,12 @@ def build_body(model, substrate: bool, base_z: float = 0.0) -> trimesh.Trimesh |
 def _sampler_for(requested: str, spp: int) -> str:
     """A sampler that honours ``spp`` exactly.
 
-    Mitsuba's ``stratified`` sampler needs a square power of two and
-    ``ldsampler`` a power of two; other counts fall back to ``independent``
-    rather than being silently rounded.
+    Mitsuba's ``stratified`` and ``ldsampler`` samplers need a square power
+    of two (1, 4, 16, 64, 256, ...) and round other counts; those fall back
+    to ``independent`` instead of being silently rounded.
     """
-    pow2 = spp > 0 and spp & (spp - 1) == 0
-    if requested == "stratified":
-        if pow2 and int(round(spp ** 0.5)) ** 2 == spp:
-            return "stratified"
-        requested = "ldsampler"
-    if requested == "ldsampler" and not pow2:
+    square_pow2 = spp > 0 and spp & (spp - 1) == 0 and int(round(spp ** 0.5)) ** 2 == spp
+    if requested in ("stratified", "ldsampler", "multijitter", "orthogonal") and not square_pow2:
         return "independent"
     return requested
 

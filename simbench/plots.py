@@ -1,0 +1,197 @@
+"""Figures for the reports, like the paper's (matplotlib, Agg, PNG).
+
+Every function takes arrays (no dataset I/O here), draws one figure and
+writes it to ``path``; it returns the path.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+import matplotlib
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+__all__ = ["calibration_run_figure", "global_model_figure", "trajectory_figure",
+           "sharpness_series_figure", "frame_overlay_figure", "local_calibration_figure",
+           "local_tracks_figure", "template_overlay_figure", "heatmap_figure"]
+
+DPI = 90
+
+
+def _save(fig, path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return path
+
+
+def calibration_run_figure(path, stage_z, phi, focus_code: str, frames=None, frame_idx=()):
+    """Paper Fig. 1: sharpness per frame and the stage trajectory of a calibration run."""
+    n = len(phi)
+    k = len(frame_idx)
+    fig = plt.figure(figsize=(10, 4.2 + (1.8 if k else 0)))
+    gs = fig.add_gridspec(2 if k else 1, max(k, 1), height_ratios=[1, 2.2] if k else [1])
+    for j, i in enumerate(frame_idx):
+        a = fig.add_subplot(gs[0, j])
+        a.imshow(frames[i], cmap="gray")
+        a.set_title(f"frame {i}, z {stage_z[i]:+.1f} um", fontsize=8)
+        a.axis("off")
+    ax = fig.add_subplot(gs[-1, :])
+    ax.plot(np.arange(n), phi, ".-", color="tab:blue", label=f"sharpness ({focus_code})")
+    ax.set_xlabel("frame")
+    ax.set_ylabel(f"{focus_code}", color="tab:blue")
+    ax2 = ax.twinx()
+    ax2.plot(np.arange(n), stage_z, "-", color="tab:orange", label="stage z")
+    ax2.set_ylabel("stage z (um)", color="tab:orange")
+    ax.set_title("Calibration run: sharpness and stage trajectory (cf. paper Fig. 1)")
+    return _save(fig, path)
+
+
+def global_model_figure(path, calibration, stage_z, phi):
+    """Paper Fig. 2: sum-of-Gaussians fit, data sets 1/2 with one-sided fits; inverses."""
+    cal = calibration
+    z = np.asarray(stage_z, float)
+    phi = np.asarray(phi, float)
+    fig, ax = plt.subplots(2, 1, figsize=(8, 7.5))
+    zg = np.linspace(z.min(), z.max(), 600)
+    s1 = z <= cal.z_s
+    ax[0].plot(z[s1], phi[s1], "o", ms=3.5, color="tab:blue", label="data set 1 (z <= z_s)")
+    ax[0].plot(z[~s1], phi[~s1], "s", ms=3.5, color="tab:green", label="data set 2 (z > z_s)")
+    ax[0].plot(zg, cal.global_fit(zg), "k-", lw=1.5,
+               label=f"sum of {cal.global_fit.n} Gaussians (eq. 4)")
+    g1 = zg[zg <= cal.z_s]
+    g2 = zg[zg > cal.z_s]
+    ax[0].plot(g1, cal.side1(g1), "--", color="tab:blue", label="fitted line 1")
+    ax[0].plot(g2, cal.side2(g2), "--", color="tab:green", label="fitted line 2")
+    ax[0].axvline(cal.z_s, color="gray", lw=0.8)
+    ax[0].text(cal.z_s, ax[0].get_ylim()[0], f" z_s = {cal.z_s:.2f}", fontsize=8, va="bottom")
+    ax[0].set_xlabel("stage z (um)")
+    ax[0].set_ylabel(f"sharpness ({cal.focus_code})")
+    ax[0].legend(fontsize=7)
+    ax[0].set_title("Global sharpness model from calibration (cf. paper Fig. 2, top)")
+    for k, col in ((1, "tab:blue"), (2, "tab:green")):
+        lo, hi = cal.phi_range(k) if callable(getattr(cal, "phi_range", None)) else (phi.min(), phi.max())
+        pg = np.linspace(lo, hi, 300)
+        ax[1].plot(pg, cal.invert(pg, k), "-", color=col, label=f"z_{k} = f_{k}^-1(phi)")
+    ax[1].set_xlabel(f"sharpness ({cal.focus_code})")
+    ax[1].set_ylabel("stage z (um)")
+    ax[1].legend(fontsize=8)
+    ax[1].set_title("Inverse sharpness models (cf. paper Fig. 2, bottom)")
+    return _save(fig, path)
+
+
+def sharpness_series_figure(path, phi, focus_code: str, title: str):
+    """Paper Fig. 5: the sharpness of each frame of a sequence."""
+    fig, ax = plt.subplots(figsize=(9, 3.2))
+    ax.plot(phi, ".-", color="tab:blue")
+    ax.set_xlabel("frame")
+    ax.set_ylabel(focus_code)
+    ax.set_title(title)
+    return _save(fig, path)
+
+
+def trajectory_figure(path, truth, estimate, ylabel: str, title: str, valid=None, labels=("estimate", "ground truth")):
+    """Paper Fig. 6: estimated against ground-truth trajectory, with the error below."""
+    truth = np.asarray(truth, float)
+    est = np.asarray(estimate, float)
+    fig, ax = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True, gridspec_kw={"height_ratios": [2.2, 1]})
+    ax[0].plot(truth, "-", color="tab:orange", label=labels[1])
+    ax[0].plot(est, ".-", color="tab:blue", ms=3, lw=0.8, label=labels[0])
+    if valid is not None:
+        bad = ~np.asarray(valid, bool)
+        if bad.any():
+            ax[0].plot(np.flatnonzero(bad), est[bad], "rx", ms=5, label="flagged invalid")
+    ax[0].set_ylabel(ylabel)
+    ax[0].legend(fontsize=8)
+    ax[0].set_title(title)
+    ax[1].plot(est - truth, ".-", color="tab:red", ms=3, lw=0.8)
+    ax[1].axhline(0, color="gray", lw=0.6)
+    ax[1].set_ylabel("error")
+    ax[1].set_xlabel("frame")
+    return _save(fig, path)
+
+
+def frame_overlay_figure(path, frame, uv, labels=None, size: int = 15, title: str = ""):
+    """Paper Fig. 3 (left): feature windows on a frame."""
+    fig, ax = plt.subplots(figsize=(7.5, 5.8))
+    ax.imshow(frame, cmap="gray")
+    h = size / 2.0
+    for k, (u, v) in enumerate(np.asarray(uv, float)):
+        ax.add_patch(plt.Rectangle((u - h, v - h), size, size, fill=False, color="tab:orange", lw=0.8))
+        if labels is not None:
+            ax.text(u + h, v - h, labels[k], color="yellow", fontsize=5)
+    ax.set_title(title)
+    ax.axis("off")
+    return _save(fig, path)
+
+
+def local_calibration_figure(path, stage_z, phi, fits, names, max_panels: int = 8):
+    """Paper Fig. 3 (right): per-feature sharpness and its single Gaussian."""
+    F = min(len(names), max_panels)
+    cols = 4
+    rows = int(np.ceil(F / cols))
+    fig, ax = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.5 * rows), squeeze=False)
+    zg = np.linspace(np.min(stage_z), np.max(stage_z), 300)
+    for k in range(rows * cols):
+        a = ax.flat[k]
+        if k >= F:
+            a.axis("off")
+            continue
+        a.plot(stage_z, phi[:, k], ".", ms=3)
+        f = fits[k]
+        if f is not None:
+            a.plot(zg, f(zg), "k-", lw=1)
+        a.set_title(names[k], fontsize=8)
+        a.tick_params(labelsize=7)
+    fig.suptitle("Local sharpness (GLVN) per feature and its single Gaussian (cf. paper Fig. 3)", fontsize=10)
+    return _save(fig, path)
+
+
+def local_tracks_figure(path, truth, estimate, names, max_panels: int = 6, title: str = ""):
+    """Paper Fig. 7: per-feature estimated against true depth."""
+    F = min(len(names), max_panels)
+    fig, ax = plt.subplots(F, 1, figsize=(9, 1.7 * F + 0.6), sharex=True, squeeze=False)
+    for k in range(F):
+        a = ax[k, 0]
+        a.plot(truth[:, k], "-", color="tab:orange", label="ground truth")
+        a.plot(estimate[:, k], ".", color="tab:blue", ms=3, label="estimate")
+        a.set_ylabel(names[k], fontsize=7)
+        a.tick_params(labelsize=7)
+    ax[0, 0].legend(fontsize=7)
+    ax[0, 0].set_title(title)
+    ax[-1, 0].set_xlabel("frame")
+    return _save(fig, path)
+
+
+def template_overlay_figure(path, frame, contour_xy, template_mask, title: str = ""):
+    """Paper Fig. 8: extracted contour and the matched template on the frame."""
+    fig, ax = plt.subplots(figsize=(7.5, 5.8))
+    ax.imshow(frame, cmap="gray")
+    if template_mask is not None:
+        ax.contour(template_mask.astype(float), levels=[0.5], colors="tab:cyan", linewidths=0.9)
+    if contour_xy is not None and len(contour_xy):
+        c = np.asarray(contour_xy, float)
+        ax.plot(c[:, 0], c[:, 1], "-", color="tab:orange", lw=0.9)
+    ax.set_title(title)
+    ax.axis("off")
+    return _save(fig, path)
+
+
+def heatmap_figure(path, values, row_labels, col_labels, title: str, cbar: str, fmt: str = "{:.2f}"):
+    """An ablation grid as a heat map with the values written in."""
+    v = np.asarray(values, float)
+    fig, ax = plt.subplots(figsize=(1.0 + 0.9 * len(col_labels), 1.0 + 0.32 * len(row_labels)))
+    im = ax.imshow(v, aspect="auto", cmap="viridis_r")
+    ax.set_xticks(range(len(col_labels)), [str(c) for c in col_labels])
+    ax.set_yticks(range(len(row_labels)), [str(r) for r in row_labels], fontsize=7)
+    for i in range(v.shape[0]):
+        for j in range(v.shape[1]):
+            if np.isfinite(v[i, j]):
+                ax.text(j, i, fmt.format(v[i, j]), ha="center", va="center", fontsize=6, color="w")
+    fig.colorbar(im, ax=ax, label=cbar)
+    ax.set_title(title, fontsize=9)
+    return _save(fig, path)

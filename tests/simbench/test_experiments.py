@@ -1,0 +1,79 @@
+"""Named experiments end to end and the CLI's harness commands, on tiny renders."""
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mitsuba")
+from simbench import experiments as E  # noqa: E402
+from simbench.cli import main  # noqa: E402
+
+SMALL = {"camera": {"width": 96, "height": 72}, "optics": {"magnification": 20.0},
+         "render": {"spp": 16, "camera_noise": False}}
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("exp")
+    E.EXPERIMENTS["tiny"] = E.Experiment(
+        name="tiny", description="tiny global experiment", estimator="estimators.paper:GlobalDepthEstimator",
+        calibration={"preset": "calibration", "frames": 27, **SMALL},
+        sequence={"preset": "global-triangle", "frames": 12, **SMALL}, floors={"depth_rmse_um": 0.5})
+    try:
+        report = E.run_experiment("tiny", out=root / "results", cache=root / "cache", workers=1,
+                                  progress=False)
+    finally:
+        E.EXPERIMENTS.pop("tiny")
+    return root, report
+
+
+def test_experiment_writes_report_scores_and_figures(tiny_run):
+    root, report = tiny_run
+    out = report.parent
+    text = report.read_text()
+    assert "# Experiment `tiny`" in text and "RMSE" in text
+    for f in ("scores.json", "errors.json", "estimates.csv", "calibration.json",
+              "fig1_calibration.png", "fig2_global_model.png", "fig6_trajectory.png"):
+        assert (out / f).is_file(), f
+        assert f in text or not f.endswith(".png")
+    s = json.loads((out / "scores.json").read_text())
+    assert s["depth"]["n_frames"] == 12
+    # the trajectory is centred inside the calibration's invertible range
+    assert '"center": ' in text
+
+
+def test_experiment_reuses_its_cached_datasets(tiny_run):
+    root, _ = tiny_run
+    dirs = sorted(p.name for p in (root / "cache" / "datasets").iterdir())
+    assert len(dirs) == 2 and all("-" in d for d in dirs)
+    from simbench.dataset import Dataset
+    for d in dirs:
+        ds = Dataset(root / "cache" / "datasets" / d)
+        assert ds.is_complete
+
+
+def test_cli_track_then_score(tiny_run, tmp_path, capsys):
+    root, _ = tiny_run
+    cal, seq = sorted((root / "cache" / "datasets").iterdir())
+    assert main(["track", "--estimator", "estimators.paper:GlobalDepthEstimator", "--dataset", str(seq),
+                 "--calibration", str(cal), "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "estimates.csv").is_file()
+    assert main(["score", "--estimates", str(tmp_path / "estimates.csv"), "--dataset", str(seq),
+                 "--out", str(tmp_path)]) == 0
+    s = json.loads((tmp_path / "scores.json").read_text())
+    assert np.isfinite(s["depth"]["rmse"])
+    assert main(["calibrate", "--estimator", "estimators.paper:GlobalDepthEstimator",
+                 "--calibration", str(cal), "--out", str(tmp_path / "c")]) == 0
+    assert "z_s" in json.dumps(json.loads((tmp_path / "c" / "calibration.json").read_text()))
+
+
+def test_cli_bad_input_is_one_line_and_nonzero(tmp_path, capsys):
+    assert main(["run", "no-such-experiment"]) == 2
+    assert "unknown; known:" in capsys.readouterr().err
+    assert main(["track", "--estimator", "nope:Thing", "--dataset", str(tmp_path), "--out", str(tmp_path)]) == 2
+    assert main(["score", "--estimates", str(tmp_path / "x.csv"), "--dataset", str(tmp_path / "none"),
+                 "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "no such dataset directory" in err
+    assert main(["track", "--estimator", "estimators.paper:GlobalDepthEstimator", "--options", "[1]",
+                 "--dataset", str(tmp_path), "--out", str(tmp_path)]) == 2
