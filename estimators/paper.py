@@ -2,6 +2,10 @@
 
 - :class:`GlobalDepthEstimator`: section II-C alone (whole-frame GDER,
   sum-of-Gaussians calibration, switching inverse).
+- :class:`LocalDepthEstimator`: section II-D with the pose of the operator's
+  clicks (eq. 8), as in the paper's Fig. 7 experiment where only the stage
+  moves: GLVN in windows around the projected features, one Gaussian per
+  feature, eq. (7) per frame.
 
 Each is usable on real microscope frames: it needs frames, the stage log of a
 calibration run, the microscope and the model (see
@@ -11,11 +15,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from .depth import GlobalDepthTracker, calibrate_global, global_sharpness
+from scenes.camera import project
+from .depth import (GlobalDepthTracker, LocalDepthTracker, calibrate_global, calibrate_local,
+                    global_sharpness, local_sharpness_series)
+from .pose.registration import register_features
 from .focus import measure as focus_measure
 from .protocol import CalibrationRun, Estimate, InitialGuess
 
-__all__ = ["GlobalDepthEstimator"]
+__all__ = ["GlobalDepthEstimator", "LocalDepthEstimator"]
 
 
 class GlobalDepthEstimator:
@@ -66,3 +73,129 @@ class GlobalDepthEstimator:
         g = self.tracker.update(phi)
         return Estimate(stage_z=g.value, valid=g.valid, reason="" if g.valid else g.reason,
                         extra={"phi": phi, "branch": g.branch})
+
+
+class LocalDepthEstimator:
+    """Local depth per feature (paper II-D) at the pose of the operator's clicks.
+
+    Calibration (II-D.1) needs no ground truth: the pose of the static gear
+    comes from the calibration run's clicks (eq. 8); the window of each
+    feature sits at its projection; its sharpness over the scan is fitted by
+    one Gaussian against ``k * stage_z`` (k = ``optics.axial_scale``, the
+    focal shift per um of stage travel). The fitted centre b_i is where the
+    feature is in focus, so its depth relative to the focal plane at a later
+    frame is the eq. (7) solution minus b_i. Features whose fit fails stay
+    NaN.
+
+    Under parallel projection a tooth corner's window holds the whole
+    vertical edge: the top and the bottom corner project to (nearly) the same
+    pixels, and the window's sharpness peaks once per face. A single Gaussian
+    fitted to the whole scan would straddle both peaks. The CAD model says
+    where each feature must be in focus relative to the others: at
+    k s_i = C - z_i (z_i its world height at the clicked pose). C is found
+    by a matched filter (the C that maximises the summed sharpness of all
+    windows at their predicted focus positions), and each feature's Gaussian
+    is fitted to the samples within ``fit_half_range`` um of its own
+    predicted focus (default half the object's height).
+
+    Limitation: while tracking, a window cannot tell which of its
+    superimposed faces is sharp; a bottom corner's window reads the top
+    face's sharpness when the top face is in focus. Reported depths are
+    trustworthy for features near their own focus (within the calibrated
+    range, status OK); the window-shift solver of the paper's larger-window
+    extension (:func:`estimators.depth.solve_window_shift`, one rigid shift
+    for all features of a window) is the way to use both faces at once.
+
+    Parameters
+    ----------
+    features : str
+        Feature-name pattern (``*`` separated parts), default the tooth-tip
+        corners of the top face. Bottom-face corners can be chosen too, with
+        the limitation below.
+    window : int
+        Window size in px (the paper's 15).
+    focus : str
+        Focus measure code (GLVN, the paper's normalised measure).
+    branch_rule : {"zone", "previous"}
+        How eq. (7)'s two solutions are told apart (see
+        :class:`estimators.depth.LocalDepthTracker`).
+    """
+
+    def __init__(self, features: str = "*_tip_*_top", window: int = 15, focus: str = "GLVN",
+                 branch_rule: str = "zone", fit_half_range: float | None = None):
+        self.pattern, self.window, self.focus, self.branch_rule = features, int(window), focus, branch_rule
+        self.fit_half_range = fit_half_range
+        self.calibration = None
+
+    def _pose(self, clicks, microscope, model):
+        if clicks is None:
+            raise ValueError("LocalDepthEstimator needs the operator's clicks to place its windows")
+        reg = register_features(model, clicks.names, clicks.uv, microscope)
+        return reg.R, np.array([reg.t[0], reg.t[1], 0.0])
+
+    def calibrate(self, run: CalibrationRun) -> dict:
+        model, micro = run.model, run.microscope
+        self.names = model.select(self.pattern)
+        if not self.names:
+            raise ValueError(f"features = {self.pattern!r} selects no model feature")
+        self.idx = model.feature_index(self.names)
+        R, t = self._pose(run.clicks, micro, model)
+        uv = project(model.feature_points[self.idx], R, t, micro)
+        phi = local_sharpness_series(run.frames, uv, size=self.window, code=self.focus)
+        k = micro.optics.axial_scale
+        zk = k * np.asarray(run.stage_z, float)
+        zw = (model.feature_points[self.idx] @ R.T)[:, 2]           # world heights at the pose
+        C = self._matched_filter(phi, zk, zw)
+        half = self.fit_half_range if self.fit_half_range is not None else 0.5 * float(np.ptp(
+            model.mesh.vertices @ R.T, axis=0)[2])
+        near = np.abs(zk[:, None] - (C - zw)[None, :]) <= half
+        self.calibration = calibrate_local(np.where(near, phi, np.nan), zk, self.names,
+                                           focus_code=self.focus, window_size=self.window)
+        self.k, self.C = k, C
+        return {"method": "local", "focus": self.focus, "window": self.window,
+                "features": self.names, "stage_z": np.asarray(run.stage_z, float).tolist(),
+                "phi": np.where(np.isfinite(phi), phi, None).tolist(),
+                "a": self.calibration.a.tolist(), "b_depth": self.calibration.b.tolist(),
+                "c": self.calibration.c.tolist(), "success": self.calibration.success.tolist(),
+                "axial_scale": k, "matched_filter_C": C, "fit_half_range": half}
+
+    @staticmethod
+    def _matched_filter(phi, zk, zw) -> float:
+        """C maximising the windows' summed, normalised sharpness at k s = C - z_i."""
+        order = np.argsort(zk)
+        zs = zk[order]
+        p = phi[order]
+        p = (p - np.nanmin(p, axis=0)) / np.maximum(np.nanmax(p, axis=0) - np.nanmin(p, axis=0), 1e-300)
+        grid = np.linspace(zs[0] + zw.max(), zs[-1] + zw.min(), 400)
+        score = np.zeros(len(grid))
+        for i in range(p.shape[1]):
+            ok = np.isfinite(p[:, i])
+            if ok.sum() >= 2:
+                score += np.interp(grid - zw[i], zs[ok], p[ok, i], left=0.0, right=0.0)
+        return float(grid[int(np.argmax(score))])
+
+    def reset(self, guess: InitialGuess) -> None:
+        if self.calibration is None:
+            raise RuntimeError("LocalDepthEstimator.reset: calibrate() first")
+        self.model, self.micro = guess.model, guess.microscope
+        self.R, self.t = self._pose(guess.clicks, guess.microscope, guess.model)
+        z0 = self.k * float(guess.stage_z) if guess.stage_z is not None else self.calibration.b
+        self.tracker = LocalDepthTracker(self.calibration, self.model.feature_points[self.idx], self.micro,
+                                         z0=z0, branch_rule=self.branch_rule)
+        self.F = len(guess.model.feature_names)
+
+    def estimate(self, frame: np.ndarray) -> Estimate:
+        a = np.asarray(frame)
+        if a.ndim != 2 or a.shape != self.micro.camera.shape:
+            return Estimate(valid=False, reason=f"frame of shape {a.shape}, expected {self.micro.camera.shape}")
+        est = self.tracker.update(a, self.R, self.t)
+        depth = np.full(self.F, np.nan)
+        d = est.z - self.calibration.b
+        d[~est.valid] = np.nan      # held (the paper's "static") and invalid features: no fresh depth
+        depth[self.idx] = d
+        uv = project(np.zeros((1, 3)), self.R, self.t, self.micro)[0]
+        return Estimate(uv=uv, R=self.R, feature_depth=depth, valid=bool(np.isfinite(d).any()),
+                        reason="" if np.isfinite(d).any() else "no feature's depth could be estimated",
+                        extra={"phi": est.phi.tolist(), "status": est.status.tolist(),
+                               "held": int(est.held.sum()),
+                               "held_depth": (est.z - self.calibration.b).tolist()})

@@ -1,0 +1,100 @@
+"""The paper's methods as protocol estimators, on synthetic frames (no renderer)."""
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from estimators.paper import GlobalDepthEstimator, LocalDepthEstimator
+from estimators.protocol import CalibrationRun, Clicks, Estimator, InitialGuess
+from scenes.camera import Camera, Microscope, project
+from scenes.gear import build_gear
+
+MICRO = Microscope(camera=Camera(width=400, height=320))
+
+
+def synthetic_frame(model, stage_z, rng, k=MICRO.optics.axial_scale, z_focus0=0.0, noise=0.01):
+    """Grey background; a small textured patch at every tooth corner, blurred by
+    an amount that grows with the corner's own depth from focus, the top and
+    bottom corner of a tooth superimposed as under parallel projection."""
+    H, W = MICRO.camera.shape
+    img = np.ones((H, W))
+    uv = project(model.feature_points, np.eye(3), np.zeros(3), MICRO)
+    depth = model.feature_points[:, 2] + k * stage_z - z_focus0
+    tex = np.random.default_rng(0).normal(0, 1, (9, 9))
+    for (u, v), d in zip(uv, depth):
+        patch = np.zeros((41, 41))
+        patch[16:25, 16:25] = tex
+        patch = ndimage.gaussian_filter(patch, 0.6 + 0.9 * abs(d))
+        r, c = int(round(v)) - 20, int(round(u)) - 20
+        img[r:r + 41, c:c + 41] += 0.5 * patch
+    return img * 1000 + rng.normal(0, noise * 1000, img.shape)
+
+
+@pytest.fixture(scope="module")
+def setup():
+    model = build_gear()
+    rng = np.random.default_rng(1)
+    z_cal = np.concatenate([np.linspace(-10, 10, 41), np.linspace(10, -10, 41)[1:]])
+    frames = np.stack([synthetic_frame(model, z, rng) for z in z_cal])
+    names = model.select("*_tip_*_top")[:8]
+    uv = project(model.feature_points[model.feature_index(names)], np.eye(3), np.zeros(3), MICRO)
+    clicks = Clicks(names=names, uv=uv + rng.normal(0, 0.5, uv.shape))
+    return model, z_cal, frames, clicks, rng
+
+
+def test_local_estimator_recovers_feature_depths_near_focus(setup):
+    model, z_cal, frames, clicks, rng = setup
+    est = LocalDepthEstimator(features="t0*_tip_a_*")
+    assert isinstance(est, Estimator)
+    info = est.calibrate(CalibrationRun(frames, z_cal, MICRO, model, clicks))
+    assert all(info["success"])
+    # in focus where the depth is 0: top corners (z = +5.6) at k s = -5.6 - C ...
+    k = MICRO.optics.axial_scale
+    b = np.array(info["b_depth"])
+    zw = model.feature_points[est.idx, 2]
+    assert np.allclose(b, -zw + np.median(b + zw), atol=0.5)   # the faces' foci 11.2 um apart
+    # track the top face through its focus (stage z = -5.6 / k puts it in focus)
+    top = LocalDepthEstimator()
+    top.calibrate(CalibrationRun(frames, z_cal, MICRO, model, clicks))
+    z0 = -5.6 / k
+    top.reset(InitialGuess(MICRO, model, clicks, stage_z=z0 - 1.5))
+    s = z0 - 1.5 * np.cos(np.linspace(0, 2 * np.pi, 30))
+    errs, fresh = [], 0
+    for z in s:
+        e = top.estimate(synthetic_frame(model, z, rng))
+        true = model.feature_points[:, 2] + k * z
+        ok = np.isfinite(e.feature_depth)
+        fresh += ok.sum()
+        errs.append((e.feature_depth - true)[ok])
+        assert np.all(np.isnan(e.feature_depth[~np.isin(np.arange(len(true)), top.idx)]))
+    errs = np.concatenate(errs)
+    assert fresh > 0.5 * 30 * len(top.idx)
+    assert np.sqrt(np.mean(errs ** 2)) < 0.3
+
+
+def test_global_estimator_follows_a_stage_ramp(setup):
+    model, z_cal, frames, clicks, rng = setup
+    est = GlobalDepthEstimator()
+    est.calibrate(CalibrationRun(frames, z_cal, MICRO, model, clicks))
+    lo, hi = est.calibration.monotone_range
+    est.reset(InitialGuess(MICRO, model, clicks, stage_z=lo + 0.5))
+    zs = np.linspace(lo + 0.5, est.calibration.z_s - 0.5, 12)
+    out = np.array([est.estimate(synthetic_frame(model, z, rng)).stage_z for z in zs])
+    assert np.sqrt(np.mean((out - zs) ** 2)) < 0.5
+
+
+def test_bad_frames_are_flagged_not_crashing(setup):
+    model, z_cal, frames, clicks, rng = setup
+    est = LocalDepthEstimator(features="t00_tip_*")
+    est.calibrate(CalibrationRun(frames, z_cal, MICRO, model, clicks))
+    est.reset(InitialGuess(MICRO, model, clicks, stage_z=0.0))
+    e = est.estimate(np.zeros((10, 10)))
+    assert not e.valid and "shape" in e.reason
+    g = GlobalDepthEstimator()
+    g.calibrate(CalibrationRun(frames, z_cal, MICRO, model, clicks))
+    g.reset(InitialGuess(MICRO, model, clicks, stage_z=0.0))
+    bad = frames[0].copy()
+    bad[3, 3] = np.nan
+    e = g.estimate(bad)
+    assert not e.valid and "NaN" in e.reason
+    with pytest.raises(ValueError, match="clicks"):
+        LocalDepthEstimator().calibrate(CalibrationRun(frames, z_cal, MICRO, model, None))
