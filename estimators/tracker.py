@@ -1,0 +1,882 @@
+"""The paper's methods combined: a 6-DoF tracker with its state explicit.
+
+:class:`PaperTracker` implements the plug-in protocol
+(:mod:`estimators.protocol`) with the methods of the paper, one frame at a
+time:
+
+1. **contour** (II-E.1): the filled outer contour of the object and its
+   centroid (:func:`estimators.pose.extract_contour`);
+2. **orientation** (II-E.3): online template matching from the Kalman
+   prediction, templates placed on the contour's centroid
+   (:class:`~estimators.pose.TemplateOrientationEstimator`);
+3. **Kalman filter**: constant-velocity model of (t_x, t_y, rotation vector)
+   (:func:`~estimators.pose.pose_constant_velocity_model`, z not measured),
+   updated with the template pose; its posterior is the reported pose;
+4. **local depth** (II-D): windows (15 px) at the CAD features projected
+   with that pose, GLVN, eq. (7) per feature
+   (:class:`~estimators.depth.LocalDepthTracker`);
+5. **global depth** (II-C): GDER of the frame (or of a fixed-size box around
+   the object), the switching inverse of eqs. (5)-(6)
+   (:class:`~estimators.depth.GlobalDepthTracker`): the stage position.
+
+Calibration (:meth:`PaperTracker.calibrate`) on an up-and-down stage scan of
+the static object, with the stage log and the operator's clicks on frame 0:
+the pose of the static object (registration, eq. 8, refined by the
+templates), the global model (eq. 4 and its one-sided inverses) and one
+Gaussian per feature window. The local Gaussians are fitted against stage z,
+then expressed in depth relative to the focal plane **without ground truth**:
+the fitted centre b_i is the stage position where feature i is in focus, and
+a feature riding the stage has depth ``k (s - b_i)`` with ``k =
+microscope.optics.axial_scale`` (the oil-to-water focal shift, about 0.88), so
+in depth units the Gaussian has centre 0 and width ``k c_i``.
+
+Conventions: um, px (u, v) = (col, row), poses (R, t) model to world; depth
+of a feature = its world z minus the focal plane's, positive beyond it.
+t_z is not observable under the parallel projection and is reported NaN; the
+global method gives the stage position (``Estimate.stage_z``) and the local
+one each feature's depth (``Estimate.feature_depth``).
+
+The mirror ambiguity (the tilt sign, invisible in a silhouette of the gear)
+is settled by focus where focus can see it: at calibration by the fitted
+in-focus stage positions b_i (feature heights are ``-k b_i`` up to a
+constant), at reset by the window sharpness of the first frame against the
+calibrated Gaussians (one common depth shift per candidate, the better fit
+wins). Otherwise the candidate nearest the prior (the calibration pose) is
+kept and ``extra["ambiguous"]`` says so. While tracking, the template
+search keeps the member of the pair nearest the Kalman prediction.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from scenes.camera import Microscope, project
+from scenes.errors import ConfigError
+from scenes.model import ObjectModel
+
+from .depth import (HELD, INVALID, OK, PEAK, UNCALIBRATED, GlobalDepthTracker,
+                    LocalDepthCalibration, LocalDepthTracker, calibrate_global, calibrate_local,
+                    local_sharpness, local_sharpness_series)
+from .focus import get as focus_get, measure as focus_measure, measure_frames
+from .pose import (KalmanFilter, TemplateOrientationEstimator, extract_contour, mirror_twin,
+                   pose_constant_velocity_model, pose_to_measurement, recentre,
+                   register_features, state_to_pose, symmetric_geodesic_deg)
+from .protocol import CalibrationRun, Estimate, InitialGuess
+
+__all__ = ["TrackerState", "PaperTracker", "depth_calibration_from_stage"]
+
+_MEASURED = ("x", "y", "rx", "ry", "rz")
+_MEAS_IDX = [0, 1, 3, 4, 5]          # of pose_to_measurement's (x, y, z, rx, ry, rz)
+
+
+# ---------------------------------------------------------------- helpers
+
+def _jsonable(v):
+    """numpy / NaN -> plain JSON values (NaN and inf -> None)."""
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _jsonable(v.tolist())
+    if isinstance(v, (np.bool_, bool)):
+        return bool(v)
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        return float(v) if math.isfinite(float(v)) else None
+    return v
+
+
+def depth_calibration_from_stage(cal: LocalDepthCalibration, k: float) -> LocalDepthCalibration:
+    """Local Gaussians fitted against stage z, re-expressed in feature depth.
+
+    A feature riding the stage is in focus at the fitted centre b_i (stage
+    um); its depth relative to the focal plane is ``k (s - b_i)`` (``k`` the
+    stage-to-focus factor, ``Optics.axial_scale``). So in depth units the
+    Gaussian of feature i has centre 0 and width ``k c_i``; amplitude,
+    baseline and fit quality (sharpness units) are unchanged, and the
+    calibrated range becomes ``k (range - b_i)``.
+
+    Parameters
+    ----------
+    cal : LocalDepthCalibration
+        Fitted with stage positions (um) as the depth argument.
+    k : float
+        Focal-plane shift per um of stage travel (> 0).
+
+    Returns
+    -------
+    LocalDepthCalibration
+        In depth units (um, relative to the focal plane).
+    """
+    if not (np.isfinite(k) and k > 0):
+        raise ConfigError("axial_scale", k, "must be a finite factor > 0")
+    b = cal.b
+    rng = k * (cal.depth_range - b[:, None])
+    return replace(cal, b=np.where(np.isfinite(b), 0.0, np.nan), c=k * cal.c,
+                   depth_range=rng, a=cal.a.copy(), offset=cal.offset.copy(),
+                   rmse=cal.rmse.copy(), r2=cal.r2.copy(), n_points=cal.n_points.copy(),
+                   success=cal.success.copy(), messages=list(cal.messages))
+
+
+@dataclass
+class TrackerState:
+    """What :class:`PaperTracker` carries from one frame to the next.
+
+    A snapshot (copies): reading it does not change the tracker.
+
+    Attributes
+    ----------
+    frame : int
+        Frames seen since ``reset`` (valid or not).
+    n_valid : int
+        Frames with a valid estimate.
+    missed : int
+        Consecutive invalid frames since the last valid one (the Kalman
+        filter predicts over them on the next valid frame).
+    R : (3, 3) ndarray
+        Current orientation (model to world), the Kalman posterior.
+    t : (3,) ndarray
+        Current translation (um); ``t[2]`` NaN (not observable).
+    uv : (2,) ndarray
+        Projection of the model origin (px).
+    kalman_x : (12,) ndarray
+        Kalman state: t (um), rotation vector r (rad) about ``R_ref``, their
+        rates per frame interval ``dt``.
+    kalman_P : (12, 12) ndarray
+        Its covariance.
+    R_ref : (3, 3) ndarray
+        Reference rotation of the rotation-vector chart (R = exp([r]) R_ref).
+    stage_z : float
+        Last global depth estimate (stage um; NaN before the first).
+    global_branch : int
+        Inverse branch of the global tracker (1: z <= z_s, 2: z > z_s).
+    global_phi : float
+        Last global sharpness.
+    feature_depth : (F,) ndarray
+        The local tracker's current depths (um, relative to the focal plane)
+        of all model features, NaN for features not tracked (held values kept).
+    feature_status : (F,) int ndarray
+        Last status per feature (``estimators.depth`` OK/HELD/PEAK/INVALID/
+        UNCALIBRATED; -1 not tracked).
+    ambiguous : bool
+        The mirror twin of the pose could not be ruled out.
+    reason : str
+        Reason of the last frame ("" if fine).
+    """
+
+    frame: int
+    n_valid: int
+    missed: int
+    R: np.ndarray
+    t: np.ndarray
+    uv: np.ndarray
+    kalman_x: np.ndarray
+    kalman_P: np.ndarray
+    R_ref: np.ndarray
+    stage_z: float
+    global_branch: int
+    global_phi: float
+    feature_depth: np.ndarray
+    feature_status: np.ndarray
+    ambiguous: bool = False
+    reason: str = ""
+
+
+# ---------------------------------------------------------------- the tracker
+
+class PaperTracker:
+    """The paper's global + local depth, contour, templates and Kalman filter.
+
+    Parameters
+    ----------
+    global_focus : str
+        Focus measure of the global method (GDER, eq. 3).
+    global_focus_params : dict, optional
+        Its parameters (``sigma`` for GDER).
+    global_region : {"object", "frame"}
+        ``"object"`` (default): the global measure is taken on a box of fixed
+        size around the object (its projected extent at calibration plus
+        ``region_margin_px`` on each side), centred on the object in every
+        frame, the same box in calibration and tracking. ``"frame"``: the
+        whole frame, as in the paper. The box costs a fraction of the whole
+        frame's GDER (about 0.6 vs 5 ms at 640x480) and keeps the calibration
+        valid when the object moves; it leaves out the background, whose
+        gradient energy (noise, dust) only adds a constant. Its size is fixed
+        because GDER is an average over the region: a box that grew and
+        shrank with the object would move phi by itself.
+    region_margin_px : int
+        Margin of the object box (px).
+    n_max : int
+        Largest number of Gaussians of the global fit (eq. 4).
+    local_features : str or list of str
+        Features whose windows are tracked: a pattern for
+        ``ObjectModel.select`` (default ``"*_top"``: the corners of the
+        gear's top face) or a list of names. At small tilts the bottom-face
+        corners project within a few px of the top-face ones: their windows
+        coincide and focus cannot tell them apart.
+    window_size : int
+        Local window side (px), 15 as in the paper.
+    local_focus : str
+        Focus measure of the windows (GLVN, II-D.1).
+    local_focus_params : dict, optional
+    local_offset : bool
+        Fit a constant baseline in each local Gaussian (the GLVN of a window
+        out of focus is not zero: noise and blurred edges remain).
+    branch_rule : {"zone", "previous"}
+        Side of eq. (7)'s two solutions (see :class:`LocalDepthTracker`).
+    hold_fraction : float
+        Window sharpness within this fraction of the amplitude above the
+        baseline is the Gaussian's tail: the feature is HELD (reported NaN).
+    dt : float
+        Frame interval of the Kalman model (default 1: rates per frame).
+    q_pos, q_rot : float
+        White-noise acceleration densities (um^2 / dt^3, rad^2 / dt^3).
+    r_pos, r_rot : float
+        Measurement std of the template pose: t_x, t_y (um) and rotation (rad).
+    orientation_params : dict, optional
+        Options of the per-frame :class:`TemplateOrientationEstimator`.
+    init_orientation_params : dict, optional
+        Options of the template search at calibration and reset (from the
+        registration; default step 1 deg, axes and diagonals).
+    contour_params : dict, optional
+        Options of :func:`extract_contour`.
+    local_min_r2 : float
+        A local fit with a lower coefficient of determination, or whose
+        centre b_i is not strictly inside the scanned stage range, is marked
+        uncalibrated (its feature is not tracked; the reason is in its
+        ``messages`` entry).
+    mirror_chi2 : float
+        At calibration and reset, focus decides between a pose and its
+        mirror twin when the worse candidate's residual sum exceeds the
+        better one's by more than ``mirror_chi2`` times the better one's
+        residual variance per feature (an F-test-like gap, as the
+        registration's ``ambiguity_chi2``); otherwise the prior's choice
+        stands and the pose is flagged ambiguous.
+    shift_search_um : float
+        At reset, the origin's depth is searched within this distance of its
+        prior (from the start stage position and the calibration, assuming
+        the object rides the stage as it did in calibration).
+    click_sigma_px : float, optional
+        Click noise for the registration's ambiguity test (estimated if None).
+
+    Attributes
+    ----------
+    global_calibration : GlobalDepthCalibration or None
+    local_calibration : LocalDepthCalibration or None
+        In depth units (centre 0, width k c_i), what the local tracker uses.
+    local_calibration_stage : LocalDepthCalibration or None
+        The same fits in stage units (centre b_i = in-focus stage position).
+    calibration_pose : (R, t) or None
+        Pose of the static calibration object (t_z NaN).
+    """
+
+    def __init__(self, *, global_focus: str = "GDER", global_focus_params: dict | None = None,
+                 global_region: str = "object", region_margin_px: int = 24, n_max: int = 4,
+                 local_features="*_top", window_size: int = 15, local_focus: str = "GLVN",
+                 local_focus_params: dict | None = None, local_offset: bool = True,
+                 branch_rule: str = "zone", hold_fraction: float = 0.05, dt: float = 1.0,
+                 q_pos: float = 1e-3, q_rot: float = 1e-5, r_pos: float = 0.01,
+                 r_rot: float = math.radians(0.1), orientation_params: dict | None = None,
+                 init_orientation_params: dict | None = None,
+                 contour_params: dict | None = None, local_min_r2: float = 0.5,
+                 mirror_chi2: float = 9.0, shift_search_um: float = 1.5,
+                 click_sigma_px: float | None = None):
+        focus_get(global_focus)
+        focus_get(local_focus)
+        if global_region not in ("object", "frame"):
+            raise ConfigError("global_region", global_region, "must be 'object' or 'frame'")
+        if not (isinstance(region_margin_px, (int, np.integer)) and region_margin_px >= 0):
+            raise ConfigError("region_margin_px", region_margin_px, "must be an integer >= 0 px")
+        for name, v in (("dt", dt), ("q_pos", q_pos), ("q_rot", q_rot), ("r_pos", r_pos),
+                        ("r_rot", r_rot)):
+            if not (np.isfinite(v) and v > 0):
+                raise ConfigError(name, v, "must be a finite number > 0")
+        if not (np.isfinite(mirror_chi2) and mirror_chi2 > 0):
+            raise ConfigError("mirror_chi2", mirror_chi2, "must be a finite number > 0")
+        self.global_focus = global_focus
+        self.global_focus_params = dict(global_focus_params or {})
+        self.global_region = global_region
+        self.region_margin_px = int(region_margin_px)
+        self.n_max = int(n_max)
+        self.local_features = local_features
+        self.window_size = int(window_size)
+        self.local_focus = local_focus
+        self.local_focus_params = dict(local_focus_params or {})
+        self.local_offset = bool(local_offset)
+        self.branch_rule = branch_rule
+        self.hold_fraction = float(hold_fraction)
+        self.dt = float(dt)
+        self.q_pos, self.q_rot, self.r_pos, self.r_rot = (float(q_pos), float(q_rot),
+                                                          float(r_pos), float(r_rot))
+        self.orientation_params = dict(orientation_params or {})
+        self.init_orientation_params = {"step_deg": 1.0, "directions": "axes+diagonals",
+                                        **(init_orientation_params or {})}
+        self.contour_params = dict(contour_params or {})
+        self.mirror_chi2 = float(mirror_chi2)
+        self.shift_search_um = float(shift_search_um)
+        self.local_min_r2 = float(local_min_r2)
+        self.click_sigma_px = click_sigma_px
+
+        self.microscope: Microscope | None = None
+        self.model: ObjectModel | None = None
+        self.global_calibration = None
+        self.local_calibration = None
+        self.local_calibration_stage = None
+        self.calibration_pose = None
+        self._local_names: list = []
+        self._local_idx = np.zeros(0, int)
+        self._box_size = None           # (h, w) of the global box
+        self._box_offset = None         # box centre minus origin projection (px)
+        self._origin_focus_stage = math.nan
+        self._orient = None
+        self._orient_init = None
+        self._kf = None
+        self._R_ref = None
+        self._global = None
+        self._local = None
+        self._count = self._n_valid = self._missed = 0
+        self._pose = None
+        self._stage_z = math.nan
+        self._phi = math.nan
+        self._ambiguous = False
+        self._reason = ""
+        self._status = None
+        self.timings: dict = {}
+
+    # ------------------------------------------------------------ set-up
+    def _bind(self, microscope: Microscope, model: ObjectModel) -> None:
+        if not isinstance(microscope, Microscope):
+            raise ConfigError("microscope", type(microscope).__name__, "must be a Microscope")
+        if not isinstance(model, ObjectModel):
+            raise ConfigError("model", type(model).__name__, "must be an ObjectModel")
+        if self.model is not model or self.microscope != microscope:
+            self.microscope, self.model = microscope, model
+            self._orient = TemplateOrientationEstimator(model, microscope, **self.orientation_params)
+            self._orient_init = TemplateOrientationEstimator(model, microscope,
+                                                             **self.init_orientation_params)
+        if isinstance(self.local_features, str):
+            names = model.select(self.local_features)
+        else:
+            names = list(self.local_features)
+        if not names:
+            raise ConfigError("local_features", self.local_features, "selects no model feature")
+        self._local_names = names
+        self._local_idx = model.feature_index(names)
+
+    def _check_frame(self, frame, shape) -> str:
+        """Why ``frame`` cannot be used ("" if it can)."""
+        if not isinstance(frame, np.ndarray):
+            return f"frame is a {type(frame).__name__}, not a numpy array"
+        if frame.ndim != 2:
+            return f"frame has shape {frame.shape}; expected a 2-D grey-level image {shape}"
+        if frame.shape != tuple(shape):
+            return f"frame shape {frame.shape} differs from the camera's {tuple(shape)}"
+        if frame.dtype == bool or not (np.issubdtype(frame.dtype, np.integer)
+                                       or np.issubdtype(frame.dtype, np.floating)):
+            return f"frame dtype {frame.dtype} is not an integer or float grey level"
+        return ""
+
+    def _register(self, clicks, R_prior=None):
+        """Registration (eq. 8) from clicks: (R, t, result) with t_z NaN."""
+        reg = register_features(self.model, clicks.names, np.asarray(clicks.uv, float),
+                                self.microscope, t_z=math.nan, R_prior=R_prior,
+                                sigma_px=self.click_sigma_px)
+        return reg.R, reg.t, reg
+
+    def _refine(self, frame, R, t, estimator=None):
+        """Contour + template search from (R, t). Returns (contour, orientation result)."""
+        c = extract_contour(frame, **self.contour_params)
+        if not c.valid:
+            raise ConfigError("frame", "contour", f"cannot find the object: {c.reason}")
+        est = estimator or self._orient_init
+        if t is None:
+            t = np.r_[self._uv_to_xy(c.centroid), math.nan]
+        o = est.update(c.mask, R, np.r_[t[:2], math.nan], centroid=c.centroid)
+        return c, o
+
+    def _uv_to_xy(self, uv):
+        K = self.microscope.K
+        cu, cv = self.microscope.camera.center
+        return np.array([(uv[0] - cu) / K[0, 0], (uv[1] - cv) / K[1, 1]])
+
+    def _uv(self, R, t) -> np.ndarray:
+        return project(np.zeros((1, 3)), R, np.r_[t[:2], 0.0], self.microscope)[0]
+
+    def _feature_uv(self, R, t) -> np.ndarray:
+        P = self.model.feature_points[self._local_idx]
+        return project(P, R, np.r_[t[:2], 0.0], self.microscope)
+
+    def _box(self, uv) -> tuple:
+        """The global measure's region (row0, row1, col0, col1) around the object at ``uv``."""
+        H, W = self.microscope.camera.shape
+        if self.global_region == "frame" or self._box_size is None:
+            return (0, H, 0, W)
+        h, w = self._box_size
+        cu, cv = np.asarray(uv, float) + self._box_offset
+        r0 = int(np.clip(round(cv - h / 2.0), 0, H - h))
+        c0 = int(np.clip(round(cu - w / 2.0), 0, W - w))
+        return (r0, r0 + h, c0, c0 + w)
+
+    def _heights(self, R) -> np.ndarray:
+        """World z of the local features relative to the model origin (um)."""
+        return self.model.feature_points[self._local_idx] @ np.asarray(R, float)[2]
+
+    def _shift_fit(self, phi, R, delta0):
+        """Common depth shift of the origin from the window sharpness under R.
+
+        The measured window sharpness is compared with the calibration's own
+        sharpness-vs-depth curves (the calibration samples at depth
+        ``k (s - b_i)``, interpolated; closer to the data than the fitted
+        Gaussians, whose misfit would otherwise swamp the test), in log
+        sharpness, for origin depths ``delta`` within ``shift_search_um`` of
+        the prior ``delta0`` (the prior fixes the side of focus: the twin on
+        the other side of focus shows the same pattern).
+
+        Returns (delta, residual sum of squares, number of windows used), or
+        (nan, inf, 0) if fewer than 3 windows are usable.
+        """
+        zt, pt = self._local_table
+        ok = self.local_calibration.calibrated & np.isfinite(phi) & (phi > 0)
+        if ok.sum() < 3:
+            return math.nan, math.inf, 0
+        idx = np.flatnonzero(ok)
+        h = self._heights(R)[idx]
+        deltas = delta0 + np.linspace(-self.shift_search_um, self.shift_search_um, 161)
+        pred = np.stack([np.interp(deltas + h[j], zt[i], pt[i]) for j, i in enumerate(idx)], 1)
+        r = np.log(phi[idx])[None, :] - np.log(np.maximum(pred, 1e-300))
+        cost = np.sum(r * r, axis=1)
+        m = int(np.argmin(cost))
+        return float(deltas[m]), float(cost[m]), len(idx)
+
+    # ------------------------------------------------------------ calibration
+    def calibrate(self, run: CalibrationRun) -> dict:
+        """Global and local sharpness models and the calibration pose.
+
+        Parameters
+        ----------
+        run : CalibrationRun
+            Frames of an up-and-down stage scan of the static object, the
+            stage log, microscope, model and (recommended) the operator's
+            clicks on frame 0.
+
+        Returns
+        -------
+        dict
+            JSON-serialisable: ``stage_z`` and ``phi`` per calibration frame
+            (global sharpness), ``region`` (the global box), ``pose`` (R, t of
+            the static object), the registration and template results, the
+            mirror decision, ``global`` (the global calibration's
+            ``to_dict``), ``local_phi`` (T, F_local) window sharpness,
+            ``local_stage`` and ``local_depth`` (the per-feature fits in stage
+            and depth units), ``axial_scale`` k and ``origin_focus_stage``
+            (stage position where the model origin is in focus).
+        """
+        t_start = time.perf_counter()
+        self._bind(run.microscope, run.model)
+        frames = np.asarray(run.frames)
+        s = np.asarray(run.stage_z, float).ravel()
+        if frames.ndim != 3 or len(frames) != len(s):
+            raise ConfigError("calibration.frames", frames.shape,
+                              f"must be (N, H, W) with N = len(stage_z) = {len(s)}")
+        H, W = self.microscope.camera.shape
+        if frames.shape[1:] != (H, W):
+            raise ConfigError("calibration.frames", frames.shape[1:],
+                              f"must match the camera's shape {(H, W)}")
+        k = self.microscope.optics.axial_scale
+        info: dict = {"method": "paper_tracker", "stage_z": s, "axial_scale": k,
+                      "local_features": list(self._local_names)}
+
+        # 1. the static object's pose: clicks -> registration; templates on the sharpest frame
+        reg = None
+        if run.clicks is not None and len(run.clicks.names) >= 4:
+            R0, t0, reg = self._register(run.clicks)
+            info["registration"] = {"R": R0, "t_xy": t0[:2], "rms_px": reg.rms_px,
+                                    "ambiguous": reg.ambiguous, "message": reg.message,
+                                    "candidates": [c.R for c in reg.candidates]}
+        else:
+            R0, t0 = np.eye(3), None
+            info["registration"] = None
+        # a provisional box from the registered pose (or the contour of frame 0)
+        if t0 is None:
+            c0 = extract_contour(frames[0], **self.contour_params)
+            if not c0.valid:
+                raise ConfigError("calibration.clicks", None,
+                                  f"no clicks and no object found in frame 0 ({c0.reason})")
+            t0 = np.r_[self._uv_to_xy(c0.centroid), math.nan]
+        self._set_box(R0, t0)
+        region = self._box(self._uv(R0, t0))
+        phi_g = measure_frames(self.global_focus, frames, region=region,
+                               **self.global_focus_params)
+        j = int(np.nanargmax(phi_g)) if np.isfinite(phi_g).any() else 0
+        contour, ori = self._refine(frames[j], R0, t0)
+        R, t = ori.R, np.r_[ori.t[:2], math.nan]
+        info["template"] = {"frame": j, "score": ori.score, "ambiguous": ori.ambiguous,
+                            "twin_score": ori.twin_score,
+                            "twin_distance_deg": ori.twin_distance_deg,
+                            "message": ori.message}
+        # the box from the refined pose (the same box is used while tracking)
+        self._set_box(R, t)
+        region = self._box(self._uv(R, t))
+        phi_g = measure_frames(self.global_focus, frames, region=region,
+                               **self.global_focus_params)
+
+        # 2. global model
+        self.global_calibration = calibrate_global(s, phi_g, focus_code=self.global_focus,
+                                                   focus_params=self.global_focus_params,
+                                                   n_max=self.n_max)
+
+        # 3. local models, 4. the mirror twin settled by the in-focus positions
+        def local_fit(Rc, tc):
+            uv = self._feature_uv(Rc, tc)
+            phi_l = local_sharpness_series(frames, uv, self.window_size, self.local_focus,
+                                           **self.local_focus_params)
+            cal_s = calibrate_local(phi_l, s, self._local_names, focus_code=self.local_focus,
+                                    focus_params=self.local_focus_params,
+                                    window_size=self.window_size, offset=self.local_offset)
+            return uv, phi_l, self._screen(cal_s, s)
+
+        def height_misfit(Rc, cal_s):
+            ok = cal_s.calibrated
+            if ok.sum() < 3:
+                return math.inf
+            # feature heights from focus (-k b_i), up to a constant; robust: median
+            # centring, squared residuals capped at (1 um)^2 (one bad fit must not decide)
+            d = -k * cal_s.b[ok] - self._heights(Rc)[ok]
+            r = d - np.median(d)
+            return float(np.sum(np.minimum(r ** 2, 1.0)))
+
+        uv_l, phi_l, cal_s = local_fit(R, t)
+        mirror = {"candidates_distinct": bool(ori.twin_distance_deg > self._orient.twin_min_deg),
+                  "decided_by": "single solution", "misfit_um2": None}
+        if mirror["candidates_distinct"] and reg is not None and not reg.ambiguous:
+            mirror["decided_by"] = "registration (the clicks rule the twin out)"
+        elif mirror["candidates_distinct"]:
+            Rt = ori.R_twin
+            m0, m1 = height_misfit(R, cal_s), height_misfit(Rt, cal_s)
+            mirror["misfit_um2"] = [m0, m1]
+            pick = self._mirror_pick(m0, m1, int(cal_s.calibrated.sum()))
+            if pick == 1:
+                R, t = Rt, np.r_[ori.t_twin[:2], math.nan]
+                uv_l, phi_l, cal_s = local_fit(R, t)
+                mirror["decided_by"] = "focus (in-focus stage positions b_i): twin taken"
+            elif pick == 0:
+                mirror["decided_by"] = "focus (in-focus stage positions b_i)"
+            else:
+                mirror["decided_by"] = "undecided: kept the registration's choice"
+        info["mirror"] = mirror
+        self.calibration_pose = (R.copy(), t.copy())
+        # the calibration's sharpness-vs-depth samples of each feature, sorted by depth
+        order = np.argsort(s, kind="stable")
+        zt, pt = [], []
+        for i in range(len(self._local_names)):
+            d = k * (s[order] - (cal_s.b[i] if np.isfinite(cal_s.b[i]) else 0.0))
+            p = phi_l[order, i]
+            fin = np.isfinite(p)
+            zt.append(d[fin] if fin.any() else np.array([0.0]))
+            pt.append(p[fin] if fin.any() else np.array([np.nan]))
+        self._local_table = (zt, pt)
+        self.local_calibration_stage = cal_s
+        self.local_calibration = depth_calibration_from_stage(cal_s, k)
+        ok = cal_s.calibrated
+        # origin in focus at s0: depth of the origin = k (s - s0)
+        h = self._heights(R)
+        self._origin_focus_stage = (float(np.median(cal_s.b[ok] + h[ok] / k)) if ok.any()
+                                    else float(self.global_calibration.z_s))
+
+        info.update({
+            "phi": phi_g, "region": list(region), "focus": self.global_focus,
+            "pose": {"R": R, "t": t}, "local_uv": uv_l, "local_phi": phi_l,
+            "global": self.global_calibration.to_dict(),
+            "local_stage": cal_s.to_dict(), "local_depth": self.local_calibration.to_dict(),
+            "origin_focus_stage": self._origin_focus_stage,
+            "n_local_calibrated": int(ok.sum()),
+            "seconds": time.perf_counter() - t_start,
+        })
+        return _jsonable(info)
+
+    def _mirror_pick(self, c0: float, c1: float, n: int):
+        """0 or 1: the candidate focus prefers; None where it cannot tell."""
+        if n < 3 or not (math.isfinite(c0) or math.isfinite(c1)):
+            return None
+        lo, hi = (c0, c1) if c0 <= c1 else (c1, c0)
+        var = max(lo / max(n - 1, 1), 1e-12)
+        if not math.isfinite(hi) or (hi - lo) > self.mirror_chi2 * var:
+            return 0 if c0 <= c1 else 1
+        return None
+
+    def _screen(self, cal_s: LocalDepthCalibration, s) -> LocalDepthCalibration:
+        """Mark local fits unusable whose peak is not inside the scan or that fit poorly."""
+        lo, hi = float(np.min(s)), float(np.max(s))
+        with np.errstate(invalid="ignore"):
+            outside = cal_s.success & ~((cal_s.b > lo) & (cal_s.b < hi))
+            poor = cal_s.success & ~outside & ~(cal_s.r2 >= self.local_min_r2)
+        if not (outside.any() or poor.any()):
+            return cal_s
+        succ = cal_s.success & ~outside & ~poor
+        msgs = list(cal_s.messages)
+        for i in np.flatnonzero(outside):
+            msgs[i] = (f"rejected: fitted focus position b = {cal_s.b[i]:.3g} um is not inside "
+                       f"the scanned stage range ({lo:.3g}, {hi:.3g})")
+        for i in np.flatnonzero(poor):
+            msgs[i] = f"rejected: r2 = {cal_s.r2[i]:.3g} < local_min_r2 = {self.local_min_r2:g}"
+        return replace(cal_s, success=succ, messages=msgs)
+
+    def _set_box(self, R, t) -> None:
+        """Fix the global box: the object's projected extent plus the margin."""
+        H, W = self.microscope.camera.shape
+        if self.global_region == "frame":
+            self._box_size, self._box_offset = None, None
+            return
+        V = self._orient.renderer.vertices
+        uvv = project(V, R, np.r_[t[:2], 0.0], self.microscope)
+        lo, hi = uvv.min(0), uvv.max(0)
+        m = self.region_margin_px
+        w = int(min(W, math.ceil(hi[0] - lo[0]) + 2 * m + 1))
+        h = int(min(H, math.ceil(hi[1] - lo[1]) + 2 * m + 1))
+        self._box_size = (h, w)
+        self._box_offset = 0.5 * (lo + hi) - self._uv(R, t)
+
+    # ------------------------------------------------------------ reset
+    def reset(self, guess: InitialGuess, frame: np.ndarray | None = None) -> None:
+        """Start a sequence: pose from the clicks, trackers initialised.
+
+        Parameters
+        ----------
+        guess : InitialGuess
+            Clicks on the sequence's first frame (needed), and the stage
+            position at the start if known (else the calibration's z_s).
+        frame : (H, W) ndarray, optional
+            The first frame. If given, the pose is refined by the templates
+            and the mirror twin tested by focus now; otherwise that happens
+            on the first call of :meth:`estimate` (the protocol's way: reset
+            gets no frame).
+        """
+        if self.global_calibration is None:
+            raise RuntimeError("PaperTracker.reset: calibrate() first")
+        self._bind(guess.microscope, guess.model)
+        if guess.clicks is None or len(guess.clicks.names) < 4:
+            raise ConfigError("guess.clicks", guess.clicks,
+                              "the tracker needs at least 4 clicked features on the first frame")
+        R_prior = None if self.calibration_pose is None else self.calibration_pose[0]
+        R, t, reg = self._register(guess.clicks, R_prior=R_prior)
+        self._registration = reg
+        self._ambiguous = bool(reg.ambiguous)
+        z0 = guess.stage_z
+        if z0 is None or not np.isfinite(z0):
+            z0 = float(self.global_calibration.z_s)
+        self._stage0 = float(z0)
+        self._global = GlobalDepthTracker(self.global_calibration, z0=self._stage0)
+        self._pose = (R, np.r_[t[:2], math.nan])
+        self._init_filter(R, t)
+        F = len(self.model.feature_names)
+        self._status = np.full(F, -1, dtype=np.int8)
+        self._depth_all = np.full(F, np.nan)
+        self._local = None              # set up on the first frame (needs the pose refined)
+        self._pending = True
+        self._count = self._n_valid = self._missed = 0
+        self._stage_z = math.nan
+        self._phi = math.nan
+        self._reason = ""
+        self.last_reset = {"registration_rms_px": reg.rms_px, "ambiguous": reg.ambiguous,
+                           "message": reg.message}
+        if frame is not None:
+            why = self._check_frame(frame, self.microscope.camera.shape)
+            if why:
+                raise ConfigError("frame", getattr(frame, "shape", None), why)
+            self._first_frame(frame)
+
+    def _init_filter(self, R, t) -> None:
+        m = pose_constant_velocity_model(self.dt, self.q_pos, self.q_rot, self.r_pos, self.r_rot,
+                                         measured=_MEASURED)
+        x = np.zeros(12)
+        x[:2] = t[:2]
+        P = np.diag(np.r_[np.full(2, self.r_pos ** 2), 1.0, np.full(3, self.r_rot ** 2),
+                          np.full(2, (0.05 * self.dt) ** 2), 1.0,
+                          np.full(3, (math.radians(0.5) * self.dt) ** 2)])
+        self._kf = KalmanFilter.from_model(m, x=x, P=P)
+        self._R_ref = np.asarray(R, float).copy()
+
+    def _first_frame(self, frame) -> None:
+        """Template refinement, mirror test by focus, local tracker start."""
+        R, t = self._pose
+        contour, ori = self._refine(frame, R, t)
+        cands = [(ori.R, ori.t)]
+        if ori.twin_distance_deg > self._orient.twin_min_deg and self._registration.ambiguous:
+            cands.append((ori.R_twin, ori.t_twin))
+        k = self.microscope.optics.axial_scale
+        delta0 = k * (self._stage0 - self._origin_focus_stage)
+        fits = []
+        for Rc, tc in cands:
+            uv = project(self.model.feature_points[self._local_idx], Rc, np.r_[tc[:2], 0.0],
+                         self.microscope)
+            phi = local_sharpness(frame, uv, self.window_size, self.local_focus,
+                                  **self.local_focus_params)
+            fits.append(self._shift_fit(phi, Rc, delta0))
+        choice = 0
+        decided = ("registration (the clicks rule the twin out)"
+                   if ori.twin_distance_deg > self._orient.twin_min_deg else "single solution")
+        if len(cands) == 2:
+            pick = self._mirror_pick(fits[0][1], fits[1][1], min(fits[0][2], fits[1][2]))
+            if pick == 1:
+                choice, decided = 1, "focus: twin taken"
+            elif pick == 0:
+                choice, decided = 0, "focus"
+            else:
+                decided = "undecided: kept the template's choice (nearest the prior)"
+        self._ambiguous = decided.startswith("undecided")
+        R, t = cands[choice]
+        t = np.r_[t[:2], math.nan]
+        self.last_reset.update({"mirror": decided, "mirror_cost": [f[1] for f in fits],
+                                "template_score": ori.score})
+        self._pose = (R, t)
+        self._init_filter(R, t)
+        delta = fits[choice][0] if math.isfinite(fits[choice][0]) else delta0
+        z0 = delta + self._heights(R)
+        self._local = LocalDepthTracker(self.local_calibration, self.model.feature_points[self._local_idx],
+                                        self.microscope, z0=z0, branch_rule=self.branch_rule,
+                                        hold_fraction=self.hold_fraction)
+        self._pending = False
+
+    # ------------------------------------------------------------ per frame
+    @property
+    def state(self) -> TrackerState:
+        """A snapshot of the carried state (see :class:`TrackerState`)."""
+        if self._kf is None:
+            raise RuntimeError("PaperTracker.state: reset() first")
+        R, t = self._pose
+        g = self._global
+        return TrackerState(frame=self._count, n_valid=self._n_valid, missed=self._missed,
+                            R=R.copy(), t=t.copy(), uv=self._uv(R, t),
+                            kalman_x=self._kf.x.copy(), kalman_P=self._kf.P.copy(),
+                            R_ref=self._R_ref.copy(), stage_z=self._stage_z,
+                            global_branch=int(g.branch), global_phi=self._phi,
+                            feature_depth=self._depth_all.copy(),
+                            feature_status=self._status.copy(), ambiguous=self._ambiguous,
+                            reason=self._reason)
+
+    def _invalid(self, reason: str, t0: float, timings: dict) -> Estimate:
+        self._missed += 1
+        self._reason = reason
+        self.timings = timings
+        timings["total"] = time.perf_counter() - t0
+        F = len(self.model.feature_names) if self.model is not None else 0
+        return Estimate(feature_depth=np.full(F, np.nan), valid=False, reason=reason,
+                        extra={"frame": self._count - 1, "missed": self._missed,
+                               "timings": dict(timings)})
+
+    def estimate(self, frame: np.ndarray) -> Estimate:
+        """One frame: contour, templates, Kalman, local and global depth.
+
+        Returns
+        -------
+        Estimate
+            ``uv``: projection of the model origin under the filtered pose;
+            ``R``; ``t`` with t_z NaN; ``stage_z`` from the global method;
+            ``feature_depth`` (F,) for all model features, NaN where not
+            tracked, held, invalid or uncalibrated. A frame that cannot be
+            used (wrong shape or dtype, NaN pixels, blank, object not wholly
+            in the field of view) gives ``valid=False`` with the reason, and
+            the carried state is left as it was.
+            ``extra``: ``feature_status`` (F,) (-1 not tracked), ``phi``
+            (global sharpness), ``branch``, ``global_valid``,
+            ``global_reason``, ``region``, ``template_score``, ``ambiguous``,
+            ``contour_uv`` (centroid), ``timings`` (s per stage).
+        """
+        if self._kf is None:
+            raise RuntimeError("PaperTracker.estimate: reset() first")
+        t0 = time.perf_counter()
+        timings: dict = {}
+        self._count += 1
+        why = self._check_frame(frame, self.microscope.camera.shape)
+        if why:
+            return self._invalid(why, t0, timings)
+        # -- contour
+        ta = time.perf_counter()
+        try:
+            contour = extract_contour(frame, **self.contour_params)
+        except ValueError as exc:
+            return self._invalid(f"frame rejected by the contour: {exc}", t0, timings)
+        timings["contour"] = time.perf_counter() - ta
+        if not contour.valid:
+            return self._invalid(f"contour: {contour.reason}", t0, timings)
+        if self._pending:
+            try:
+                self._first_frame(frame)
+            except (ConfigError, ValueError) as exc:
+                return self._invalid(f"first frame: {exc}", t0, timings)
+        # -- Kalman prediction over the frames since the last valid one
+        ta = time.perf_counter()
+        kf = self._kf
+        x_keep, P_keep = kf.x.copy(), kf.P.copy()
+        for _ in range(self._missed + 1):
+            kf.predict()
+        R_pred, t_pred = state_to_pose(kf.x, self._R_ref)
+        timings["kalman"] = time.perf_counter() - ta
+        # -- templates from the prediction
+        ta = time.perf_counter()
+        try:
+            ori = self._orient.update(contour.mask, R_pred, np.r_[t_pred[:2], math.nan],
+                                      centroid=contour.centroid)
+        except ValueError as exc:
+            kf.x, kf.P = x_keep, P_keep
+            return self._invalid(f"orientation: {exc}", t0, timings)
+        timings["orientation"] = time.perf_counter() - ta
+        # -- Kalman update with the template pose
+        ta = time.perf_counter()
+        z = pose_to_measurement(ori.R, np.r_[ori.t[:2], 0.0], self._R_ref,
+                                self.model.symmetries, R_pred)[_MEAS_IDX]
+        kf.update(z)
+        kf.x, self._R_ref = recentre(kf.x, self._R_ref)
+        R, t = state_to_pose(kf.x, self._R_ref)
+        t = np.r_[t[:2], math.nan]
+        uv = self._uv(R, t)
+        timings["kalman"] += time.perf_counter() - ta
+        # -- local depth at the features under the filtered pose
+        ta = time.perf_counter()
+        loc = self._local.update(frame, R, t)
+        fd = np.full(len(self.model.feature_names), np.nan)
+        st = np.full(len(self.model.feature_names), -1, dtype=np.int8)
+        fresh = (loc.status == OK) | (loc.status == PEAK)
+        fd[self._local_idx] = np.where(fresh, loc.z, np.nan)
+        st[self._local_idx] = loc.status
+        self._depth_all = np.full_like(fd, np.nan)
+        self._depth_all[self._local_idx] = loc.z
+        timings["local_depth"] = time.perf_counter() - ta
+        # -- global depth in the box around the object
+        ta = time.perf_counter()
+        region = self._box(uv)
+        phi = focus_measure(self.global_focus, frame, region=region, **self.global_focus_params)
+        g = self._global.update(phi)
+        timings["global_depth"] = time.perf_counter() - ta
+        # -- commit
+        self._pose = (R, t)
+        self._missed = 0
+        self._n_valid += 1
+        self._stage_z, self._phi = float(g.value), float(phi)
+        self._status = st
+        self._ambiguous = bool(self._ambiguous and ori.ambiguous)
+        reasons = []
+        if not g.valid:
+            reasons.append(f"global depth: {g.reason}")
+        n_held = int(np.sum(loc.status == HELD))
+        n_bad = int(np.sum((loc.status == INVALID) | (loc.status == UNCALIBRATED)))
+        if n_bad:
+            reasons.append(f"local depth: {n_bad} feature(s) invalid or uncalibrated")
+        if self._ambiguous:
+            reasons.append("mirror twin not ruled out (tilt sign)")
+        self._reason = "; ".join(reasons)
+        timings["total"] = time.perf_counter() - t0
+        self.timings = timings
+        return Estimate(stage_z=float(g.value), uv=uv, R=R.copy(), t=t.copy(), feature_depth=fd,
+                        valid=True, reason=self._reason,
+                        extra={"feature_status": st, "n_held": n_held, "phi": float(phi),
+                               "branch": int(g.branch), "global_valid": bool(g.valid),
+                               "global_reason": g.reason, "region": region,
+                               "template_score": float(ori.score),
+                               "ambiguous": self._ambiguous, "contour_uv": contour.centroid,
+                               "timings": dict(timings)})

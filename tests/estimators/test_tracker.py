@@ -1,0 +1,317 @@
+"""PaperTracker: calibration, reset, tracking and bad frames on synthetic brightfield frames.
+
+The frames are made here (estimators import neither simbench nor Mitsuba):
+the gear's silhouette (coverage) gets a brightfield rim, a signed difference
+of Gaussians (dark rim, bright halo) plus a 3 % interior attenuation, blurred
+by a defocus that grows with the depth of the gear's **top face** under each
+pixel, ``sigma = S0 + BETA |depth|`` px (spatially varying: a tilted gear is
+sharper on one side), plus Gaussian noise. The gear rides the stage: its top
+face is at the focal plane at stage 0 (flat pose); the focal plane moves k
+(about 0.88) um per um of stage. The local features are the top-face
+corners, whose depth the frames encode; the gear is thin (2 um), so that its
+outline is the top face's (a full-height gear's silhouette is the envelope
+of its top and bottom faces, whose corners are then not on the outline).
+"""
+import json
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from scenes import GearSpec, Microscope, build_gear, euler_zyx_to_matrix
+from scenes.camera import project
+from scenes.geometry import axis_angle_to_matrix
+from estimators.depth import LocalDepthCalibration, OK, PEAK
+from estimators.pose.orientation import symmetric_geodesic_deg
+from estimators.pose.registration import simulate_clicks
+from estimators.pose.silhouette import SilhouetteRenderer
+from estimators.protocol import (CalibrationRun, Clicks, Estimate, Estimator, InitialGuess,
+                                 load_estimator)
+from estimators.tracker import PaperTracker, TrackerState, depth_calibration_from_stage
+
+MIC = Microscope()
+GEAR = build_gear(GearSpec(height=5.0))   # a thin gear: the top face makes the outline
+REND = SilhouetteRenderer(GEAR)
+K_AX = MIC.optics.axial_scale
+HALF = GEAR.info["height"] / 2.0
+TZ0 = -HALF                       # top face in focus at stage 0 (flat pose)
+S0, BETA = 0.6, 1.2               # defocus blur law, px and px/um
+LEVELS = np.array([0.6, 1.0, 1.5, 2.2, 3.2, 4.6, 6.6, 9.5, 13.5])
+BG = 1000.0
+
+
+def world_t(t_xy, s):
+    return np.array([t_xy[0], t_xy[1], TZ0 + s])
+
+
+def true_depths(R, t, s):
+    """Depth of every model feature relative to the focal plane (um)."""
+    zw = GEAR.feature_points @ R[2] + t[2]
+    return zw - MIC.focal_plane_z(s)
+
+
+def render(R, t, s, seed=0, noise=5.0, rim=0.8):
+    """A synthetic brightfield frame of the gear at pose (R, t) and stage s."""
+    H, W = MIC.camera.shape
+    uvv = project(REND.vertices, R, t, MIC)
+    c0, r0 = (np.floor(uvv.min(0)) - 60).astype(int)
+    c1, r1 = (np.ceil(uvv.max(0)) + 60).astype(int)
+    c0, r0, c1, r1 = max(c0, 0), max(r0, 0), min(c1, W), min(r1, H)
+    win = (r0, c0, r1 - r0, c1 - c0)
+    cov = REND.render(R, t, MIC, window=win, mode="coverage", supersample=2).astype(np.float32)
+    # depth of the top-face plane under each pixel
+    gv, gu = np.mgrid[r0:r1, c0:c1]
+    xy = np.stack([(gu - MIC.camera.center[0]) * MIC.um_per_px - t[0],
+                   (gv - MIC.camera.center[1]) * MIC.um_per_px - t[1]], -1)
+    A = R[:2, :2]
+    rhs = xy - HALF * R[:2, 2]
+    m = rhs @ np.linalg.inv(A).T                      # model (x, y) on the top plane
+    depth = m @ R[2, :2] + HALF * R[2, 2] + t[2] - MIC.focal_plane_z(s)
+    sig = np.clip(S0 + BETA * np.abs(depth), LEVELS[0], LEVELS[-1]).astype(np.float32)
+    j = np.clip(np.searchsorted(LEVELS, sig) - 1, 0, len(LEVELS) - 2)
+    w = (sig - LEVELS[j]) / (LEVELS[j + 1] - LEVELS[j])
+    lo = np.zeros_like(cov)
+    hi = np.zeros_like(cov)
+    used = np.unique(j)
+    for q in np.union1d(used, used + 1):
+        sd = LEVELS[q]
+        sa = math.hypot(1.0, sd)
+        ga = cv2.GaussianBlur(cov, (0, 0), sa)
+        gb = cv2.GaussianBlur(cov, (0, 0), 2.5 * sa)
+        img_q = BG * (1.0 - 0.03 * gb + rim / sa * (ga - gb))
+        lo = np.where(j == q, img_q, lo)
+        hi = np.where(j + 1 == q, img_q, hi)
+    img = np.full((H, W), BG, np.float64)
+    img[r0:r1, c0:c1] = (1 - w) * lo + w * hi
+    img += np.random.default_rng(seed).normal(0.0, noise, img.shape)
+    return np.clip(np.rint(img), 0, 4095).astype(np.uint16)
+
+
+def clicks_for(R, t, seed, faces=("top", "bot")):
+    """8 clicked tooth-tip corners, 1 px noise: 4 on the top face and 4 on the bottom
+    (non-coplanar: the registration rules out the mirror twin), or 8 on the top face."""
+    names = []
+    for face in faces:
+        sel = GEAR.select(f"*_tip_*_{face}")
+        n = 8 // len(faces)
+        off = 0 if face == "top" else 2
+        names += [sel[(off + i * len(sel) // n) % len(sel)] for i in range(n)]
+    P = GEAR.feature_points[GEAR.feature_index(names)]
+    return Clicks(names=names, uv=simulate_clicks(P, R, t, MIC, sigma_px=1.0, seed=seed))
+
+
+# the calibration scene: static, tilted 3 deg; an up-and-down stage scan
+R_CAL = euler_zyx_to_matrix(12.0, 2.5, -1.5)
+T_CAL_XY = np.array([0.6, -0.4])
+S_CAL = np.r_[np.linspace(-8.0, 8.0, 41), np.linspace(8.0, -8.0, 41)]
+
+
+def sequence(T=40):
+    """Stage triangle below focus (the contour's best range on these frames), a slow
+    3-D rotation (tilt 2-4 deg about a turning axis, spin 0.3 deg/frame), x-y drift."""
+    k = np.arange(T)
+    s = np.interp(k, [0, 15, 30, T - 1], [-0.9, -0.2, -0.7, -0.4])
+    poses = []
+    for i in k:
+        axis = np.array([math.cos(0.05 * i), math.sin(0.05 * i), 0.0])
+        tilt = math.radians(3.0 + 1.0 * math.sin(0.1 * i))
+        R = axis_angle_to_matrix(axis * tilt) @ euler_zyx_to_matrix(12.0 + 0.3 * i, 0.0, 0.0)
+        t = world_t(T_CAL_XY + np.array([0.01 * i, 0.006 * i]), s[i])
+        poses.append((R, t))
+    return s, poses
+
+
+@pytest.fixture(scope="module")
+def calibrated():
+    frames = np.stack([render(R_CAL, world_t(T_CAL_XY, s), s, seed=100 + i)
+                       for i, s in enumerate(S_CAL)])
+    run = CalibrationRun(frames=frames, stage_z=S_CAL, microscope=MIC, model=GEAR,
+                         clicks=clicks_for(R_CAL, world_t(T_CAL_XY, 0.0), seed=1))
+    tr = PaperTracker()
+    info = tr.calibrate(run)
+    return tr, info
+
+
+@pytest.fixture(scope="module")
+def tracked(calibrated):
+    tr, _ = calibrated
+    s, poses = sequence()
+    R0, t0 = poses[0]
+    tr.reset(InitialGuess(microscope=MIC, model=GEAR, clicks=clicks_for(R0, t0, seed=2),
+                          stage_z=float(s[0])))
+    ests = [tr.estimate(render(R, t, s[i], seed=500 + i)) for i, (R, t) in enumerate(poses)]
+    return tr, s, poses, ests
+
+
+def test_protocol_and_loader():
+    assert isinstance(PaperTracker(), Estimator)
+    obj = load_estimator("estimators.tracker:PaperTracker", window_size=11)
+    assert isinstance(obj, PaperTracker) and obj.window_size == 11
+    with pytest.raises(RuntimeError, match="calibrate"):
+        PaperTracker().reset(InitialGuess(microscope=MIC, model=GEAR))
+    with pytest.raises(RuntimeError, match="reset"):
+        PaperTracker().estimate(np.zeros(MIC.camera.shape))
+
+
+def test_depth_calibration_from_stage():
+    F = 3
+    cal = LocalDepthCalibration(feature_names=["a", "b", "c"], a=np.ones(F), b=[1.0, -2.0, np.nan],
+                                c=[2.0, 1.0, np.nan], offset=np.zeros(F), rmse=np.full(F, 0.1),
+                                r2=np.ones(F), n_points=np.full(F, 9), success=[True, True, False],
+                                depth_range=[[-8, 8], [-8, 8], [np.nan, np.nan]])
+    d = depth_calibration_from_stage(cal, 0.88)
+    np.testing.assert_allclose(d.b[:2], 0.0)
+    np.testing.assert_allclose(d.c[:2], [1.76, 0.88])
+    np.testing.assert_allclose(d.depth_range[0], [0.88 * -9, 0.88 * 7])
+    assert np.isnan(d.b[2]) and list(d.calibrated) == [True, True, False]
+    # the same curve: sharpness at stage s equals the depth model at k (s - b)
+    s = np.linspace(-5, 5, 11)
+    np.testing.assert_allclose(cal.model(s[:, None])[:, :2],
+                               d.model(0.88 * (s[:, None] - np.nan_to_num(cal.b)))[:, :2])
+
+
+def test_calibration(calibrated):
+    tr, info = calibrated
+    json.dumps(info, allow_nan=False)                 # JSON-serialisable, no NaN
+    assert len(info["phi"]) == len(S_CAL) == len(info["stage_z"])
+    assert np.asarray(info["local_phi"], dtype=float).shape == (len(S_CAL), 32)
+    # the static pose: registration + templates, mirror twin settled by the b_i
+    R, t = tr.calibration_pose
+    assert symmetric_geodesic_deg(R, R_CAL, GEAR.symmetries) < 1.0
+    assert info["mirror"]["decided_by"].startswith("registration")
+    assert np.isnan(t[2])
+    # global: the top face is in focus near stage 0
+    assert abs(tr.global_calibration.z_s) < 0.5
+    # local: b_i is the stage position where feature i is in focus
+    cs, cd = tr.local_calibration_stage, tr.local_calibration
+    names = cs.feature_names
+    assert names == GEAR.select("*_top") and cs.calibrated.all()
+    d0 = true_depths(R_CAL, world_t(T_CAL_XY, 0.0), 0.0)[GEAR.feature_index(names)]
+    b_true = -d0 / K_AX                     # depth k s + d0 = 0
+    assert np.max(np.abs(cs.b - b_true)) < 0.3
+    np.testing.assert_allclose(cd.b, 0.0)
+    np.testing.assert_allclose(cd.c, K_AX * cs.c)
+    # the origin's in-focus stage position, from the b_i and the pose
+    s0_true = -TZ0 / K_AX                   # origin depth k s + TZ0 = 0
+    assert abs(info["origin_focus_stage"] - s0_true) < 0.3
+
+
+def test_tracks_a_sequence(tracked):
+    tr, s, poses, ests = tracked
+    assert all(e.valid for e in ests), [e.reason for e in ests if not e.valid]
+    rot = np.array([symmetric_geodesic_deg(e.R, R, GEAR.symmetries) for e, (R, _) in zip(ests, poses)])
+    uv_true = np.array([project(np.zeros((1, 3)), R, t, MIC)[0] for R, t in poses])
+    uv = np.array([e.uv for e in ests])
+    duv = np.linalg.norm(uv - uv_true, axis=1)
+    sz = np.array([e.stage_z for e in ests])
+    rmse = float(np.sqrt(np.mean((sz - s) ** 2)))
+    assert rot.max() < 1.0, rot
+    assert duv.max() < 0.5, duv
+    assert rmse < 0.3, rmse
+    assert all(np.isnan(e.t[2]) for e in ests)
+    # feature depths of the tracked top-face corners, NaN elsewhere
+    idx = GEAR.feature_index(GEAR.select("*_top"))
+    other = np.setdiff1d(np.arange(64), idx)
+    fd = np.array([e.feature_depth for e in ests])
+    assert fd.shape == (len(ests), 64) and np.isnan(fd[:, other]).all()
+    truth = np.array([true_depths(R, t, s[i]) for i, (R, t) in enumerate(poses)])
+    err = np.abs(fd[:, idx] - truth[:, idx])
+    fin = np.isfinite(err)
+    assert fin.mean() > 0.8
+    assert np.median(err[fin]) < 0.3 and np.percentile(err[fin], 90) < 1.2
+    st = np.array([e.extra["feature_status"] for e in ests])
+    assert np.all(st[:, other] == -1)
+    assert np.all(np.isfinite(fd[:, idx]) == np.isin(st[:, idx], (OK, PEAK)))
+    # the carried state
+    S = tr.state
+    assert isinstance(S, TrackerState)
+    assert S.frame == len(ests) and S.n_valid == len(ests) and S.missed == 0
+    np.testing.assert_allclose(S.R, ests[-1].R)
+    np.testing.assert_allclose(S.uv, ests[-1].uv)
+    assert S.kalman_x.shape == (12,) and S.kalman_P.shape == (12, 12)
+    assert S.stage_z == ests[-1].stage_z and S.global_branch in (1, 2)
+    S.R[:] = 0.0                                # a snapshot: the tracker is unaffected
+    assert np.allclose(tr.state.R, ests[-1].R)
+
+
+def test_harness_shapes(tracked):
+    from simbench.harness import TrackResult
+    _, _, _, ests = tracked
+    r = TrackResult.from_estimates(ests, GEAR.feature_names)
+    assert r.feature_depth.shape == (len(ests), 64) and r.R.shape == (len(ests), 3, 3)
+    assert r.uv.shape == (len(ests), 2) and r.valid.all()
+
+
+def test_bad_frames_are_flagged_and_the_state_kept(calibrated):
+    tr, _ = calibrated
+    s, poses = sequence(12)
+    R0, t0 = poses[0]
+    tr.reset(InitialGuess(microscope=MIC, model=GEAR, clicks=clicks_for(R0, t0, seed=3),
+                          stage_z=float(s[0])))
+    for i in range(6):
+        assert tr.estimate(render(*poses[i], s[i], seed=900 + i)).valid
+    before = tr.state
+    H, W = MIC.camera.shape
+    nan_frame = render(*poses[6], s[6]).astype(float)
+    nan_frame[100:110, 200:210] = np.nan
+    R6, t6 = poses[6]
+    gone = render(R6, t6 + np.array([22.0, 0.0, 0.0]), s[6])     # mostly beyond the right edge
+    bad = {"blank": np.full((H, W), 1000, np.uint16),
+           "nan": nan_frame,
+           "shape": np.zeros((H // 2, W), np.uint16),
+           "ndim": np.zeros((H, W, 3), np.uint16),
+           "dtype": np.zeros((H, W), complex),
+           "bool": np.zeros((H, W), bool),
+           "list": [[0] * W] * H,
+           "out of view": gone}
+    for name, f in bad.items():
+        e = tr.estimate(f)
+        assert isinstance(e, Estimate) and not e.valid and e.reason, name
+        assert e.feature_depth.shape == (64,) and np.isnan(e.feature_depth).all()
+        S = tr.state
+        np.testing.assert_array_equal(S.R, before.R)
+        np.testing.assert_array_equal(S.kalman_x, before.kalman_x)
+        np.testing.assert_array_equal(S.kalman_P, before.kalman_P)
+        assert S.stage_z == before.stage_z
+    assert tr.state.missed == len(bad) and tr.state.frame == 6 + len(bad)
+    # it picks up again (the Kalman filter predicts over the gap)
+    for i in range(6, 12):
+        e = tr.estimate(render(*poses[i], s[i], seed=950 + i))
+        assert e.valid
+        assert symmetric_geodesic_deg(e.R, poses[i][0], GEAR.symmetries) < 1.0
+    assert tr.state.missed == 0
+
+
+def test_whole_frame_global_measure(calibrated):
+    """global_region="frame" (the paper's whole-frame GDER) also tracks the stage."""
+    _, info = calibrated
+    frames = np.stack([render(R_CAL, world_t(T_CAL_XY, s), s, seed=100 + i)
+                       for i, s in enumerate(S_CAL)])
+    tr = PaperTracker(global_region="frame")
+    info_f = tr.calibrate(CalibrationRun(frames=frames, stage_z=S_CAL, microscope=MIC, model=GEAR,
+                                         clicks=clicks_for(R_CAL, world_t(T_CAL_XY, 0.0), seed=1)))
+    assert info_f["region"] == [0, MIC.camera.height, 0, MIC.camera.width]
+    assert info["region"] != info_f["region"]
+    s, poses = sequence(20)
+    tr.reset(InitialGuess(microscope=MIC, model=GEAR, clicks=clicks_for(*poses[0], seed=2),
+                          stage_z=float(s[0])))
+    sz = np.array([tr.estimate(render(R, t, s[i], seed=500 + i)).stage_z
+                   for i, (R, t) in enumerate(poses)])
+    assert np.sqrt(np.mean((sz - s) ** 2)) < 0.4
+
+
+def test_calibration_mirror_twin_settled_by_focus():
+    """Top-face clicks only (coplanar): the registration cannot rule the twin out; the
+    fitted in-focus stage positions b_i can (feature heights are -k b_i + const)."""
+    frames = np.stack([render(R_CAL, world_t(T_CAL_XY, s), s, seed=100 + i)
+                       for i, s in enumerate(S_CAL)])
+    tr = PaperTracker()
+    info = tr.calibrate(CalibrationRun(frames=frames, stage_z=S_CAL, microscope=MIC, model=GEAR,
+                                       clicks=clicks_for(R_CAL, world_t(T_CAL_XY, 0.0), seed=1,
+                                                         faces=("top",))))
+    assert info["registration"]["ambiguous"]
+    assert info["mirror"]["decided_by"].startswith("focus")
+    m0, m1 = info["mirror"]["misfit_um2"]
+    assert min(m0, m1) < 0.1 < 1.0 < max(m0, m1)
+    assert symmetric_geodesic_deg(tr.calibration_pose[0], R_CAL, GEAR.symmetries) < 1.0
