@@ -144,11 +144,13 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
         self.split = int(props.get("split", 1))
         if not 0 <= self.split <= 4:
             raise ValueError(f"brightfield: split = {self.split} must be in [0, 4]")
-        self.rings = int(props.get("rings", 8))
+        self.rings = int(props.get("rings", 32))
+        # the loop needs the hit, its normal and shading frame (face normals): no UV partials
+        self.ray_flags = mi.RayFlags.Minimal | mi.RayFlags.ShadingFrame
         self.pilot = bool(props.get("pilot", True))
         self.pilot_stride = int(props.get("pilot_stride", 8))
         self.pilot_samples = int(props.get("pilot_samples", 64))
-        self.defensive = float(props.get("defensive", 0.1))
+        self.defensive = float(props.get("defensive", 0.05))
         if self.rings < 1 or self.pilot_stride < 1 or self.pilot_samples < 4:
             raise ValueError("brightfield: rings, pilot_stride >= 1, pilot_samples >= 4")
         if not 0.0 < self.defensive <= 1.0:
@@ -216,7 +218,7 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
                 depth = dr.select(load, s[2], depth)
                 s[3] = s[3] & ~load
                 active = active | load
-            si = scene.ray_intersect(ray, active)
+            si = scene.ray_intersect(ray, ray_flags=self.ray_flags, coherent=False, active=active)
             valid = si.is_valid()
             emitter = si.emitter(scene, active)
             on_em = active & valid & (emitter != None)  # noqa: E711  (Dr.Jit pointer test)
@@ -346,7 +348,9 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
         """Uniform pupil samples on a sparse pixel grid (the pilot of :meth:`plan_from_pilot`)."""
         import numpy as np
         W, H = sensor.width, sensor.height
-        st, M = self.pilot_stride, self.pilot_samples
+        M = self.pilot_samples
+        # at least ~1000 pilot pixels where the film is small
+        st = max(1, min(self.pilot_stride, int(math.sqrt(W * H / 1024.0))))
         ys, xs = np.meshgrid(np.arange(st // 2, H, st), np.arange(st // 2, W, st), indexing="ij")
         pix = mi.UInt32((ys * W + xs).ravel().astype(np.uint32))
         P = dr.width(pix)
