@@ -434,8 +434,9 @@ class PaperTracker:
         ``k (s - b_i)``, interpolated; closer to the data than the fitted
         Gaussians, whose misfit would otherwise swamp the test), in log
         sharpness, for origin depths ``delta`` within ``shift_search_um`` of
-        the prior ``delta0`` (the prior fixes the side of focus: the twin on
-        the other side of focus shows the same pattern).
+        the prior ``delta0``, and with the features' median depth on the
+        prior's side of focus (the twin on the other side of focus shows the
+        same pattern).
 
         Returns (delta, residual sum of squares, number of windows used), or
         (nan, inf, 0) if fewer than 3 windows are usable.
@@ -446,7 +447,17 @@ class PaperTracker:
             return math.nan, math.inf, 0
         idx = np.flatnonzero(ok)
         h = self._heights(R)[idx]
-        deltas = delta0 + np.linspace(-self.shift_search_um, self.shift_search_um, 161)
+        lo, hi = delta0 - self.shift_search_um, delta0 + self.shift_search_um
+        # stay on the prior's side of focus: the mirror twin with the features on
+        # the other side of the focal plane shows the same sharpness pattern
+        hm = float(np.median(h))
+        if delta0 + hm < 0:
+            hi = min(hi, -hm)
+        else:
+            lo = max(lo, -hm)
+        if hi <= lo:
+            return math.nan, math.inf, 0
+        deltas = np.linspace(lo, hi, 161)
         pred = np.stack([np.interp(deltas + h[j], zt[i], pt[i]) for j, i in enumerate(idx)], 1)
         r = np.log(phi[idx])[None, :] - np.log(np.maximum(pred, 1e-300))
         cost = np.sum(r * r, axis=1)

@@ -315,3 +315,26 @@ def test_calibration_mirror_twin_settled_by_focus():
     m0, m1 = info["mirror"]["misfit_um2"]
     assert min(m0, m1) < 0.1 < 1.0 < max(m0, m1)
     assert symmetric_geodesic_deg(tr.calibration_pose[0], R_CAL, GEAR.symmetries) < 1.0
+
+
+@pytest.mark.parametrize("s0,decided", [(-1.5, True), (1.0, True), (-0.3, False)])
+def test_reset_mirror_twin_by_focus(calibrated, s0, decided):
+    """Top-face clicks only at reset: the first frame's window sharpness against the
+    calibrated curves picks the tilt sign, on the side of focus the stage prior gives;
+    near focus (|depth| small for all features) it cannot, and says so."""
+    tr, _ = calibrated
+    _, poses = sequence()
+    R, t = poses[0]
+    t = world_t(t[:2], s0)
+    tr.reset(InitialGuess(microscope=MIC, model=GEAR,
+                          clicks=clicks_for(R, t, seed=2, faces=("top",)), stage_z=s0))
+    assert tr.last_reset["ambiguous"]                 # coplanar clicks: registration undecided
+    e = tr.estimate(render(R, t, s0, seed=7))
+    assert e.valid
+    if decided:
+        assert tr.last_reset["mirror"].startswith("focus")
+        assert symmetric_geodesic_deg(e.R, R, GEAR.symmetries) < 1.0
+        assert not e.extra["ambiguous"] and tr.state.ambiguous is False
+    else:
+        assert tr.last_reset["mirror"].startswith("undecided")
+        assert e.extra["ambiguous"] and "mirror" in e.reason
