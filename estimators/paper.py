@@ -58,6 +58,12 @@ class GlobalDepthEstimator:
                 "stage_z": np.asarray(run.stage_z, float).tolist(),
                 "calibration": self.calibration.to_dict()}
 
+    def working_range(self) -> tuple[float, float]:
+        """Stage range (um) the calibration can invert (its monotone range)."""
+        if self.calibration is None:
+            raise RuntimeError("GlobalDepthEstimator.working_range: calibrate() first")
+        return self.calibration.monotone_range
+
     def reset(self, guess: InitialGuess) -> None:
         if self.calibration is None:
             raise RuntimeError("GlobalDepthEstimator.reset: calibrate() first")
@@ -93,8 +99,9 @@ class LocalDepthEstimator:
     fitted to the whole scan would straddle both peaks. The CAD model says
     where each feature must be in focus relative to the others: at
     k s_i = C - z_i (z_i its world height at the clicked pose). C is found
-    by a matched filter (the C that maximises the summed sharpness of all
-    windows at their predicted focus positions), and each feature's Gaussian
+    by a matched filter over the windows of all the model's features, both
+    faces (the C that maximises their summed, normalised sharpness at their
+    predicted focus positions), and each tracked feature's Gaussian
     is fitted to the samples within ``fit_half_range`` um of its own
     predicted focus (default half the object's height).
 
@@ -145,7 +152,11 @@ class LocalDepthEstimator:
         k = micro.optics.axial_scale
         zk = k * np.asarray(run.stage_z, float)
         zw = (model.feature_points[self.idx] @ R.T)[:, 2]           # world heights at the pose
-        C = self._matched_filter(phi, zk, zw)
+        # C from the windows of every model feature (both faces), so that the
+        # faces' peaks are told apart even when only one face is tracked
+        uv_all = project(model.feature_points, R, t, micro)
+        phi_all = local_sharpness_series(run.frames, uv_all, size=self.window, code=self.focus)
+        C = self._matched_filter(phi_all, zk, (model.feature_points @ R.T)[:, 2])
         half = self.fit_half_range if self.fit_half_range is not None else 0.5 * float(np.ptp(
             model.mesh.vertices @ R.T, axis=0)[2])
         near = np.abs(zk[:, None] - (C - zw)[None, :]) <= half
@@ -173,6 +184,26 @@ class LocalDepthEstimator:
             if ok.sum() >= 2:
                 score += np.interp(grid - zw[i], zs[ok], p[ok, i], left=0.0, right=0.0)
         return float(grid[int(np.argmax(score))])
+
+    def working_range(self) -> tuple[float, float]:
+        """Stage range (um) over which the calibrated features' sharpness changes:
+        the features' median focus position +- 2 median Gaussian widths."""
+        if self.calibration is None:
+            raise RuntimeError("LocalDepthEstimator.working_range: calibrate() first")
+        ok = self.calibration.success
+        b = float(np.median(self.calibration.b[ok])) / self.k
+        c = float(np.median(self.calibration.c[ok])) / self.k
+        return b - 2 * c, b + 2 * c
+
+    def in_range(self, depth: np.ndarray) -> np.ndarray:
+        """(..., F) bool: a depth within 2 widths of its feature's focus (the
+        calibrated range where eq. 7 is informative); False for features the
+        estimator does not track."""
+        d = np.asarray(depth, float)
+        out = np.zeros(d.shape, bool)
+        c = np.where(self.calibration.success, self.calibration.c, np.nan)
+        out[..., self.idx] = np.abs(d[..., self.idx]) <= 2 * c
+        return out
 
     def reset(self, guess: InitialGuess) -> None:
         if self.calibration is None:

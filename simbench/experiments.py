@@ -59,6 +59,7 @@ class Experiment:
     sequence: dict                          # idem; may be completed after calibration
     estimator_options: dict = field(default_factory=dict)
     floors: dict = field(default_factory=dict)
+    relative_feature_depth: bool = False     # score depth changes since the first estimate
 
 
 def _scenario(spec: dict) -> Scenario:
@@ -87,6 +88,15 @@ EXPERIMENTS: dict[str, Experiment] = {
         calibration={"preset": "calibration"},
         sequence={"preset": "global-triangle"},
         floors={"depth_rmse_um": 0.5}),
+    "local": Experiment(
+        name="local",
+        description="Local sharpness-model depth (paper II-D): GLVN in 15x15 px windows around the "
+                    "projected tooth-tip corners of the top face, one Gaussian per feature, eq. (7) per "
+                    "frame, on a sine stage trajectory of the gear tilted as in eq. (9).",
+        estimator="estimators.paper:LocalDepthEstimator",
+        calibration={"preset": "calibration"},
+        sequence={"preset": "local-sine-tilted"},
+        floors={"feature_depth_rmse_um": 0.5}, relative_feature_depth=True),
     "smoke": Experiment(
         name="smoke",
         description="The global experiment in miniature (320x240, few frames): the README's main job.",
@@ -128,10 +138,9 @@ def run_experiment(name: str, out: str | Path = "results", cache: str | Path = "
     cal_clicks = harness.simulate_clicks(cal_ds, 0, seed=seed + 1)
     cal_info = est.calibrate(harness.calibration_run(cal_ds, cal_clicks))
     seq_spec = ex.sequence
-    cal = getattr(est, "calibration", None)
-    if cal is not None and hasattr(cal, "monotone_range"):
-        # the experimenter places the trajectory inside the range the calibration inverts
-        lo, hi = cal.monotone_range
+    if callable(getattr(est, "working_range", None)):
+        # the experimenter places the trajectory inside the range the calibration holds
+        lo, hi = est.working_range()
         seq_spec = _centre_sequence_on(seq_spec, 0.5 * (lo + hi))
     seq_sc = _scenario(seq_spec)
     seq_ds = cached_dataset(seq_sc, Path(cache), workers, progress)
@@ -142,7 +151,11 @@ def run_experiment(name: str, out: str | Path = "results", cache: str | Path = "
     st = seq_sc.stage
     if st.get("kind") in ("sine", "triangle"):
         period = st["period_s"] * seq_sc.fps
-    scores = harness.score(result, seq_ds, outdir, period_frames=period)
+    in_range = None
+    if callable(getattr(est, "in_range", None)):
+        in_range = est.in_range(seq_ds.ground_truth.feature_depth)
+    scores = harness.score(result, seq_ds, outdir, period_frames=period, feature_in_range=in_range,
+                           feature_depth_relative=ex.relative_feature_depth)
     (outdir / "calibration.json").write_text(json.dumps(cal_info, indent=1, default=float))
     figs = _figures(ex, est, cal_ds, cal_info, seq_ds, result, outdir, plots)
     report = _report(ex, cal_sc, seq_sc, cal_ds, seq_ds, scores, figs, outdir,
@@ -153,7 +166,7 @@ def run_experiment(name: str, out: str | Path = "results", cache: str | Path = "
 def _figures(ex, est, cal_ds, cal_info, seq_ds, result, outdir, plots) -> list[tuple[str, str]]:
     figs = []
     z_cal = np.asarray(cal_ds.stage_log.stage_z, float)
-    if "phi" in cal_info:
+    if cal_info.get("method") == "global":
         phi = np.asarray(cal_info["phi"], float)
         n = len(cal_ds)
         idx = [0, n // 4, n // 2, 3 * n // 4]
@@ -171,6 +184,34 @@ def _figures(ex, est, cal_ds, cal_info, seq_ds, result, outdir, plots) -> list[t
                                               "Sharpness of the sequence's frames (cf. paper Fig. 5)")
             figs.append((p.name, "Global sharpness of every frame of the sequence (paper Fig. 5)."))
     gt = seq_ds.ground_truth
+    if cal_info.get("method") == "local":
+        names = cal_info["features"]
+        idx = seq_ds.model.feature_index(names)
+        from scenes.camera import project
+        uv = project(seq_ds.model.feature_points[idx], result.R[0], result.t[0], seq_ds.microscope) \
+            if np.isfinite(result.R[0]).all() else gt.feature_uv[0, idx]
+        p = plots.frame_overlay_figure(outdir / "fig3_windows.png", seq_ds.frame(0), uv,
+                                       labels=[n.replace("_tip", "") for n in names],
+                                       size=cal_info["window"],
+                                       title="Feature windows at the registered pose, first frame (cf. Fig. 3, left)")
+        figs.append((p.name, "The 15x15 px windows around the projected top-face tooth-tip corners "
+                             "(paper Fig. 3, left)."))
+        phi = np.array([[np.nan if v is None else v for v in row] for row in cal_info["phi"]], float)
+        k = cal_info["axial_scale"]
+        zk = k * z_cal
+        from estimators.depth import gaussian_sum
+        fits = []
+        for a, b, c, okf in zip(cal_info["a"], cal_info["b_depth"], cal_info["c"], cal_info["success"]):
+            fits.append((lambda zz, a=a, b=b, c=c: gaussian_sum(zz, [a], [b], [c])) if okf else None)
+        p = plots.local_calibration_figure(outdir / "fig3_local_gaussians.png", zk, phi, fits, names)
+        figs.append((p.name, "Window sharpness (GLVN) of each feature over the calibration scan "
+                             "(k x stage z, um) and its single Gaussian (paper Fig. 3, right)."))
+        p = plots.local_tracks_figure(outdir / "fig7_local_tracks.png", gt.feature_depth[:, idx],
+                                      result.feature_depth[:, idx], names,
+                                      title="Per-feature depth relative to the focal plane: estimate "
+                                            "(dots) and ground truth (cf. paper Fig. 7)")
+        figs.append((p.name, "Estimated (fresh measurements only) and true depth of each feature "
+                             "(paper Fig. 7)."))
     if np.isfinite(result.stage_z).any():
         p = plots.trajectory_figure(outdir / "fig6_trajectory.png", gt.stage_z, result.stage_z,
                                     "stage z (um)", "Reconstructed (blue) and ground-truth (orange) "
@@ -208,6 +249,23 @@ def _report(ex, cal_sc, seq_sc, cal_ds, seq_ds, scores, figs, outdir, seconds) -
         if isinstance(cyc, dict) and cyc.get("cycles"):
             lines += ["Per period of the trajectory: " + ", ".join(
                 f"cycle {c.get('cycle')}: RMSE {_fmt(c.get('rmse'), ' um')}" for c in cyc["cycles"]), ""]
+    fd = scores.get("feature_depth") or {}
+    pooled = fd.get("overall") or fd.get("pooled") or {}
+    if pooled:
+        what = ("per-feature depth change since its first estimate, in calibrated range"
+                if scores.get("feature_depth_relative") else "per-feature depth (in calibrated range)")
+        lines += [f"| {what} | value |", "|---|---:|",
+                  f"| RMSE | {_fmt(pooled.get('rmse'), ' um')} |", f"| MAE | {_fmt(pooled.get('mae'), ' um')} |",
+                  f"| bias | {_fmt(pooled.get('bias'), ' um')} |",
+                  f"| entries used / NaN (no fresh estimate) / out of range | {pooled.get('n_used')} / "
+                  f"{pooled.get('n_nan')} / {pooled.get('n_out_of_range')} |", ""]
+    rot = (scores.get("rotation") or {}).get("geodesic_sym_deg") or {}
+    if rot:
+        lines += [f"Orientation error (geodesic, symmetry-aware): mean {_fmt(rot.get('mean'), ' deg')}, "
+                  f"max {_fmt(rot.get('max'), ' deg')}.", ""]
+    xy = (scores.get("xy") or {}).get("px") or {}
+    if xy:
+        lines += [f"2-D position error: RMSE {_fmt(xy.get('rmse'), ' px')}, max {_fmt(xy.get('max'), ' px')}.", ""]
     t = scores.get("timing", {})
     lines += [f"Speed: {_fmt(t.get('ms_per_frame_mean'), ' ms', 2)} per frame "
               f"({_fmt(t.get('frames_per_second'), ' fps', 1)}) on this machine.", ""]
@@ -222,10 +280,16 @@ def _report(ex, cal_sc, seq_sc, cal_ds, seq_ds, scores, figs, outdir, seconds) -
     for key, floor in ex.floors.items():
         if key == "depth_rmse_um":
             v = d.get("rmse")
-            ok = v is not None and v < floor
-            lines.append(f"- Global depth RMSE {_fmt(v, ' um')} against the floor {floor} um: "
-                         f"**{'met' if ok else 'not met'}**.")
-    lines += [""] + _assessment(ex, scores, noise) + ["", "## Figures", ""]
+            label = "Global depth RMSE"
+        elif key == "feature_depth_rmse_um":
+            v = pooled.get("rmse")
+            label = "Per-feature depth RMSE within the calibrated range"
+        else:
+            continue
+        ok = v is not None and v < floor
+        lines.append(f"- {label} {_fmt(v, ' um')} against the floor {floor} um: "
+                     f"**{'met' if ok else 'not met'}**.")
+    lines += [""] + _assessment(ex, scores, noise, pooled) + ["", "## Figures", ""]
     for fname, cap in figs:
         lines += [f"![{cap}]({fname})", "", f"*{cap}*", ""]
     path = Path(outdir) / "report.md"
@@ -233,9 +297,20 @@ def _report(ex, cal_sc, seq_sc, cal_ds, seq_ds, scores, figs, outdir, seconds) -
     return path
 
 
-def _assessment(ex, scores, noise) -> list[str]:
+def _assessment(ex, scores, noise, pooled=None) -> list[str]:
     """What matches the paper and what does not, derived from the numbers."""
     out = []
+    if ex.name == "local" and pooled:
+        rmse = pooled.get("rmse")
+        if rmse is not None and rmse < 0.5:
+            out.append("- As in the paper (Fig. 7), the per-feature depths follow the stage while the "
+                       "feature's window sharpness changes.")
+        else:
+            out.append("- Unlike the paper's Fig. 7, the per-feature depths do not stay within 0.5 um of "
+                       "the truth inside the calibrated range; Fig. 3 shows the window sharpness curves "
+                       "the single Gaussians had to fit.")
+        out.append(f"- {pooled.get('n_nan')} feature-frames had no fresh estimate: the paper's 'static' "
+                   "behaviour (sharpness in a Gaussian's flat tail, the depth is held and not reported).")
     d = scores.get("depth", {})
     if ex.name in ("global", "smoke") and d:
         rmse = d.get("rmse")

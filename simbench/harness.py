@@ -199,15 +199,43 @@ def _estimated_fields(r: TrackResult) -> dict:
     return out
 
 
+def relative_to_first(est: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-feature depth change since each feature's first fresh estimate.
+
+    The paper scores local depth as the change relative to the initial
+    position (Fig. 7): an estimator whose sharpness peak is not exactly at
+    geometric focus (a phase object has least contrast in focus) is offset,
+    not wrong. (N, F) arrays; entries before the reference frame are NaN.
+    """
+    est = np.array(est, float, copy=True)
+    gt = np.array(gt, float, copy=True)
+    N, F = est.shape
+    for j in range(F):
+        ok = np.flatnonzero(np.isfinite(est[:, j]))
+        if not len(ok):
+            continue
+        i0 = ok[0]
+        e0, g0 = est[i0, j], gt[i0, j]
+        est[:, j] -= e0
+        gt[:, j] -= g0
+        est[:i0, j] = np.nan
+    return est, gt
+
+
 def score(result: TrackResult, ds: Dataset, out_dir: str | Path | None = None, *,
-          period_frames: float | None = None, feature_in_range=None) -> dict:
+          period_frames: float | None = None, feature_in_range=None,
+          feature_depth_relative: bool = False) -> dict:
     """Score estimates against the dataset's ground truth; write the JSON files.
 
-    Returns the scores dict (``scores.json``); ``errors.json`` holds the
-    per-frame error series.
+    ``feature_depth_relative`` scores per-feature depths as changes since each
+    feature's first fresh estimate (:func:`relative_to_first`), the paper's
+    Fig. 7 measure. Returns the scores dict (``scores.json``);
+    ``errors.json`` holds the per-frame error series.
     """
     gt = ground_truth_fields(ds)
     est = _estimated_fields(result)
+    if feature_depth_relative and "feature_z" in est:
+        est["feature_z"], gt["feature_z"] = relative_to_first(est["feature_z"], gt["feature_z"])
     if not est:
         raise ConfigError("estimates", "all NaN", "the estimator filled no field to score")
     if len(result.valid) != len(ds):
@@ -223,6 +251,7 @@ def score(result: TrackResult, ds: Dataset, out_dir: str | Path | None = None, *
                       "ms_per_frame_median": float(np.median(secs) * 1e3) if secs.size else None,
                       "frames_per_second": float(1.0 / secs.mean()) if secs.size and secs.mean() > 0 else None}
     full["valid_fraction"] = float(result.valid.mean()) if result.valid.size else None
+    full["feature_depth_relative"] = bool(feature_depth_relative)
     if out_dir is not None:
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
