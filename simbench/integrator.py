@@ -1,86 +1,115 @@
 """``brightfield``: a low-noise integrator for transparent objects under Koehler light.
 
-Registered as the Mitsuba integrator plugin ``brightfield`` (on import of
-this module; :meth:`simbench.scene.SceneHandle.build` imports it when asked
-for it). It renders the same image as Mitsuba's stock ``path`` integrator on
-the bench's scenes (a dielectric body, a distant condenser disk, the
-telecentric sensor), with far less Monte Carlo noise per unit of time.
+Registered as the Mitsuba integrator plugin ``brightfield`` on import of this
+module (:meth:`simbench.scene.SceneHandle.build` imports it when a scenario
+asks for ``render.integrator = "brightfield"``). It renders the mean image of
+Mitsuba's stock ``path`` integrator on the bench's scenes (a dielectric body,
+a distant condenser disk, the telecentric sensor) with far less Monte Carlo
+noise per second. Figures: results/benchmarks/integrator.md
+(``benchmarks/bench_integrator.py``).
 
 Where the stock path tracer's noise comes from, and what replaces it
 ---------------------------------------------------------------------
 
-1. **Pupil hit-or-miss.** A pixel is the mean, over the objective's pupil
-   disk (rho = n sin theta <= NA), of the radiance carried back along each
-   direction: a lit/unlit pattern (the condenser cone, distorted by the
-   object's refraction) times Fresnel factors. The sensor's own sampler
-   draws a mixture of the condenser disk and the whole pupil (MIS weights),
-   so even an empty field is noisy (a sample of the whole pupil is lit or
-   not). Here, with the :class:`simbench.sensor.TelecentricSensor`, the
-   integrator draws its own pupil samples from two **disjoint strata**: the
-   condenser disk rho < NA_c (``cone_fraction`` of the samples) and the
-   annulus NA_c <= rho < NA (the rest), each weighted by its area fraction
-   over its sample count. Inside each stratum the samples of a pixel form a
-   **randomly shifted rank-1 (Korobov/Fibonacci) lattice** in (r^2, phi)
-   (Cranley-Patterson rotation, one random shift per pixel and stratum), so
-   every sample is uniform in its stratum (unbiased) and the set is
-   evenly spread (variance of a lit/unlit boundary falls like N^-1.5
-   instead of N^-1). An unobstructed pixel, lit exactly on the first
-   stratum, then has no pupil noise at all. The position inside the pixel
-   is jittered uniformly (box filter, as the film of the stock path).
-   Other sensors, or ``spp < 2``, fall back to the sensor's own sampling
-   through Mitsuba's render loop (:meth:`BrightfieldIntegrator.sample`).
+1. **Pupil hit-or-miss** (the largest term). A pixel is the mean, over the
+   objective's pupil disk (rho = n sin theta <= NA), of the radiance carried
+   back along each direction: a lit/unlit pattern (the condenser cone,
+   distorted by the object's refraction) times Fresnel factors. With the
+   :class:`simbench.sensor.TelecentricSensor` this integrator draws its own
+   pupil samples (``render()`` builds the rays with the sensor's ``_ray``):
+
+   - two **disjoint strata**, the condenser disk rho < NA_c and the
+     annulus NA_c <= rho < NA, each weighted by its area over its sample
+     count. Unrefracted light is lit exactly on the first stratum, so an
+     empty field has no pupil noise at all (the sensor's mixture sampling
+     of the disk and the whole pupil is noisy even there);
+   - inside each stratum the samples of a pixel form a **randomly shifted
+     rank-1 (Korobov/Fibonacci) lattice** in (r^2, phi), one random shift
+     per pixel and stratum (Cranley-Patterson rotation): each sample is
+     uniform in its stratum (unbiased), the set evenly spread;
+   - a **pilot plan** per frame: uniform pupil samples (``pilot_samples``
+     per pixel on a grid every ``pilot_stride`` pixels, about one sample
+     per pixel in all, from a random stream of its own) give each
+     stratum's within-pixel standard deviation, the annulus cut into
+     ``rings`` equal-area rings. Neyman allocation then sets the cone's
+     share of a pixel's samples and a piecewise-uniform density over the
+     rings (proportional to area x deviation, plus a ``defensive`` 5 % of
+     the uniform density so that every part of the pupil keeps a positive
+     density). The pilot's values are not used in the image and its random
+     numbers are independent of the image's, so the estimate stays
+     unbiased whatever the pilot saw. On the default gear the light that
+     refraction brings into the cone from outside it comes from a narrow
+     band of the annulus (about 0.5-0.7 NA): the plan puts most annulus
+     samples there.
+
+   The position inside the pixel is jittered uniformly (box filter, as the
+   stock film). Measured, 640x480 default frame, 16 spp, object noise after
+   the PSF: the sensor's mixture with the stock path 7.9 %; two strata with
+   the uniform annulus 4.9 %; with the pilot plan (8 rings) 2.2 %, (32
+   rings) 1.6 %. Other sensors, or ``spp < 2``, or ``pupil = "sensor"``,
+   use the sensor's own sampling through Mitsuba's render loop
+   (:meth:`BrightfieldIntegrator.sample`).
 
 2. **Random choice between reflection and transmission** at each
-   dielectric interface. Here refraction is **deterministic**: the ray
-   follows the transmitted direction with weight T (Fresnel, unpolarised,
-   from the scene's own ``dielectric`` BSDF, times its eta^2 radiance
-   scaling: Mitsuba's dielectric is called with sample1 = 1, so its lobe
-   selection always picks transmission except under total internal
-   reflection, which it returns with weight 1 and which is followed
-   exactly). The reflected branch (weight R = 1 - T) is handled by
-   ``reflection``:
+   dielectric interface. Refraction is **deterministic**: the ray follows
+   the transmitted direction with weight T (unpolarised Fresnel from the
+   scene's own ``dielectric`` BSDF, times its eta^2 radiance scaling:
+   the BSDF is sampled with sample1 = 1, so its lobe selection picks
+   transmission unless T = 0; total internal reflection comes back with
+   weight 1 and is followed exactly). The reflected branch (weight
+   R = 1 - T) by ``reflection``:
 
    - ``"toward"`` (default): where the reflected ray heads towards the
-     condenser (its direction has a positive component along the condenser
-     axis), the branch is sampled as the stock dielectric does (reflect with
-     probability R, weight 1; else transmit, weight T / (1 - R) = 1):
-     unbiased. Where it heads away from the condenser (e.g. off the slide's
-     top or the gear's top face, back towards the objective), it is
-     **dropped**: such a branch can reach the light only after a second
-     partial reflection, so the bias is of order R1 R2 (< 1e-4 for the
-     R ~ 0.4-5 % of IP-L/water and glass/water at the pupil's angles);
-     measured below.
-   - ``"all"``: the stock choice at every interface (unbiased, noisier).
-   - ``"none"``: transmission only (drops every partial reflection; biased
-     where grazing reflections off the gear's walls are bright).
+     condenser (positive component along its axis), the branch is kept: the
+     first such interface of a path is **split** (``split = 1`` slot: the
+     reflected ray, weight R, is stored and traced when the transmitted
+     path ends), later ones are sampled as the stock dielectric does
+     (reflect with probability R, weight 1; else transmit, weight 1). Both
+     unbiased. Where the reflected ray heads away from the condenser (off
+     the slide's top or the gear's top face, back towards the objective),
+     the branch is **dropped**: it can reach the light only after a
+     second partial reflection, a bias of order R1 R2 (R ~ 0.4-5 % for
+     IP-L or glass against water at the pupil's angles).
+   - ``"all"``: the stock random choice at every interface (unbiased).
+   - ``"none"``: transmission only. Not for use: the grazing reflections
+     off the gear's walls carry ~11 % of the light of a tooth crop.
+
+   Measured (2 strata, 16 spp, full frame): splitting lowers the object
+   noise from 6.0 % to 4.9 % at the same time per frame.
 
 3. **Hit-or-miss of the condenser disk.** With ``condenser = "cone"``
-   (default) a ray that leaves the scene's geometry (or reaches the emitter
-   disk) is lit when its direction lies inside the cone that the condenser
-   disk subtends from the field centre (the world origin), with the disk's
-   radiance: the ideal Koehler condenser that the disk stands for, the same
-   cone at every field point, a hard edge (no smoothing, no bias beyond the
-   geometry). Its edge then coincides exactly with the pupil strata's
-   boundary for unrefracted rays. The stock path tracer intersects the disk
-   at 1e4 um: off-axis field points see its cone shifted by (field
-   offset)/(1e4 um), about 0.2 % of theta_c at 24 um off axis; the
-   background level differs at second order (~1e-5), edges by a sliver.
-   ``condenser = "disk"`` intersects the disk like the stock integrator
-   (exact, ``si.emitter(scene).eval``).
+   (default) a ray that leaves the geometry (or reaches the emitter disk)
+   is lit when its direction lies inside the cone that the condenser disk
+   subtends from the field centre (the world origin), with the disk's
+   radiance: the ideal Koehler condenser the disk stands for, the same
+   cone at every field point, a hard edge, so that it coincides with the
+   pupil strata's boundary for unrefracted light. The stock path tracer
+   intersects the disk at 1e4 um, whose cone is shifted by (field
+   offset) / 1e4 um, 0.2 % of theta_c at the frame's corners: the
+   background level differs at second order (~1e-5). ``condenser = "disk"``
+   intersects the disk like the stock integrator (``si.emitter(scene).eval``).
+   A soft cone edge was tried and dropped: no gain on the object (the
+   slivers of light in the pupil have geometric edges), more noise on the
+   background (the ramp straddles the strata's boundary).
 
-Other approximations (all measured in results/benchmarks/integrator.md
-against the stock ``path`` on the same scene and sensor): no Russian
-roulette (paths end at ``max_depth`` vertices, the stock convention: light
-is collected at vertices 0 .. max_depth - 1); the emitter disk ends a path
-(the stock path tracer bounces off the disk's default diffuse BSDF, which
-can reach the light only through a further reflection off the sample: <
-1e-6); non-dielectric surfaces (e.g. a black knife edge) are BSDF-sampled
-once per vertex, without emitter sampling (unbiased; only the variance
-differs from the stock integrator).
+Bias against the stock ``path`` (results/benchmarks/integrator.md, a 48x48
+tooth crop, 16 seeds, path at 1024 spp): crop means agree within their
+statistical error (about 0.1-0.2 %), every variant but ``"none"``; per pixel
+z-scores rms ~1.1. Other differences, all below that: no Russian roulette
+(paths end at ``max_depth`` vertices, the stock convention: light collected
+at vertices 0 .. max_depth - 1); the emitter disk ends a path (the stock
+path tracer bounces off its default diffuse BSDF, which can reach the light
+again only through a further reflection off the sample); non-dielectric
+surfaces (e.g. a black knife edge) are BSDF-sampled once per vertex,
+without emitter sampling (unbiased, other variance).
 
-The path loop is one Dr.Jit symbolic loop (:func:`drjit.while_loop`): one
-kernel per render, no Python per-sample work; the seed enters as an opaque
-value, so frames after the first reuse the compiled kernel.
+Also tried, no gain, not kept: per-pixel sample counts from a pilot (the
+noisy pixels spread over the whole halo: equal efficiency), a lattice for
+the in-pixel position, 64 rings, a larger pilot.
+
+The path loop is one Dr.Jit symbolic loop (:func:`drjit.while_loop`), no
+Python per-sample work; the seed and the plan enter as opaque values, so
+frames after the first reuse the compiled kernels.
 """
 from __future__ import annotations
 
@@ -116,15 +145,25 @@ def korobov_generator(n: int) -> int:
 
 
 class BrightfieldIntegrator(mi.SamplingIntegrator):
-    """Deterministic-refraction path tracer with stratified pupil sampling.
+    """Deterministic-refraction path tracer with stratified, pilot-planned pupil sampling.
 
-    Plugin properties: ``max_depth`` (int, 12: path vertices at which light
-    is collected), ``reflection`` (``"toward"``, ``"all"`` or ``"none"``,
-    see the module docstring), ``condenser`` (``"cone"`` or ``"disk"``),
-    ``cone_fraction`` (float in (0, 1), 0.5: share of a pixel's samples in
-    the condenser stratum of the pupil), ``pupil`` (``"strata"`` or
-    ``"sensor"``: the sensor's own mixture sampling through Mitsuba's
-    render loop).
+    Plugin properties (see the module docstring):
+
+    - ``max_depth`` (int, 12): path vertices at which light is collected;
+    - ``reflection`` (``"toward"``, ``"all"``, ``"none"``) and ``split``
+      (0..4 slots, 1): the partially reflected branches;
+    - ``condenser`` (``"cone"``, ``"disk"``): the analytic Koehler cone or
+      the emitter disk's intersection;
+    - ``pupil`` (``"strata"``, ``"sensor"``): the integrator's own pupil
+      samples (telecentric sensor) or the sensor's mixture sampling through
+      Mitsuba's render loop;
+    - ``pilot`` (bool, true), ``pilot_stride`` (8 px), ``pilot_samples``
+      (64), ``rings`` (32), ``defensive`` (0.05): the per-frame pilot plan;
+    - ``cone_fraction`` (0.25): share of the samples in the cone without a
+      pilot (``pilot = false`` or ``spp < 4``), and half of it the least
+      share the plan gives the cone.
+
+    The last plan used is kept in ``last_plan`` (n_cone, ring shares).
     """
 
     def __init__(self, props):
@@ -203,13 +242,13 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
 
         n_slots = self.split
 
-        def cond(ray, beta, L, depth, rng, active, slots, nint):
+        def cond(ray, beta, L, depth, rng, active, slots):
             alive = mi.Bool(active)
             for s in slots:
                 alive |= s[3]
             return alive
 
-        def body(ray, beta, L, depth, rng, active, slots, nint):
+        def body(ray, beta, L, depth, rng, active, slots):
             # a finished path resumes from the last stored reflected branch
             for s in reversed(slots):
                 load = ~active & s[3]
@@ -272,17 +311,15 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
             ray = si.spawn_ray(d)
             depth = depth + 1
             active = active & (beta != 0.0)
-            nint = dr.select(refr | tir, nint + dr.select(split | tir, 2, 1), nint)
-            return ray, beta, L, depth, rng, active, slots, nint
+            return ray, beta, L, depth, rng, active, slots
 
         slots = [[dr.zeros(mi.Ray3f), mi.Float(0.0), mi.UInt32(0), mi.Bool(False)]
                  for _ in range(n_slots)]
-        state = (mi.Ray3f(ray), mi.Float(1.0), mi.Float(0.0), mi.UInt32(0), rng, mi.Bool(active), slots,
-                 mi.UInt32(0))
+        state = (mi.Ray3f(ray), mi.Float(1.0), mi.Float(0.0), mi.UInt32(0), rng, mi.Bool(active), slots)
         state = dr.while_loop(state, cond, body,
-                              labels=("ray", "beta", "L", "depth", "rng", "active", "slots", "nint"),
+                              labels=("ray", "beta", "L", "depth", "rng", "active", "slots"),
                               label="brightfield")
-        return state[2], state[7]
+        return state[2]
 
     # ------------------------------------------------------------ interfaces
     def sample(self, scene, sampler, ray, medium=None, active=True):
@@ -291,7 +328,7 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
         a = mi.UInt32(sampler.next_1d() * 4294967296.0)
         b = mi.UInt32(sampler.next_1d() * 4294967296.0)
         rng = mi.PCG32(n, mi.UInt64(a), mi.UInt64(b))
-        L, _ = self.trace(scene, mi.Ray3f(ray), rng, active)
+        L = self.trace(scene, mi.Ray3f(ray), rng, active)
         return mi.Color1f(L), mi.Bool(True), []
 
     def aov_names(self):
@@ -366,7 +403,7 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
         r2 = rng.next_float32() * (na * na)
         r = dr.sqrt(r2)
         sphi, cphi = dr.sincos(2.0 * math.pi * rng.next_float32())
-        L, _ = self.trace(scene, sensor._ray(s2, mi.Point2f(r * cphi, r * sphi)), rng, mi.Bool(True))
+        L = self.trace(scene, sensor._ray(s2, mi.Point2f(r * cphi, r * sphi)), rng, mi.Bool(True))
         ring = mi.UInt32(dr.clip((r2 - na_c * na_c) / (na * na - na_c * na_c) * self.rings,
                                  0, self.rings - 1))
         stratum = dr.select(r2 < na_c * na_c, mi.UInt32(0), ring + 1)
@@ -438,7 +475,7 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
         sphi, cphi = dr.sincos(2.0 * math.pi * y)
         ray = sensor._ray(s2, mi.Point2f(r * cphi, r * sphi))
         wgt = dr.select(in_c, wc_o, w_a)
-        L, _ = self.trace(scene, ray, rng, mi.Bool(True))
+        L = self.trace(scene, ray, rng, mi.Bool(True))
         L = dr.select(dr.isfinite(L), L, 0.0)
         return dr.block_sum(wgt * L, spp) * (1.0 / spp)
 

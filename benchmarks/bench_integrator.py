@@ -1,0 +1,259 @@
+"""Render noise at equal time: the bench's ``brightfield`` integrator against Mitsuba's ``path``.
+
+    python benchmarks/bench_integrator.py [--path-spp 16 64 256] [--bf-spp 8 16 32 64 128]
+                                          [--bias-seeds 16] [--quick]
+
+Both integrators render the same 640x480 default scenario (default optics and
+gear, the telecentric sensor, the same scene), one frame of the bench_render
+ramp, with :class:`simbench.render.FrameRenderer` (``render.integrator``
+"path" or "brightfield"). Per setting: seconds per frame (median of
+``--repeats`` renders, the configurations interleaved so that both see the
+same machine load) and the Monte Carlo noise after the PSF
+(:func:`simbench.render.estimate_mc_noise`: two seeds, std of the difference
+/ sqrt 2, on the object and on the background, as fractions of the
+background). Settings above 64 spp are rendered as the mean of passes of at
+most 64 spp (memory); their time is the sum of the passes.
+
+Then, for each integrator, a power law noise = a t^b is fitted to its
+(time, object noise) points, and the time each needs to reach the other's
+noise is read off the fits: the speed-up at equal noise. The target: object
+noise below half the camera's shot noise at mid grey, at no more than 2 s per
+frame.
+
+Bias check (a small crop at a tooth, many seeds): the mean images of
+``path`` and of ``brightfield`` (default and variants: ``reflection="all"``,
+``"none"``, ``condenser="disk"``) compared region by region and per pixel by
+z-scores from the seed-to-seed scatter.
+
+Writes results/benchmarks/integrator.md.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+BASE = {"name": "bench-integrator", "seed": 1, "frames": 4, "fps": 10.0,
+        "stage": {"kind": "ramp", "start": -3.0, "end": 3.0, "duration_s": 0.4}}
+FRAME = 2
+MAX_PASS_SPP = 64
+
+
+def make_renderer(integrator: str, spp: int):
+    from scenes.scenario import scenario_from_dict
+    from simbench.render import FrameRenderer
+    passes = -(-spp // MAX_PASS_SPP)
+    per = spp // passes
+    sc = scenario_from_dict({**BASE, "render": {"spp": per, "integrator": integrator}})
+    r = FrameRenderer(sc)
+    h = r.handle
+    if passes > 1:
+        single = h.render
+
+        def render(seed, single=single, passes=passes):
+            acc = None
+            for k in range(passes):
+                img = single((seed * 1009 + k) & 0x7FFFFFFF).astype(np.float64)
+                acc = img if acc is None else acc + img
+            return (acc / passes).astype(np.float32)
+        h.render = render
+    return r, per * passes
+
+
+def frame_time(r) -> float:
+    t0 = time.perf_counter()
+    r.radiance(FRAME)
+    return time.perf_counter() - t0
+
+
+def fit_power(t, s):
+    """log s = log a + b log t (least squares); returns (a, b)."""
+    b, la = np.polyfit(np.log(t), np.log(s), 1)
+    return float(np.exp(la)), float(b)
+
+
+def time_for(noise, a, b):
+    return float((noise / a) ** (1.0 / b))
+
+
+def bias_check(n_seeds: int, spp_path: int, spp_bf: int):
+    """Mean images on a 48x48 crop at a tooth (edge, wall halo) from ``n_seeds`` seeds."""
+    from scenes.camera import Camera, Microscope, Optics
+    from scenes.gear import build_gear
+    from simbench.backend import mitsuba
+    from simbench.scene import SceneHandle
+    mi = mitsuba()
+    opt = Optics()
+    um = 0.074
+    m = Microscope(optics=opt, camera=Camera(width=48, height=48, principal_point=(24 - 8.0 / um, 23.5),
+                                             pixel_pitch_um=um * opt.magnification))
+    model = build_gear()
+    variants = [("path", None, spp_path), ("brightfield", {}, spp_bf),
+                ("brightfield reflection=all", {"reflection": "all"}, spp_bf),
+                ("brightfield reflection=none", {"reflection": "none"}, spp_bf),
+                ("brightfield condenser=disk", {"condenser": "disk"}, spp_bf)]
+    h = SceneHandle.build(model, m, substrate=True, spp=spp_path)
+    h.set_frame(np.eye(3), np.zeros(3), focal_z=0.0)
+    out = {}
+    for name, props, spp in variants:
+        ig = mi.load_dict({"type": "path", "max_depth": 12} if props is None
+                          else {"type": "brightfield", **props})
+        imgs = []
+        t0 = time.perf_counter()
+        for s in range(n_seeds):
+            imgs.append(np.asarray(mi.render(h.scene, sensor=h.sensor, integrator=ig, spp=spp,
+                                             seed=1000 + s), dtype=np.float64)[..., 0])
+        out[name] = (np.array(imgs), spp, time.perf_counter() - t0)
+        print(f"bias check: {name} {spp} spp x {n_seeds} seeds, {out[name][2]:.1f} s", flush=True)
+    ref, _, _ = out["path"]
+    rows = []
+    for name, (imgs, spp, _) in out.items():
+        if name == "path":
+            continue
+        n = len(imgs)
+        d = imgs.mean(0) - ref.mean(0)
+        se = np.sqrt(imgs.var(0, ddof=1) / n + ref.var(0, ddof=1) / n)
+        z = d / np.maximum(se, 1e-9)
+        # 4x4 blocks of 12x12 px
+        def blocks(a):
+            return a.reshape(a.shape[0], 4, 12, 4, 12).mean(axis=(2, 4))
+        bb, br = blocks(imgs), blocks(ref)
+        bz = (bb.mean(0) - br.mean(0)) / np.sqrt(bb.var(0, ddof=1) / n + br.var(0, ddof=1) / n)
+        tot, tref = imgs.mean(axis=(1, 2)), ref.mean(axis=(1, 2))
+        dt = tot.mean() - tref.mean()
+        set_ = np.sqrt(tot.var(ddof=1) / n + tref.var(ddof=1) / n)
+        rows.append({"name": name, "spp": spp, "rel_diff": dt / tref.mean(), "rel_se": set_ / tref.mean(),
+                     "z_total": dt / set_, "block_rel_max": float(np.abs(bb.mean(0) - br.mean(0)).max()
+                                                                 / tref.mean()),
+                     "block_z_max": float(np.abs(bz).max()), "pixel_z_rms": float(np.sqrt((z ** 2).mean())),
+                     "pixel_z_gt4": float((np.abs(z) > 4).mean()),
+                     "pixel_sd_ratio": float(np.sqrt(imgs.var(0, ddof=1).mean() / ref.var(0, ddof=1).mean()))})
+        r = rows[-1]
+        print(f"  {name}: crop mean {r['rel_diff']*100:+.3f} % +- {r['rel_se']*100:.3f} % (z {r['z_total']:+.1f}); "
+              f"blocks max |d| {r['block_rel_max']*100:.2f} % max |z| {r['block_z_max']:.1f}; "
+              f"pixel z rms {r['pixel_z_rms']:.2f}, |z|>4 {r['pixel_z_gt4']*100:.1f} %", flush=True)
+    return rows, spp_path, n_seeds
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--path-spp", type=int, nargs="+", default=[16, 64, 256])
+    ap.add_argument("--bf-spp", type=int, nargs="+", default=[8, 16, 32, 64, 128])
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--bias-seeds", type=int, default=16)
+    ap.add_argument("--bias-spp-path", type=int, default=1024)
+    ap.add_argument("--bias-spp-bf", type=int, default=256)
+    ap.add_argument("--quick", action="store_true", help="fewer settings (a smoke run)")
+    ap.add_argument("--out", type=Path, default=Path("results/benchmarks/integrator.md"))
+    a = ap.parse_args()
+    if a.quick:
+        a.path_spp, a.bf_spp, a.repeats, a.bias_seeds = [16, 64], [16, 64], 1, 6
+        a.bias_spp_path, a.bias_spp_bf = 256, 64
+    from simbench.render import estimate_mc_noise
+
+    configs = [("path", s) for s in a.path_spp] + [("brightfield", s) for s in a.bf_spp]
+    rends = {}
+    for c in configs:
+        rends[c] = make_renderer(*c)
+        rends[c][0].radiance(FRAME)                     # compile (and warm up)
+    times = {c: [] for c in configs}
+    for _ in range(a.repeats):                         # interleaved: same load for both
+        for c in configs:
+            times[c].append(frame_time(rends[c][0]))
+    rows = []
+    for c in configs:
+        r, spp = rends[c]
+        n = estimate_mc_noise(r, FRAME)
+        dt = float(np.median(times[c]))
+        rows.append({"integrator": c[0], "spp": spp, "t": dt, "obj": n["mc_noise_object"],
+                     "p95": n["mc_noise_object_p95"], "bg": n["mc_noise_background"],
+                     "shot_mid": n["camera_shot_noise_mid_grey"], "shot_bg": n["camera_shot_noise_background"]})
+        print(f"{c[0]:12s} {spp:4d} spp: {dt:6.2f} s/frame  MC noise object {n['mc_noise_object']:.4f} "
+              f"(p95 {n['mc_noise_object_p95']:.4f}) background {n['mc_noise_background']:.5f}", flush=True)
+        del r
+        rends[c] = None
+    shot_mid = rows[0]["shot_mid"]
+    target = 0.5 * shot_mid
+    fits = {}
+    for name in ("path", "brightfield"):
+        pts = [(x["t"], x["obj"]) for x in rows if x["integrator"] == name]
+        fits[name] = fit_power(*zip(*pts))
+    ap_, bp = fits["path"]
+    ab, bb = fits["brightfield"]
+    speed = []
+    for x in rows:
+        if x["integrator"] != "brightfield":
+            continue
+        tp = time_for(x["obj"], ap_, bp)
+        lo, hi = min(y["obj"] for y in rows if y["integrator"] == "path"), \
+            max(y["obj"] for y in rows if y["integrator"] == "path")
+        speed.append((x["spp"], x["obj"], x["t"], tp, tp / x["t"], lo <= x["obj"] <= hi))
+    for spp, o, t, tp, s, inside in speed:
+        print(f"noise {o:.4f}: brightfield {t:.2f} s ({spp} spp), path {tp:.1f} s "
+              f"({'interpolated' if inside else 'extrapolated'}) -> {s:.1f}x", flush=True)
+    t_bf_target = time_for(target, ab, bb)
+    met = [x for x in rows if x["integrator"] == "brightfield" and x["obj"] < target and x["t"] <= 2.0]
+    print(f"target: MC noise on the object < {target:.4f} (half the shot noise at mid grey) at <= 2 s/frame: "
+          f"{'met' if met else 'not met'}; brightfield fit reaches it at {t_bf_target:.2f} s/frame, "
+          f"path at {time_for(target, ap_, bp):.0f} s/frame", flush=True)
+
+    bias_rows, bias_spp_path, bias_seeds = bias_check(a.bias_seeds, a.bias_spp_path, a.bias_spp_bf)
+
+    load = os.getloadavg()
+    lines = [
+        "# Render noise at equal time: `brightfield` against the stock `path`", "",
+        f"Machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}; "
+        f"load average at the end {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (a shared machine: the "
+        "absolute times vary with the other work on it; both integrators were timed interleaved, in one "
+        "process, so their ratio is the figure to trust). Produced by `python benchmarks/bench_integrator.py`.", "",
+        "Scene: 640x480, default optics and gear on its slide (the bench_render scenario, frame 2: focus at "
+        "the gear's mid-height), the telecentric sensor. Noise: after the diffraction PSF, std of the "
+        "difference of two seeds / sqrt 2, on the object (pixels whose smoothed mean departs from the "
+        "background by > 2 %) and on the background, as fractions of the background signal "
+        "(`simbench.render.estimate_mc_noise`). Settings above 64 spp: mean of passes of <= 64 spp, time summed.",
+        "",
+        "| integrator | spp | s / frame | MC noise on object | object p95 | MC noise on background |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for x in rows:
+        lines.append(f"| {x['integrator']} | {x['spp']} | {x['t']:.2f} | {x['obj']:.4f} | {x['p95']:.4f} | "
+                     f"{x['bg']:.5f} |")
+    lines += ["", f"Camera shot noise: {rows[0]['shot_bg']:.4f} at the background level, {shot_mid:.4f} at "
+              f"mid grey (half the full well); the target is MC noise < {target:.4f}.", "",
+              f"Power-law fits noise = a t^b: path a = {ap_:.4f}, b = {bp:.3f}; brightfield a = {ab:.4f}, "
+              f"b = {bb:.3f}.", "",
+              "| brightfield spp | noise | brightfield s | path s to the same noise | speed-up |",
+              "|---:|---:|---:|---:|---:|"]
+    for spp, o, t, tp, s, inside in speed:
+        lines.append(f"| {spp} | {o:.4f} | {t:.2f} | {tp:.1f}{'' if inside else ' (extrapolated)'} | "
+                     f"{s:.1f}x |")
+    lines += ["", f"Target (object MC noise < {target:.4f} at <= 2 s/frame): **{'met' if met else 'not met'}** "
+              f"on this run; the brightfield fit reaches {target:.4f} at {t_bf_target:.2f} s/frame, the path "
+              f"fit at {time_for(target, ap_, bp):.0f} s/frame.", "",
+              f"## Bias check", "",
+              f"A 48x48 crop at 0.074 um/px centred 8 um off axis (a tooth: walls, tip, halo), gear on its "
+              f"slide, focus at z = 0; {bias_seeds} seeds each; reference: `path` at {bias_spp_path} spp. "
+              "Crop mean: relative difference of the means over the crop, +- its standard error; blocks: "
+              "4x4 blocks of 12x12 px; pixel z: per-pixel difference over its standard error from the "
+              "seed-to-seed scatter of both (rms ~1 and few |z| > 4 when unbiased; with this few seeds the "
+              "z's are t-distributed, rms up to ~1.1). sd ratio: per-pixel seed-to-seed std of the variant "
+              "over the reference's (raw radiance, no PSF) at their own spp.", "",
+              "| variant | spp | crop mean diff | +- | z | block max abs diff | block max abs z | pixel z rms | "
+              "pixel abs z > 4 | sd ratio |",
+              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in bias_rows:
+        lines.append(f"| {r['name']} | {r['spp']} | {r['rel_diff']*100:+.3f} % | {r['rel_se']*100:.3f} % | "
+                     f"{r['z_total']:+.1f} | {r['block_rel_max']*100:.2f} % | {r['block_z_max']:.1f} | "
+                     f"{r['pixel_z_rms']:.2f} | {r['pixel_z_gt4']*100:.1f} % | {r['pixel_sd_ratio']:.2f} |")
+    lines.append("")
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    a.out.write_text("\n".join(lines))
+    print(f"wrote {a.out}")
+
+
+if __name__ == "__main__":
+    main()
