@@ -187,6 +187,32 @@ class TrackerState:
     reason: str = ""
 
 
+def _matched_filter(phi, zk, zw) -> float:
+    """C maximising the windows' summed, normalised sharpness at k s = C - z_i.
+
+    Parameters
+    ----------
+    phi : (T, F) ndarray
+        Window sharpness of F features over a calibration scan (NaN allowed).
+    zk : (T,) ndarray
+        k times the stage positions (um).
+    zw : (F,) ndarray
+        The features' world heights at the calibration pose (um).
+    """
+    order = np.argsort(zk, kind="stable")
+    zs, p = zk[order], phi[order]
+    with np.errstate(invalid="ignore"):
+        lo, hi = np.nanmin(p, axis=0), np.nanmax(p, axis=0)
+        p = (p - lo) / np.maximum(hi - lo, 1e-300)
+    grid = np.linspace(zs[0] + zw.max(), zs[-1] + zw.min(), 400)
+    score = np.zeros(len(grid))
+    for i in range(p.shape[1]):
+        ok = np.isfinite(p[:, i])
+        if ok.sum() >= 2:
+            score += np.interp(grid - zw[i], zs[ok], p[ok, i], left=0.0, right=0.0)
+    return float(grid[int(np.argmax(score))])
+
+
 # ---------------------------------------------------------------- the tracker
 
 class PaperTracker:
@@ -245,6 +271,17 @@ class PaperTracker:
         registration; default step 1 deg, axes and diagonals).
     contour_params : dict, optional
         Options of :func:`extract_contour`.
+    local_fit_half_range : {"auto"} or float or None
+        Under parallel projection a corner's window holds the whole vertical
+        edge: a top and a bottom corner project to (nearly) the same pixels
+        and the window's sharpness peaks once per face. With a value, each
+        local Gaussian is fitted only to the calibration samples within this
+        distance (um, in k s units) of the feature's predicted focus
+        ``(C - z_i) / k``: z_i its height at the calibration pose and C
+        found by a matched filter over the windows of all model features
+        (both faces), as :class:`estimators.paper.LocalDepthEstimator` does.
+        ``"auto"`` (default): half the object's height at the pose. None:
+        fit the whole scan (the paper's plain II-D.1).
     local_min_r2 : float
         A local fit with a lower coefficient of determination, or whose
         centre b_i is not strictly inside the scanned stage range, is marked
@@ -284,6 +321,7 @@ class PaperTracker:
                  r_rot: float = math.radians(0.1), orientation_params: dict | None = None,
                  init_orientation_params: dict | None = None,
                  contour_params: dict | None = None, local_min_r2: float = 0.5,
+                 local_fit_half_range="auto",
                  mirror_chi2: float = 9.0, shift_search_um: float = 1.5,
                  click_sigma_px: float | None = None):
         focus_get(global_focus)
@@ -320,6 +358,11 @@ class PaperTracker:
         self.mirror_chi2 = float(mirror_chi2)
         self.shift_search_um = float(shift_search_um)
         self.local_min_r2 = float(local_min_r2)
+        if not (local_fit_half_range is None or local_fit_half_range == "auto"
+                or (np.isfinite(local_fit_half_range) and local_fit_half_range > 0)):
+            raise ConfigError("local_fit_half_range", local_fit_half_range,
+                              "must be None, 'auto' or a distance > 0 um")
+        self.local_fit_half_range = local_fit_half_range
         self.click_sigma_px = click_sigma_px
 
         self.microscope: Microscope | None = None
@@ -546,10 +589,30 @@ class PaperTracker:
             uv = self._feature_uv(Rc, tc)
             phi_l = local_sharpness_series(frames, uv, self.window_size, self.local_focus,
                                            **self.local_focus_params)
-            cal_s = calibrate_local(phi_l, s, self._local_names, focus_code=self.local_focus,
+            phi_fit = phi_l
+            if self.local_fit_half_range is not None:
+                # model-informed fit ranges: each window's sharpness peaks once per face
+                # it holds; the CAD model says where feature i must be in focus relative
+                # to the others, k s_i = C - z_i; C from a matched filter over the
+                # windows of all the model's features (both faces)
+                P_all = self.model.feature_points
+                uv_all = project(P_all, Rc, np.r_[tc[:2], 0.0], self.microscope)
+                phi_all = local_sharpness_series(frames, uv_all, self.window_size,
+                                                 self.local_focus, **self.local_focus_params)
+                z_all = P_all @ np.asarray(Rc, float)[2]
+                C = _matched_filter(phi_all, k * s, z_all)
+                half = (0.5 * float(np.ptp(self._orient.renderer.vertices @ np.asarray(Rc)[2]))
+                        if self.local_fit_half_range == "auto" else float(self.local_fit_half_range))
+                zi = self._heights(Rc)
+                near = np.abs(k * s[:, None] - (C - zi)[None, :]) <= half
+                phi_fit = np.where(near, phi_l, np.nan)
+                fit_info.update({"matched_filter_C": C, "fit_half_range": half})
+            cal_s = calibrate_local(phi_fit, s, self._local_names, focus_code=self.local_focus,
                                     focus_params=self.local_focus_params,
                                     window_size=self.window_size, offset=self.local_offset)
             return uv, phi_l, self._screen(cal_s, s)
+
+        fit_info: dict = {}
 
         def height_misfit(Rc, cal_s):
             ok = cal_s.calibrated
@@ -605,7 +668,7 @@ class PaperTracker:
             "global": self.global_calibration.to_dict(),
             "local_stage": cal_s.to_dict(), "local_depth": self.local_calibration.to_dict(),
             "origin_focus_stage": self._origin_focus_stage,
-            "n_local_calibrated": int(ok.sum()),
+            "n_local_calibrated": int(ok.sum()), "local_fit": fit_info,
             "seconds": time.perf_counter() - t_start,
         })
         return _jsonable(info)
