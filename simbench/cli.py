@@ -9,6 +9,7 @@
     simbench score --estimates DIR/estimates.csv --dataset DS --out DIR
     simbench run EXPERIMENT [--out results] [--cache cache]
     simbench experiments              list the named experiments
+    simbench ablate SPEC.toml         grid over estimator and scenario settings
     simbench main                     the README's main job: the small default
                                       experiment end to end; prints its report's path
 
@@ -92,6 +93,14 @@ def build_parser() -> argparse.ArgumentParser:
     r2.add_argument("--cache", type=Path, default=DEFAULT_CACHE)
     r2.add_argument("--workers", type=int)
     sub.add_parser("experiments", help="list the named experiments")
+    ab = sub.add_parser("ablate", help="run an ablation grid from a TOML spec",
+                        description="Grid over estimator settings (e.g. focus measure x window size) "
+                        "and scenario settings (camera noise, spp, optics), renders cached, estimator "
+                        "runs in parallel; writes ablation.csv, ablation.md and a heat map.")
+    ab.add_argument("spec", type=Path)
+    ab.add_argument("--out", type=Path, default=Path("results/ablations"))
+    ab.add_argument("--cache", type=Path, default=DEFAULT_CACHE)
+    ab.add_argument("--workers", type=int, default=2)
     return p
 
 
@@ -225,6 +234,10 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_track(args)
         if args.command == "score":
             return _cmd_score(args)
+        if args.command == "ablate":
+            from simbench.ablation import run_ablation
+            print(f"ablation: {run_ablation(args.spec, out=args.out, cache=args.cache, workers=args.workers)}")
+            return 0
         if args.command == "experiments":
             from simbench.experiments import EXPERIMENTS
             for name, ex in sorted(EXPERIMENTS.items()):

@@ -1,0 +1,186 @@
+"""Ablations: a grid over estimator settings and scenario (render) settings.
+
+A spec is a TOML file::
+
+    name = "local-focus-window"
+    experiment = "local"                 # whose datasets and estimator
+    metric = "feature_depth.overall.rmse"   # dotted path into scores.json
+    [grid]
+    "estimator.focus" = "all"            # "all" = every registered focus measure
+    "estimator.window" = [9, 15, 21]
+    # "scenario.render.spp" = [16, 64]   # render variants (cached per variant)
+    # "scenario.camera.read_noise_e" = [2.0, 12.0]
+
+For every scenario variant the experiment's calibration and sequence
+datasets are rendered (or reused from the cache); the sequence is placed by
+the experiment's default estimator, so every estimator setting is scored on
+the very same frames (where the default cannot calibrate on a variant's
+frames, the preset's own placement is kept). Estimator settings then run in parallel processes.
+Output in ``<out>/<name>/``: ``ablation.csv``, ``ablation.md`` and a heat map
+per pair of the first two axes.
+"""
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import multiprocessing as mp
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from scenes.errors import ConfigError
+
+__all__ = ["load_spec", "run_ablation"]
+
+_KEYS = {"name", "experiment", "metric", "grid", "description"}
+
+
+def load_spec(path: str | Path) -> dict:
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError("ablation", str(p), "file not found")
+    try:
+        spec = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("ablation", str(p), f"invalid TOML: {exc}") from exc
+    for k in spec:
+        if k not in _KEYS:
+            raise ConfigError(k, spec[k], f"unknown key; allowed: {', '.join(sorted(_KEYS))}")
+    from .experiments import EXPERIMENTS
+    for k in ("name", "experiment", "grid"):
+        if k not in spec:
+            raise ConfigError(k, None, "is required")
+    if spec["experiment"] not in EXPERIMENTS:
+        raise ConfigError("experiment", spec["experiment"], f"unknown; known: {', '.join(sorted(EXPERIMENTS))}")
+    grid = spec["grid"]
+    if not isinstance(grid, dict) or not grid:
+        raise ConfigError("grid", grid, "must be a non-empty table of axes")
+    from estimators.focus import codes
+    axes = {}
+    for axis, vals in grid.items():
+        if not (axis.startswith("estimator.") or axis.startswith("scenario.")):
+            raise ConfigError(f"grid.{axis}", vals, "an axis is 'estimator.<option>' or 'scenario.<table>.<key>'")
+        if vals == "all" and axis == "estimator.focus":
+            vals = codes()
+        if not isinstance(vals, list) or not vals:
+            raise ConfigError(f"grid.{axis}", vals, "must be a non-empty list (or \"all\" for estimator.focus)")
+        axes[axis] = vals
+    spec["axes"] = axes
+    spec.setdefault("metric", "depth.rmse")
+    return spec
+
+
+def _dig(d, path):
+    for part in path.split("."):
+        if not isinstance(d, dict) or part not in d:
+            return None
+        d = d[part]
+    return d
+
+
+def _with(spec_dict: dict, dotted: str, value) -> dict:
+    out = json.loads(json.dumps(spec_dict))
+    table, key = dotted.split(".", 1) if "." in dotted else (dotted, None)
+    if key is None:
+        out[table] = value
+    else:
+        out.setdefault(table, {})[key] = value
+    return out
+
+
+_CTX: dict = {}
+
+
+def _init(cal_root, seq_root, ex):
+    from .dataset import Dataset
+    _CTX.update(cal=Dataset(cal_root), seq=Dataset(seq_root), ex=ex)
+
+
+def _run_one(args):
+    opts, metric = args
+    from . import harness
+    from estimators.protocol import load_estimator
+    ex, cal, seq = _CTX["ex"], _CTX["cal"], _CTX["seq"]
+    try:
+        est = load_estimator(ex.estimator, **{**ex.estimator_options, **opts})
+        r = harness.track(est, seq, calibration=cal)
+        in_range = est.in_range(seq.ground_truth.feature_depth) if callable(getattr(est, "in_range", None)) else None
+        s = harness.score(r, seq, feature_in_range=in_range, feature_depth_relative=ex.relative_feature_depth)
+        v = _dig(s, metric)
+        ms = (s.get("timing") or {}).get("ms_per_frame_mean")
+        return opts, (None if v is None else float(v)), ms, ""
+    except Exception as exc:  # a setting that cannot calibrate is a result, not a crash
+        return opts, None, None, f"{type(exc).__name__}: {str(exc).splitlines()[0][:160]}"
+
+
+def run_ablation(spec_path, out="results/ablations", cache="cache", workers: int = 2,
+                 progress: bool = True) -> Path:
+    """Run an ablation spec; returns the path of its Markdown table."""
+    from .experiments import EXPERIMENTS, _scenario, _centre_sequence_on, cached_dataset
+    from . import harness
+    from estimators.protocol import load_estimator
+    from tqdm import tqdm
+    spec = load_spec(spec_path)
+    ex = EXPERIMENTS[spec["experiment"]]
+    axes = spec["axes"]
+    est_axes = [a for a in axes if a.startswith("estimator.")]
+    sc_axes = [a for a in axes if a.startswith("scenario.")]
+    outdir = Path(out) / spec["name"]
+    outdir.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for sc_vals in itertools.product(*[axes[a] for a in sc_axes]):
+        cal_spec, seq_spec = dict(ex.calibration), dict(ex.sequence)
+        for a, v in zip(sc_axes, sc_vals):
+            cal_spec = _with(cal_spec, a[len("scenario."):], v)
+            seq_spec = _with(seq_spec, a[len("scenario."):], v)
+        cal_ds = cached_dataset(_scenario(cal_spec), Path(cache), None, progress)
+        base = load_estimator(ex.estimator, **ex.estimator_options)
+        try:
+            base.calibrate(harness.calibration_run(cal_ds, harness.simulate_clicks(cal_ds, 0, seed=1)))
+        except ConfigError:
+            base = None     # this variant's frames defeat the default setting: keep the preset's centre
+        if base is not None and callable(getattr(base, "working_range", None)):
+            lo, hi = base.working_range()
+            seq_spec = _centre_sequence_on(seq_spec, 0.5 * (lo + hi))
+        seq_ds = cached_dataset(_scenario(seq_spec), Path(cache), None, progress)
+        jobs = [({a[len("estimator."):]: v for a, v in zip(est_axes, ev)}, spec["metric"])
+                for ev in itertools.product(*[axes[a] for a in est_axes])]
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(max(1, workers), initializer=_init,
+                      initargs=(str(cal_ds.root), str(seq_ds.root), ex)) as pool:
+            for opts, v, ms, err in tqdm(pool.imap(_run_one, jobs), total=len(jobs), desc=spec["name"],
+                                         disable=not progress):
+                row = {a: opts[a[len("estimator."):]] for a in est_axes}
+                row.update({a: v2 for a, v2 in zip(sc_axes, sc_vals)})
+                row.update({spec["metric"]: v, "ms_per_frame": ms, "error": err})
+                rows.append(row)
+    cols = est_axes + sc_axes + [spec["metric"], "ms_per_frame", "error"]
+    with open(outdir / "ablation.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=cols)
+        w.writeheader()
+        w.writerows(rows)
+    md = [f"# Ablation `{spec['name']}`", "", spec.get("description", ""), "",
+          f"Experiment `{spec['experiment']}` (estimator `{ex.estimator}`), metric `{spec['metric']}` "
+          "(lower is better; empty where the setting failed, reason in the CSV).", "",
+          "| " + " | ".join(c.split(".", 1)[-1] for c in cols[:-1]) + " |",
+          "|" + "---|" * (len(cols) - 1)]
+    for r in sorted(rows, key=lambda r: (np.inf if r[spec["metric"]] is None else r[spec["metric"]])):
+        md.append("| " + " | ".join("" if r[c] is None else (f"{r[c]:.3f}" if isinstance(r[c], float) else str(r[c]))
+                                    for c in cols[:-1]) + " |")
+    path = outdir / "ablation.md"
+    grid_axes = (est_axes + sc_axes)[:2]
+    if len(grid_axes) == 2:
+        from .plots import heatmap_figure
+        ra, ca = grid_axes
+        rv, cv = axes[ra], axes[ca]
+        V = np.full((len(rv), len(cv)), np.nan)
+        for r in rows:
+            if r[spec["metric"]] is not None:
+                V[rv.index(r[ra]), cv.index(r[ca])] = r[spec["metric"]]
+        fig = heatmap_figure(outdir / "ablation_heatmap.png", V, rv, cv,
+                             f"{spec['name']}: {spec['metric']}", spec["metric"])
+        md[4:4] = [f"![heat map]({fig.name})", ""]
+    path.write_text("\n".join(md) + "\n")
+    return path

@@ -1,0 +1,50 @@
+"""Ablation grids: spec validation, a tiny grid end to end."""
+import csv
+
+import pytest
+
+pytest.importorskip("mitsuba")
+from scenes.errors import ConfigError  # noqa: E402
+from simbench import experiments as E  # noqa: E402
+from simbench.ablation import load_spec, run_ablation  # noqa: E402
+
+SMALL = {"camera": {"width": 96, "height": 72}, "optics": {"magnification": 20.0},
+         "render": {"spp": 16, "camera_noise": False}}
+
+
+def write(tmp_path, text):
+    p = tmp_path / "spec.toml"
+    p.write_text(text)
+    return p
+
+
+def test_spec_validation(tmp_path):
+    with pytest.raises(ConfigError, match="experiment"):
+        load_spec(write(tmp_path, 'name = "x"\nexperiment = "nope"\n[grid]\n"estimator.window" = [9]\n'))
+    with pytest.raises(ConfigError, match="grid.window"):
+        load_spec(write(tmp_path, 'name = "x"\nexperiment = "local"\n[grid]\nwindow = [9]\n'))
+    with pytest.raises(ConfigError, match="colour"):
+        load_spec(write(tmp_path, 'name = "x"\nexperiment = "local"\ncolour = 1\n[grid]\n"estimator.window" = [9]\n'))
+    s = load_spec(write(tmp_path, 'name = "x"\nexperiment = "local"\n[grid]\n"estimator.focus" = "all"\n'))
+    assert len(s["axes"]["estimator.focus"]) >= 28
+
+
+def test_tiny_grid_end_to_end(tmp_path):
+    E.EXPERIMENTS["tiny-global"] = E.Experiment(
+        name="tiny-global", description="", estimator="estimators.paper:GlobalDepthEstimator",
+        calibration={"preset": "calibration", "frames": 27, **SMALL},
+        sequence={"preset": "global-triangle", "frames": 8, **SMALL})
+    try:
+        spec = write(tmp_path, 'name = "g"\nexperiment = "tiny-global"\nmetric = "depth.rmse"\n[grid]\n'
+                               '"estimator.focus" = ["GDER", "GLVN", "NOPE"]\n"scenario.render.spp" = [4, 16]\n')
+        md = run_ablation(spec, out=tmp_path / "out", cache=tmp_path / "cache", workers=2, progress=False)
+    finally:
+        E.EXPERIMENTS.pop("tiny-global")
+    rows = list(csv.DictReader(open(md.parent / "ablation.csv")))
+    assert len(rows) == 6
+    bad = [r for r in rows if r["estimator.focus"] == "NOPE"]
+    assert all("unknown focus measure" in r["error"] for r in bad)
+    good = [r for r in rows if r["estimator.focus"] != "NOPE" and r["depth.rmse"]]
+    assert good and all(float(r["depth.rmse"]) >= 0 for r in good)
+    assert (md.parent / "ablation_heatmap.png").is_file()
+    assert "heat map" in md.read_text()
