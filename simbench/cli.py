@@ -53,6 +53,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-noise-check", action="store_true",
                    help="skip the Monte Carlo noise estimate (one extra frame render)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--dask", metavar="ADDRESS",
+                   help="render on a Dask cluster (scheduler address, e.g. tcp://host:8786) "
+                        "instead of local processes")
     sub.add_parser("presets", help="list bundled scenario presets")
     m = sub.add_parser("main", help="the main job: the small default experiment end to end",
                        description="Render (cached), calibrate, track, score and report the 'smoke' "
@@ -134,7 +137,7 @@ def _cmd_render(args) -> int:
     from simbench.render import render_dataset
     sc = _load(args)
     ds = render_dataset(sc, args.out, workers=args.workers, progress=not args.quiet,
-                        noise_check=not args.no_noise_check)
+                        noise_check=not args.no_noise_check, dask=args.dask)
     print(_summary(ds))
     return 0
 

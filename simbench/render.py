@@ -172,17 +172,43 @@ def _render_in_worker(i: int):
     return i, adu, (rad if r.scenario.render.keep_radiance else None)
 
 
+def _render_on_dask_worker(source: dict, base_dir, i: int):
+    """Render frame ``i`` on a Dask worker; one FrameRenderer per scenario per worker."""
+    import hashlib
+    import json as _json
+    key = hashlib.sha256(_json.dumps(source, sort_keys=True, default=str).encode()).hexdigest()
+    cache = _WORKER.setdefault("dask", {})
+    if key not in cache:
+        cache.clear()          # one scene at a time per worker process
+        sc = scenario_from_dict(source, base_dir=Path(base_dir) if base_dir else None)
+        cache[key] = FrameRenderer(sc)
+    r = cache[key]
+    adu, rad = r.frame(i)
+    return i, adu, (rad if r.scenario.render.keep_radiance else None)
+
+
 def _workers(scenario: Scenario, workers: int | None) -> int:
     w = scenario.render.workers if workers is None else workers
     return max(1, (os.cpu_count() or 1) if w == 0 else int(w))
 
 
 def render_dataset(scenario: Scenario, out_dir: str | Path, workers: int | None = None,
-                   progress: bool = True, noise_check: bool = True):
+                   progress: bool = True, noise_check: bool = True, dask=None):
     """Render (or resume) the dataset of ``scenario`` into ``out_dir``.
 
     Returns the finished :class:`simbench.dataset.Dataset`. Frames already
     on disk whose checksums match are kept; the others are rendered.
+
+    ``dask`` runs the frames on a Dask cluster instead of local processes: a
+    ``distributed.Client``, or the address of a running scheduler
+    (``"tcp://host:8786"``). Each worker loads the scene once and renders
+    the frames it is given; this process writes them, so resume, checksums
+    and bit-for-bit identity with a local run hold unchanged (per-frame
+    seeds depend on the scenario seed and the frame index only). Dask was
+    chosen over Ray: a pure-pip install, a scheduler and workers started
+    with one command each (``dask scheduler`` / ``dask worker ADDRESS``) on
+    any machines that share the package, and nothing to run for the local
+    default.
     """
     from .backend import init
     init()
@@ -201,7 +227,23 @@ def render_dataset(scenario: Scenario, out_dir: str | Path, workers: int | None 
                desc=f"render {scenario.name}", disable=not progress, smoothing=0.1)
     local = None
     try:
-        if n_workers <= 1 or len(todo) <= 1:
+        if dask is not None:
+            from distributed import Client, as_completed
+            client = dask if isinstance(dask, Client) else Client(dask)
+            try:
+                futs = [client.submit(_render_on_dask_worker, scenario.source,
+                                      str(scenario.base_dir) if scenario.base_dir else None, i,
+                                      pure=False) for i in todo]
+                for fut in as_completed(futs):
+                    i, adu, rad = fut.result()
+                    writer.write_frame(frame_truth(scenario, poses, i), adu, rad)
+                    bar.update(1)
+                    fut.release()
+            finally:
+                if not isinstance(dask, Client):
+                    client.close()
+            n_workers = len(client.scheduler_info().get("workers", {})) if client.status == "running" else n_workers
+        elif n_workers <= 1 or len(todo) <= 1:
             local = FrameRenderer(scenario)
             for i in todo:
                 adu, rad = local.frame(i)

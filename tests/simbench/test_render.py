@@ -102,3 +102,17 @@ def test_cli_render_and_bad_input(tmp_path, capsys):
     assert main(["render", str(toml), "--out", str(tmp_path / "y")]) == 2
     assert "optics.na_objective" in capsys.readouterr().err
     assert not (tmp_path / "y").exists()        # nothing written on bad input
+
+
+def test_dask_cluster_gives_the_same_frames_as_a_local_run(tmp_path):
+    """A local Dask cluster started by the test itself: frames identical to a local run."""
+    distributed = pytest.importorskip("distributed")
+    sc = tiny()
+    local = render_dataset(sc, tmp_path / "local", workers=1, progress=False, noise_check=False)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        remote = render_dataset(sc, tmp_path / "dask", progress=False, noise_check=False, dask=client)
+    for i in range(sc.frames):
+        assert np.array_equal(local.frame(i), remote.frame(i))
+    assert remote.manifest["extra"]["frames_rendered"] == sc.frames
