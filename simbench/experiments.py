@@ -60,6 +60,7 @@ class Experiment:
     estimator_options: dict = field(default_factory=dict)
     floors: dict = field(default_factory=dict)
     relative_feature_depth: bool = False     # score depth changes since the first estimate
+    placement: str | None = None             # estimator whose working range places the sequence
 
 
 def _scenario(spec: dict) -> Scenario:
@@ -97,6 +98,26 @@ EXPERIMENTS: dict[str, Experiment] = {
         calibration={"preset": "calibration"},
         sequence={"preset": "local-sine-tilted"},
         floors={"feature_depth_rmse_um": 0.5}, relative_feature_depth=True),
+    "orientation": Experiment(
+        name="orientation",
+        description="2-D position and 3-D orientation (paper II-E, Fig. 8, eq. 9-10): registration from "
+                    "simulated clicks, online model-based templates matched to the filled contour, Kalman "
+                    "filter, on the tilted gear of the local experiment (the paper's tracker, all parts).",
+        estimator="estimators.tracker:PaperTracker",
+        calibration={"preset": "calibration"},
+        sequence={"preset": "local-sine-tilted"},
+        placement="estimators.paper:LocalDepthEstimator",
+        floors={"rotation_deg": 1.0, "xy_px": 0.5}, relative_feature_depth=True),
+    "rotate-translate": Experiment(
+        name="rotate-translate",
+        description="The case the paper names but does not test: a trapped gear (no slide) translating "
+                    "along z while rotating in 3-D; the global measure alone cannot tell defocus by "
+                    "rotation from translation, the full tracker is scored on both.",
+        estimator="estimators.tracker:PaperTracker",
+        calibration={"preset": "calibration", "frames": 53, "sample": {"substrate": False}},
+        sequence={"preset": "rotate-and-translate", "frames": 60},
+        placement="estimators.paper:GlobalDepthEstimator",
+        floors={"rotation_deg": 1.0, "xy_px": 0.5, "depth_rmse_um": 0.5}, relative_feature_depth=True),
     "smoke": Experiment(
         name="smoke",
         description="The global experiment in miniature (320x240, few frames): the README's main job.",
@@ -138,9 +159,13 @@ def run_experiment(name: str, out: str | Path = "results", cache: str | Path = "
     cal_clicks = harness.simulate_clicks(cal_ds, 0, seed=seed + 1)
     cal_info = est.calibrate(harness.calibration_run(cal_ds, cal_clicks))
     seq_spec = ex.sequence
-    if callable(getattr(est, "working_range", None)):
+    placer = est
+    if ex.placement is not None and ex.placement != ex.estimator:
+        placer = load_estimator(ex.placement)
+        placer.calibrate(harness.calibration_run(cal_ds, cal_clicks))
+    if callable(getattr(placer, "working_range", None)):
         # the experimenter places the trajectory inside the range the calibration holds
-        lo, hi = est.working_range()
+        lo, hi = placer.working_range()
         seq_spec = _centre_sequence_on(seq_spec, 0.5 * (lo + hi))
     seq_sc = _scenario(seq_spec)
     seq_ds = cached_dataset(seq_sc, Path(cache), workers, progress)
@@ -212,6 +237,27 @@ def _figures(ex, est, cal_ds, cal_info, seq_ds, result, outdir, plots) -> list[t
                                             "(dots) and ground truth (cf. paper Fig. 7)")
         figs.append((p.name, "Estimated (fresh measurements only) and true depth of each feature "
                              "(paper Fig. 7)."))
+    if np.isfinite(result.R).all(axis=(1, 2)).any() and ex.estimator.endswith("PaperTracker"):
+        from estimators.pose import extract_contour, render_silhouette
+        from scenes.geometry import matrix_to_euler_zyx
+        i0 = int(np.flatnonzero(np.isfinite(result.R).all(axis=(1, 2)))[0])
+        frame = seq_ds.frame(i0)
+        c = extract_contour(frame)
+        t_xy = np.array([result.t[i0, 0], result.t[i0, 1], 0.0])
+        mask = render_silhouette(seq_ds.model, result.R[i0], t_xy, seq_ds.microscope)
+        rz, ry, rx = matrix_to_euler_zyx(result.R[i0])
+        p = plots.template_overlay_figure(
+            outdir / "fig8_template.png", frame, c.contour if c.valid else None, mask,
+            title=f"frame {i0}: contour (orange) and matched template (cyan); "
+                  f"R = Rz({rz:.2f}) Ry({ry:.2f}) Rx({rx:.2f}) deg")
+        figs.append((p.name, "The extracted contour and the matched template at the estimated pose "
+                             "(paper Fig. 8)."))
+        from .metrics import rotation_error_sym_deg
+        err = rotation_error_sym_deg(result.R, gt.R, seq_ds.model.symmetries)
+        p = plots.trajectory_figure(outdir / "fig_rotation_error.png", np.zeros(len(err)), err,
+                                    "rotation error (deg)", "Orientation error per frame (symmetry-aware "
+                                    "geodesic)", valid=result.valid, labels=("error", "zero"))
+        figs.append((p.name, "Orientation error per frame."))
     if np.isfinite(result.stage_z).any():
         p = plots.trajectory_figure(outdir / "fig6_trajectory.png", gt.stage_z, result.stage_z,
                                     "stage z (um)", "Reconstructed (blue) and ground-truth (orange) "
@@ -284,10 +330,17 @@ def _report(ex, cal_sc, seq_sc, cal_ds, seq_ds, scores, figs, outdir, seconds) -
         elif key == "feature_depth_rmse_um":
             v = pooled.get("rmse")
             label = "Per-feature depth RMSE within the calibrated range"
+        elif key == "rotation_deg":
+            v = rot.get("mean")
+            label = "Mean orientation error (symmetry-aware geodesic)"
+        elif key == "xy_px":
+            v = xy.get("rmse")
+            label = "2-D position RMSE"
         else:
             continue
         ok = v is not None and v < floor
-        lines.append(f"- {label} {_fmt(v, ' um')} against the floor {floor} um: "
+        unit = {"rotation_deg": " deg", "xy_px": " px"}.get(key, " um")
+        lines.append(f"- {label} {_fmt(v, unit)} against the floor {floor}{unit}: "
                      f"**{'met' if ok else 'not met'}**.")
     lines += [""] + _assessment(ex, scores, noise, pooled) + ["", "## Figures", ""]
     for fname, cap in figs:
