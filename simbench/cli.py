@@ -7,6 +7,7 @@
     simbench calibrate --estimator SPEC --calibration DS --out DIR
     simbench track --estimator SPEC --dataset DS [--calibration DS] --out DIR
     simbench score --estimates DIR/estimates.csv --dataset DS --out DIR
+    simbench report DIR --dataset DS  report.md for a track/score run
     simbench run EXPERIMENT [--out results] [--cache cache]
     simbench experiments              list the named experiments
     simbench ablate SPEC.toml         grid over estimator and scenario settings
@@ -96,6 +97,11 @@ def build_parser() -> argparse.ArgumentParser:
     r2.add_argument("--cache", type=Path, default=DEFAULT_CACHE)
     r2.add_argument("--workers", type=int)
     sub.add_parser("experiments", help="list the named experiments")
+    rp = sub.add_parser("report", help="write report.md for a track/score run directory",
+                        description="Reads DIR/estimates.csv and DIR/scores.json (scores first if "
+                        "missing) and draws the figures the estimates allow.")
+    rp.add_argument("run_dir", type=Path)
+    rp.add_argument("--dataset", required=True, type=Path)
     ab = sub.add_parser("ablate", help="run an ablation grid from a TOML spec",
                         description="Grid over estimator settings (e.g. focus measure x window size) "
                         "and scenario settings (camera noise, spp, optics), renders cached, estimator "
@@ -237,6 +243,10 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_track(args)
         if args.command == "score":
             return _cmd_score(args)
+        if args.command == "report":
+            from simbench.experiments import report_run
+            print(f"report: {report_run(args.run_dir, _dataset(args.dataset, '--dataset'))}")
+            return 0
         if args.command == "ablate":
             from simbench.ablation import run_ablation
             print(f"ablation: {run_ablation(args.spec, out=args.out, cache=args.cache, workers=args.workers)}")

@@ -29,7 +29,8 @@ import numpy as np
 from scenes.errors import ConfigError
 from scenes.scenario import Scenario, load_scenario, scenario_from_dict
 
-__all__ = ["EXPERIMENTS", "Experiment", "run_experiment", "cached_dataset", "list_experiments"]
+__all__ = ["EXPERIMENTS", "Experiment", "run_experiment", "cached_dataset", "list_experiments",
+           "report_run"]
 
 
 def cached_dataset(scenario: Scenario, cache: Path, workers: int | None = None, progress: bool = True):
@@ -382,3 +383,44 @@ def _assessment(ex, scores, noise, pooled=None) -> list[str]:
             out.append("- The renderer's Monte Carlo noise, not the camera, sets the noise floor of these "
                        "frames: the focus measure reads part of it as sharpness.")
     return out
+
+
+def report_run(run_dir: str | Path, dataset) -> Path:
+    """``report.md`` for a ``simbench track`` + ``score`` run directory.
+
+    Reads ``estimates.csv`` and ``scores.json`` (scoring first if it is
+    missing) and the dataset's ground truth; draws the trajectory figures the
+    estimates allow.
+    """
+    from . import harness, plots
+    run_dir = Path(run_dir)
+    est_path = run_dir / "estimates.csv"
+    if not est_path.is_file():
+        raise FileNotFoundError(f"{est_path}: no estimates (run `simbench track` first)")
+    result = harness.read_estimates(est_path)
+    scores_path = run_dir / "scores.json"
+    scores = json.loads(scores_path.read_text()) if scores_path.is_file() else \
+        harness.score(result, dataset, run_dir)
+    gt = dataset.ground_truth
+    lines = [f"# Run `{run_dir.name}`", "", f"Dataset `{dataset.root}` ({len(dataset)} frames).", ""]
+    d = scores.get("depth") or {}
+    if d:
+        lines += [f"Stage-z RMSE {_fmt(d.get('rmse'), ' um')}, bias {_fmt(d.get('bias'), ' um')}, "
+                  f"max {_fmt(d.get('max_abs'), ' um')}, invalid {d.get('n_invalid')} of {d.get('n_frames')}.", ""]
+        p = plots.trajectory_figure(run_dir / "trajectory.png", gt.stage_z, result.stage_z, "stage z (um)",
+                                    "Estimated and ground-truth stage z", valid=result.valid)
+        lines += [f"![trajectory]({p.name})", ""]
+    rot = (scores.get("rotation") or {}).get("geodesic_sym_deg") or {}
+    if rot:
+        lines += [f"Orientation error: mean {_fmt(rot.get('mean'), ' deg')}, max {_fmt(rot.get('max'), ' deg')}.", ""]
+    xy = (scores.get("xy") or {}).get("px") or {}
+    if xy:
+        lines += [f"2-D position error: RMSE {_fmt(xy.get('rmse'), ' px')}.", ""]
+    fd = (scores.get("feature_depth") or {}).get("overall") or {}
+    if fd:
+        lines += [f"Per-feature depth: RMSE {_fmt(fd.get('rmse'), ' um')} over {fd.get('n_used')} entries.", ""]
+    t = scores.get("timing") or {}
+    lines += [f"Speed: {_fmt(t.get('ms_per_frame_mean'), ' ms', 2)} per frame.", ""]
+    path = run_dir / "report.md"
+    path.write_text("\n".join(lines))
+    return path

@@ -65,6 +65,9 @@ def test_cli_track_then_score(tiny_run, tmp_path, capsys):
     assert main(["calibrate", "--estimator", "estimators.paper:GlobalDepthEstimator",
                  "--calibration", str(cal), "--out", str(tmp_path / "c")]) == 0
     assert "z_s" in json.dumps(json.loads((tmp_path / "c" / "calibration.json").read_text()))
+    assert main(["report", str(tmp_path), "--dataset", str(seq)]) == 0
+    text = (tmp_path / "report.md").read_text()
+    assert "Stage-z RMSE" in text and (tmp_path / "trajectory.png").is_file()
 
 
 def test_cli_bad_input_is_one_line_and_nonzero(tmp_path, capsys):
