@@ -270,7 +270,12 @@ class PaperTracker:
         Options of the template search at calibration and reset (from the
         registration; default step 1 deg, axes and diagonals).
     contour_params : dict, optional
-        Options of :func:`extract_contour`.
+        Options of :func:`extract_contour`; default ``threshold="otsu"``
+        (Otsu's threshold on the deviation energy, floored at half the noise
+        threshold): the noise estimate from neighbouring-pixel differences
+        underestimates spatially correlated noise (Monte Carlo noise after
+        the PSF of rendered frames, which then fills the whole frame at the
+        5-sigma default), while Otsu adapts to the object's rim.
     local_fit_half_range : {"auto"} or float or None
         Under parallel projection a corner's window holds the whole vertical
         edge: a top and a bottom corner project to (nearly) the same pixels
@@ -282,6 +287,18 @@ class PaperTracker:
         (both faces), as :class:`estimators.paper.LocalDepthEstimator` does.
         ``"auto"`` (default): half the object's height at the pose. None:
         fit the whole scan (the paper's plain II-D.1).
+    min_template_score : float
+        A template result with a lower IoU against the contour mask (a mask
+        swollen by a defocus halo, clutter), or one that moved more than
+        ``max_template_step_deg`` from the Kalman prediction, is not used:
+        the orientation is the prediction and only the position is measured
+        (the contour centroid, corrected by the predicted silhouette's
+        centroid offset); ``extra["template_accepted"]`` and ``reason`` say
+        so. At the first frame a refinement scoring lower, or moving more
+        than ``max_init_move_deg`` from the registration, is dropped and the
+        clicked orientation kept.
+    max_template_step_deg, max_init_move_deg : float
+        See ``min_template_score`` (deg).
     local_min_r2 : float
         A local fit with a lower coefficient of determination, or whose
         centre b_i is not strictly inside the scanned stage range, is marked
@@ -321,7 +338,8 @@ class PaperTracker:
                  r_rot: float = math.radians(0.1), orientation_params: dict | None = None,
                  init_orientation_params: dict | None = None,
                  contour_params: dict | None = None, local_min_r2: float = 0.5,
-                 local_fit_half_range="auto",
+                 local_fit_half_range="auto", min_template_score: float = 0.9,
+                 max_template_step_deg: float = 3.0, max_init_move_deg: float = 10.0,
                  mirror_chi2: float = 9.0, shift_search_um: float = 1.5,
                  click_sigma_px: float | None = None):
         focus_get(global_focus)
@@ -354,7 +372,7 @@ class PaperTracker:
         self.orientation_params = dict(orientation_params or {})
         self.init_orientation_params = {"step_deg": 1.0, "directions": "axes+diagonals",
                                         **(init_orientation_params or {})}
-        self.contour_params = dict(contour_params or {})
+        self.contour_params = {"threshold": "otsu", **(contour_params or {})}
         self.mirror_chi2 = float(mirror_chi2)
         self.shift_search_um = float(shift_search_um)
         self.local_min_r2 = float(local_min_r2)
@@ -363,6 +381,9 @@ class PaperTracker:
             raise ConfigError("local_fit_half_range", local_fit_half_range,
                               "must be None, 'auto' or a distance > 0 um")
         self.local_fit_half_range = local_fit_half_range
+        self.min_template_score = float(min_template_score)
+        self.max_template_step_deg = float(max_template_step_deg)
+        self.max_init_move_deg = float(max_init_move_deg)
         self.click_sigma_px = click_sigma_px
 
         self.microscope: Microscope | None = None
@@ -441,6 +462,15 @@ class PaperTracker:
             t = np.r_[self._uv_to_xy(c.centroid), math.nan]
         o = est.update(c.mask, R, np.r_[t[:2], math.nan], centroid=c.centroid)
         return c, o
+
+    def _centroid_offset(self, R) -> np.ndarray:
+        """Filled-silhouette centroid minus the origin's projection under R (px)."""
+        sil = self._orient.renderer.render(R, np.zeros(3), self.microscope,
+                                           shape=self.microscope.camera.shape, fill_holes=True)
+        v, u = np.nonzero(sil)
+        if len(u) == 0:
+            return np.zeros(2)
+        return np.array([u.mean(), v.mean()]) - np.asarray(self.microscope.camera.center)
 
     def _uv_to_xy(self, uv):
         K = self.microscope.K
@@ -779,6 +809,15 @@ class PaperTracker:
         """Template refinement, mirror test by focus, local tracker start."""
         R, t = self._pose
         contour, ori = self._refine(frame, R, t)
+        move = symmetric_geodesic_deg(ori.R, R, self.model.symmetries)
+        if ori.score < self.min_template_score or move > self.max_init_move_deg:
+            # the mask does not support the refinement: keep the clicked pose, position
+            # from the contour centroid
+            xy = self._uv_to_xy(contour.centroid - self._centroid_offset(R))
+            ori = replace(ori, R=R, t=np.r_[xy, math.nan], R_twin=mirror_twin(R),
+                          t_twin=np.r_[xy, math.nan], twin_distance_deg=symmetric_geodesic_deg(
+                              R, mirror_twin(R), self.model.symmetries))
+            self.last_reset["template_rejected"] = True
         cands = [(ori.R, ori.t)]
         if ori.twin_distance_deg > self._orient.twin_min_deg and self._registration.ambiguous:
             cands.append((ori.R_twin, ori.t_twin))
@@ -902,9 +941,19 @@ class PaperTracker:
         timings["orientation"] = time.perf_counter() - ta
         # -- Kalman update with the template pose
         ta = time.perf_counter()
-        z = pose_to_measurement(ori.R, np.r_[ori.t[:2], 0.0], self._R_ref,
-                                self.model.symmetries, R_pred)[_MEAS_IDX]
-        kf.update(z)
+        move = symmetric_geodesic_deg(ori.R, R_pred, self.model.symmetries)
+        accepted = ori.score >= self.min_template_score and move <= self.max_template_step_deg
+        if accepted:
+            z = pose_to_measurement(ori.R, np.r_[ori.t[:2], 0.0], self._R_ref,
+                                    self.model.symmetries, R_pred)[_MEAS_IDX]
+            kf.update(z)
+        else:
+            # a poor mask (defocus halo, clutter): keep the predicted orientation and
+            # measure the position only, from the contour centroid
+            xy = self._uv_to_xy(contour.centroid - self._centroid_offset(R_pred))
+            z = np.r_[xy, kf.x[3:6]]
+            big = 1e6
+            kf.update(z, R=np.diag([self.r_pos ** 2, self.r_pos ** 2, big, big, big]))
         kf.x, self._R_ref = recentre(kf.x, self._R_ref)
         R, t = state_to_pose(kf.x, self._R_ref)
         t = np.r_[t[:2], math.nan]
@@ -943,6 +992,9 @@ class PaperTracker:
             reasons.append(f"local depth: {n_bad} feature(s) invalid or uncalibrated")
         if self._ambiguous:
             reasons.append("mirror twin not ruled out (tilt sign)")
+        if not accepted:
+            reasons.append(f"template rejected (IoU {ori.score:.3f}, move {move:.2f} deg): "
+                           "orientation predicted, position from the contour")
         self._reason = "; ".join(reasons)
         timings["total"] = time.perf_counter() - t0
         self.timings = timings
@@ -952,5 +1004,6 @@ class PaperTracker:
                                "branch": int(g.branch), "global_valid": bool(g.valid),
                                "global_reason": g.reason, "region": region,
                                "template_score": float(ori.score),
+                               "template_accepted": bool(accepted),
                                "ambiguous": self._ambiguous, "contour_uv": contour.centroid,
                                "timings": dict(timings)})

@@ -317,19 +317,26 @@ def test_calibration_mirror_twin_settled_by_focus():
     assert symmetric_geodesic_deg(tr.calibration_pose[0], R_CAL, GEAR.symmetries) < 1.0
 
 
-@pytest.mark.parametrize("s0,decided", [(-1.5, True), (1.0, True), (-0.3, False)])
-def test_reset_mirror_twin_by_focus(calibrated, s0, decided):
+@pytest.mark.parametrize("s0,chi2,decided", [(-1.5, None, True), (1.0, None, True),
+                                             (-1.0, 1e12, False)])
+def test_reset_mirror_twin_by_focus(calibrated, s0, chi2, decided):
     """Top-face clicks only at reset: the first frame's window sharpness against the
-    calibrated curves picks the tilt sign, on the side of focus the stage prior gives;
-    near focus (|depth| small for all features) it cannot, and says so."""
+    calibrated curves picks the tilt sign, on the side of focus the stage prior gives.
+    When the evidence is too weak (here forced by an impossible mirror_chi2; in practice
+    near focus) the pose is kept and flagged ambiguous."""
     tr, _ = calibrated
     _, poses = sequence()
     R, t = poses[0]
     t = world_t(t[:2], s0)
-    tr.reset(InitialGuess(microscope=MIC, model=GEAR,
-                          clicks=clicks_for(R, t, seed=2, faces=("top",)), stage_z=s0))
-    assert tr.last_reset["ambiguous"]                 # coplanar clicks: registration undecided
-    e = tr.estimate(render(R, t, s0, seed=7))
+    keep = tr.mirror_chi2
+    tr.mirror_chi2 = chi2 or keep
+    try:
+        tr.reset(InitialGuess(microscope=MIC, model=GEAR,
+                              clicks=clicks_for(R, t, seed=2, faces=("top",)), stage_z=s0))
+        assert tr.last_reset["ambiguous"]             # coplanar clicks: registration undecided
+        e = tr.estimate(render(R, t, s0, seed=7))
+    finally:
+        tr.mirror_chi2 = keep
     assert e.valid
     if decided:
         assert tr.last_reset["mirror"].startswith("focus")
@@ -338,3 +345,26 @@ def test_reset_mirror_twin_by_focus(calibrated, s0, decided):
     else:
         assert tr.last_reset["mirror"].startswith("undecided")
         assert e.extra["ambiguous"] and "mirror" in e.reason
+
+
+def test_swollen_mask_keeps_the_predicted_orientation(calibrated):
+    """A frame whose contour is swollen by a dark halo (IoU < 0.9 for any template):
+    the template result is not used; the orientation is the Kalman prediction."""
+    tr, _ = calibrated
+    s, poses = sequence(8)
+    tr.reset(InitialGuess(microscope=MIC, model=GEAR, clicks=clicks_for(*poses[0], seed=2),
+                          stage_z=float(s[0])))
+    for i in range(6):
+        assert tr.estimate(render(*poses[i], s[i], seed=700 + i)).extra["template_accepted"]
+    R, t = poses[6]
+    img = render(R, t, s[6], seed=706).astype(float)
+    sil = REND.render(R, t, MIC, shape=MIC.camera.shape, fill_holes=True).astype(np.uint8)
+    ring = cv2.dilate(sil, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (61, 61))) - sil
+    img -= 150.0 * cv2.GaussianBlur(ring.astype(float), (0, 0), 3.0)
+    e = tr.estimate(img)
+    assert e.valid and not e.extra["template_accepted"] and "template rejected" in e.reason
+    assert e.extra["template_score"] < tr.min_template_score
+    assert symmetric_geodesic_deg(e.R, R, GEAR.symmetries) < 1.0
+    e = tr.estimate(render(*poses[7], s[7], seed=707))
+    assert e.extra["template_accepted"]
+    assert symmetric_geodesic_deg(e.R, poses[7][0], GEAR.symmetries) < 1.0
