@@ -954,6 +954,10 @@ class PaperTracker:
             z = np.r_[xy, kf.x[3:6]]
             big = 1e6
             kf.update(z, R=np.diag([self.r_pos ** 2, self.r_pos ** 2, big, big, big]))
+            # no orientation measured: stop the rotation where it is (extrapolating a
+            # noisy angular rate over many unmeasured frames drifts without bound)
+            kf.x = kf.x.copy()
+            kf.x[9:12] = 0.0
         kf.x, self._R_ref = recentre(kf.x, self._R_ref)
         R, t = state_to_pose(kf.x, self._R_ref)
         t = np.r_[t[:2], math.nan]
