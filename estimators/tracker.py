@@ -265,7 +265,9 @@ class PaperTracker:
     r_pos, r_rot : float
         Measurement std of the template pose: t_x, t_y (um) and rotation (rad).
     orientation_params : dict, optional
-        Options of the per-frame :class:`TemplateOrientationEstimator`.
+        Options of the per-frame :class:`TemplateOrientationEstimator`
+        (default ``max_templates=100``: a tracking update needs about 60; a
+        poor mask would otherwise spend the estimator's 600 and 100 ms).
     init_orientation_params : dict, optional
         Options of the template search at calibration and reset (from the
         registration; default step 1 deg, axes and diagonals).
@@ -299,6 +301,13 @@ class PaperTracker:
         clicked orientation kept.
     max_template_step_deg, max_init_move_deg : float
         See ``min_template_score`` (deg).
+    contour_region : {"object", "frame"}
+        ``"object"`` (default): the contour is extracted on a crop of the
+        last valid contour's box (a defocus halo included) plus
+        ``contour_margin_px`` (40 px), with the whole frame's background
+        level; if the crop holds no valid object the whole frame is searched
+        (so a bad frame is judged on the whole frame). About half the cost
+        of the whole frame's filters. ``"frame"``: always the whole frame.
     local_min_r2 : float
         A local fit with a lower coefficient of determination, or whose
         centre b_i is not strictly inside the scanned stage range, is marked
@@ -340,6 +349,7 @@ class PaperTracker:
                  contour_params: dict | None = None, local_min_r2: float = 0.5,
                  local_fit_half_range="auto", min_template_score: float = 0.9,
                  max_template_step_deg: float = 3.0, max_init_move_deg: float = 10.0,
+                 contour_region: str = "object", contour_margin_px: int = 40,
                  mirror_chi2: float = 9.0, shift_search_um: float = 1.5,
                  click_sigma_px: float | None = None):
         focus_get(global_focus)
@@ -369,7 +379,7 @@ class PaperTracker:
         self.dt = float(dt)
         self.q_pos, self.q_rot, self.r_pos, self.r_rot = (float(q_pos), float(q_rot),
                                                           float(r_pos), float(r_rot))
-        self.orientation_params = dict(orientation_params or {})
+        self.orientation_params = {"max_templates": 100, **(orientation_params or {})}
         self.init_orientation_params = {"step_deg": 1.0, "directions": "axes+diagonals",
                                         **(init_orientation_params or {})}
         self.contour_params = {"threshold": "otsu", **(contour_params or {})}
@@ -382,6 +392,12 @@ class PaperTracker:
                               "must be None, 'auto' or a distance > 0 um")
         self.local_fit_half_range = local_fit_half_range
         self.min_template_score = float(min_template_score)
+        if contour_region not in ("object", "frame"):
+            raise ConfigError("contour_region", contour_region, "must be 'object' or 'frame'")
+        if not (isinstance(contour_margin_px, (int, np.integer)) and contour_margin_px >= 8):
+            raise ConfigError("contour_margin_px", contour_margin_px, "must be an integer >= 8 px")
+        self.contour_region = contour_region
+        self.contour_margin_px = int(contour_margin_px)
         self.max_template_step_deg = float(max_template_step_deg)
         self.max_init_move_deg = float(max_init_move_deg)
         self.click_sigma_px = click_sigma_px
@@ -410,6 +426,9 @@ class PaperTracker:
         self._ambiguous = False
         self._reason = ""
         self._status = None
+        self._expected_area = None
+        self._last_bbox = None
+        self._contour_crop = False
         self.timings: dict = {}
 
     # ------------------------------------------------------------ set-up
@@ -463,14 +482,64 @@ class PaperTracker:
         o = est.update(c.mask, R, np.r_[t[:2], math.nan], centroid=c.centroid)
         return c, o
 
+    def _contour(self, frame):
+        """The contour, on a crop around the last pose when ``contour_region="object"``.
+
+        The crop holds the last valid contour's box (or the object's
+        projected extent at the last pose) plus ``contour_margin_px``; the background level is the whole frame's
+        (its median, as :func:`extract_contour` takes it). If the crop finds
+        no valid object (it moved out of the crop, or the frame is bad) the
+        whole frame is searched, so validity is always the whole frame's.
+        """
+        H, W = frame.shape
+        if self.contour_region == "object" and self._pose is not None and not self._pending:
+            if self._last_bbox is not None:
+                lo, hi = self._last_bbox[:2], self._last_bbox[2:]
+            else:
+                R, t = self._pose
+                uvv = project(self._orient.renderer.vertices, R, np.r_[t[:2], 0.0],
+                              self.microscope)
+                lo, hi = uvv.min(0), uvv.max(0)
+            m = self.contour_margin_px
+            c0 = max(int(np.floor(lo[0])) - m, 0)
+            r0 = max(int(np.floor(lo[1])) - m, 0)
+            c1 = min(int(np.ceil(hi[0])) + m + 1, W)
+            r1 = min(int(np.ceil(hi[1])) + m + 1, H)
+            if c1 - c0 >= 16 and r1 - r0 >= 16 and (c1 - c0) * (r1 - r0) < 0.7 * H * W:
+                params = dict(self.contour_params)
+                params.setdefault("background", float(np.median(frame[::4, ::4])))
+                c = extract_contour(frame[r0:r1, c0:c1], **params)
+                self._contour_crop = True
+                if c.valid and self._plausible_area(c.area):
+                    off = np.array([c0, r0], float)
+                    mask = np.zeros((H, W), bool)
+                    mask[r0:r1, c0:c1] = c.mask
+                    return replace(c, mask=mask, contour=c.contour + off,
+                                   centroid=c.centroid + off,
+                                   reference_point=c.reference_point + off,
+                                   points={k: v + off for k, v in c.points.items()},
+                                   bbox=c.bbox + np.r_[off, off], energy=None)
+        self._contour_crop = False
+        return extract_contour(frame, **self.contour_params)
+
+    def _plausible_area(self, area: float) -> bool:
+        """Is a contour of ``area`` px the object (0.4 to 2.5 times its silhouette)?"""
+        a0 = self._expected_area
+        return a0 is None or (0.4 * a0 <= area <= 2.5 * a0)
+
     def _centroid_offset(self, R) -> np.ndarray:
         """Filled-silhouette centroid minus the origin's projection under R (px)."""
-        sil = self._orient.renderer.render(R, np.zeros(3), self.microscope,
-                                           shape=self.microscope.camera.shape, fill_holes=True)
+        V = self._orient.renderer.vertices
+        uvv = project(V, R, np.zeros(3), self.microscope)
+        r0, c0 = int(np.floor(uvv[:, 1].min())) - 2, int(np.floor(uvv[:, 0].min())) - 2
+        h = int(np.ceil(uvv[:, 1].max())) + 3 - r0
+        w = int(np.ceil(uvv[:, 0].max())) + 3 - c0
+        sil = self._orient.renderer.render(R, np.zeros(3), self.microscope, window=(r0, c0, h, w),
+                                           fill_holes=True)
         v, u = np.nonzero(sil)
         if len(u) == 0:
             return np.zeros(2)
-        return np.array([u.mean(), v.mean()]) - np.asarray(self.microscope.camera.center)
+        return np.array([u.mean() + c0, v.mean() + r0]) - np.asarray(self.microscope.camera.center)
 
     def _uv_to_xy(self, uv):
         K = self.microscope.K
@@ -782,6 +851,8 @@ class PaperTracker:
         self._depth_all = np.full(F, np.nan)
         self._local = None              # set up on the first frame (needs the pose refined)
         self._pending = True
+        self._expected_area = None
+        self._last_bbox = None
         self._count = self._n_valid = self._missed = 0
         self._stage_z = math.nan
         self._phi = math.nan
@@ -853,6 +924,9 @@ class PaperTracker:
         self._local = LocalDepthTracker(self.local_calibration, self.model.feature_points[self._local_idx],
                                         self.microscope, z0=z0, branch_rule=self.branch_rule,
                                         hold_fraction=self.hold_fraction)
+        sil = self._orient.renderer.render(R, np.zeros(3), self.microscope,
+                                           shape=self.microscope.camera.shape, fill_holes=True)
+        self._expected_area = float(np.count_nonzero(sil))
         self._pending = False
 
     # ------------------------------------------------------------ per frame
@@ -910,13 +984,21 @@ class PaperTracker:
             return self._invalid(why, t0, timings)
         # -- contour
         ta = time.perf_counter()
+        if np.issubdtype(frame.dtype, np.floating) and not np.isfinite(frame).all():
+            n = int(np.count_nonzero(~np.isfinite(frame)))
+            return self._invalid(f"frame contains {n} NaN/inf pixels", t0, timings)
         try:
-            contour = extract_contour(frame, **self.contour_params)
+            contour = self._contour(frame)
         except ValueError as exc:
             return self._invalid(f"frame rejected by the contour: {exc}", t0, timings)
         timings["contour"] = time.perf_counter() - ta
+        timings["contour_on_crop"] = bool(self._contour_crop)
         if not contour.valid:
             return self._invalid(f"contour: {contour.reason}", t0, timings)
+        if not self._plausible_area(contour.area):
+            return self._invalid(f"contour: area {contour.area:.0f} px is not the object's (its "
+                                 f"silhouette has {self._expected_area:.0f} px; accepted 0.4 to "
+                                 "2.5 times that)", t0, timings)
         if self._pending:
             try:
                 self._first_frame(frame)
@@ -982,6 +1064,7 @@ class PaperTracker:
         timings["global_depth"] = time.perf_counter() - ta
         # -- commit
         self._pose = (R, t)
+        self._last_bbox = np.asarray(contour.bbox, float)
         self._missed = 0
         self._n_valid += 1
         self._stage_z, self._phi = float(g.value), float(phi)
