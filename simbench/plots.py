@@ -35,9 +35,12 @@ def calibration_run_figure(path, stage_z, phi, focus_code: str, frames=None, fra
     k = len(frame_idx)
     fig = plt.figure(figsize=(10, 4.2 + (1.8 if k else 0)))
     gs = fig.add_gridspec(2 if k else 1, max(k, 1), height_ratios=[1, 2.2] if k else [1])
+    if k:   # one grey scale for all thumbnails, so they compare
+        allpix = np.concatenate([np.asarray(frames[i], float).ravel() for i in frame_idx])
+        vmin, vmax = np.percentile(allpix, [0.5, 99.5])
     for j, i in enumerate(frame_idx):
         a = fig.add_subplot(gs[0, j])
-        a.imshow(frames[i], cmap="gray")
+        a.imshow(frames[i], cmap="gray", vmin=vmin, vmax=vmax)
         a.set_title(f"frame {i}, z {stage_z[i]:+.1f} um", fontsize=8)
         a.axis("off")
     ax = fig.add_subplot(gs[-1, :])
