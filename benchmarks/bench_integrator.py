@@ -41,6 +41,7 @@ BASE = {"name": "bench-integrator", "seed": 1, "frames": 4, "fps": 10.0,
         "stage": {"kind": "ramp", "start": -3.0, "end": 3.0, "duration_s": 0.4}}
 FRAME = 2
 MAX_PASS_SPP = 64
+CORES = os.cpu_count() or 1
 
 
 def make_renderer(integrator: str, spp: int):
@@ -64,10 +65,11 @@ def make_renderer(integrator: str, spp: int):
     return r, per * passes
 
 
-def frame_time(r) -> float:
-    t0 = time.perf_counter()
+def frame_time(r) -> tuple[float, float]:
+    """(wall seconds, CPU seconds of this process, all its threads) of one frame."""
+    t0, c0 = time.perf_counter(), time.process_time()
     r.radiance(FRAME)
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, time.process_time() - c0
 
 
 def fit_power(t, s):
@@ -78,6 +80,45 @@ def fit_power(t, s):
 
 def time_for(noise, a, b):
     return float((noise / a) ** (1.0 / b))
+
+
+ABLATION = [
+    ("stock path (reference)", None),
+    ("brightfield, the sensor's pupil mixture (Mitsuba render loop)", {"pupil": "sensor"}),
+    ("+ own pupil strata (cone / uniform annulus), no pilot", {"pilot": False}),
+    ("+ pilot plan, 8 rings, 64 pilot samples", {"rings": 8, "pilot_samples": 64}),
+    ("+ pilot plan, 32 rings, 64 pilot samples", {"rings": 32, "pilot_samples": 64}),
+    ("+ pilot plan, 64 rings, 128 pilot samples (default)", {}),
+    ("default without splitting (split = 0)", {"split": 0}),
+    ("default with reflection = all", {"reflection": "all"}),
+    ("default with condenser = disk", {"condenser": "disk"}),
+]
+
+
+def ablation(spp: int, repeats: int):
+    """Object noise and time of the integrator's parts at ``spp``, 640x480 frame."""
+    from simbench.backend import mitsuba
+    from simbench.render import estimate_mc_noise
+    mi = mitsuba()
+    r, _ = make_renderer("brightfield", spp)
+    h = r.handle
+    out = []
+    for name, props in ABLATION:
+        ig = mi.load_dict({"type": "path", "max_depth": 12} if props is None
+                          else {"type": "brightfield", **props})
+
+        def render(seed, ig=ig):
+            return np.asarray(mi.render(h.scene, sensor=h.sensor, integrator=ig, spp=spp, seed=seed),
+                              dtype=np.float32)[..., 0]
+        h.render = render
+        r.radiance(FRAME)
+        ts = [frame_time(r) for _ in range(repeats)]
+        n = estimate_mc_noise(r, FRAME)
+        out.append((name, float(np.median([u for _, u in ts])) / CORES, n["mc_noise_object"],
+                    n["mc_noise_background"]))
+        print(f"ablation {spp} spp: {name}: {out[-1][1]:.2f} CPU s / cores, object {out[-1][2]:.4f}, "
+              f"background {out[-1][3]:.5f}", flush=True)
+    return out
 
 
 def bias_check(n_seeds: int, spp_path: int, spp_bf: int):
@@ -142,16 +183,17 @@ def bias_check(n_seeds: int, spp_path: int, spp_bf: int):
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--path-spp", type=int, nargs="+", default=[16, 64, 256])
-    ap.add_argument("--bf-spp", type=int, nargs="+", default=[8, 16, 32, 64, 128])
+    ap.add_argument("--bf-spp", type=int, nargs="+", default=[8, 16, 32, 48, 64, 128])
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--bias-seeds", type=int, default=16)
     ap.add_argument("--bias-spp-path", type=int, default=1024)
     ap.add_argument("--bias-spp-bf", type=int, default=256)
+    ap.add_argument("--ablation-spp", type=int, default=16)
     ap.add_argument("--quick", action="store_true", help="fewer settings (a smoke run)")
     ap.add_argument("--out", type=Path, default=Path("results/benchmarks/integrator.md"))
     a = ap.parse_args()
     if a.quick:
-        a.path_spp, a.bf_spp, a.repeats, a.bias_seeds = [16, 64], [16, 64], 1, 6
+        a.path_spp, a.bf_spp, a.repeats, a.bias_seeds, a.ablation_spp = [16, 64], [16, 64], 1, 6, 8
         a.bias_spp_path, a.bias_spp_bf = 256, 64
     from simbench.render import estimate_mc_noise
 
@@ -168,72 +210,92 @@ def main() -> None:
     for c in configs:
         r, spp = rends[c]
         n = estimate_mc_noise(r, FRAME)
-        dt = float(np.median(times[c]))
-        rows.append({"integrator": c[0], "spp": spp, "t": dt, "obj": n["mc_noise_object"],
+        dt = float(np.median([w for w, _ in times[c]]))
+        cpu = float(np.median([u for _, u in times[c]])) / CORES
+        rows.append({"integrator": c[0], "spp": spp, "wall": dt, "t": cpu, "obj": n["mc_noise_object"],
                      "p95": n["mc_noise_object_p95"], "bg": n["mc_noise_background"],
                      "shot_mid": n["camera_shot_noise_mid_grey"], "shot_bg": n["camera_shot_noise_background"]})
-        print(f"{c[0]:12s} {spp:4d} spp: {dt:6.2f} s/frame  MC noise object {n['mc_noise_object']:.4f} "
+        print(f"{c[0]:12s} {spp:4d} spp: {dt:6.2f} s/frame wall, {cpu:6.2f} CPU s / {CORES} cores  MC noise object {n['mc_noise_object']:.4f} "
               f"(p95 {n['mc_noise_object_p95']:.4f}) background {n['mc_noise_background']:.5f}", flush=True)
         del r
         rends[c] = None
     shot_mid = rows[0]["shot_mid"]
     target = 0.5 * shot_mid
-    fits = {}
-    for name in ("path", "brightfield"):
-        pts = [(x["t"], x["obj"]) for x in rows if x["integrator"] == name]
-        fits[name] = fit_power(*zip(*pts))
-    ap_, bp = fits["path"]
-    ab, bb = fits["brightfield"]
-    speed = []
-    for x in rows:
-        if x["integrator"] != "brightfield":
-            continue
-        tp = time_for(x["obj"], ap_, bp)
-        lo, hi = min(y["obj"] for y in rows if y["integrator"] == "path"), \
-            max(y["obj"] for y in rows if y["integrator"] == "path")
-        speed.append((x["spp"], x["obj"], x["t"], tp, tp / x["t"], lo <= x["obj"] <= hi))
-    for spp, o, t, tp, s, inside in speed:
-        print(f"noise {o:.4f}: brightfield {t:.2f} s ({spp} spp), path {tp:.1f} s "
-              f"({'interpolated' if inside else 'extrapolated'}) -> {s:.1f}x", flush=True)
-    t_bf_target = time_for(target, ab, bb)
-    met = [x for x in rows if x["integrator"] == "brightfield" and x["obj"] < target and x["t"] <= 2.0]
-    print(f"target: MC noise on the object < {target:.4f} (half the shot noise at mid grey) at <= 2 s/frame: "
-          f"{'met' if met else 'not met'}; brightfield fit reaches it at {t_bf_target:.2f} s/frame, "
-          f"path at {time_for(target, ap_, bp):.0f} s/frame", flush=True)
+    lo = min(y["obj"] for y in rows if y["integrator"] == "path")
+    hi = max(y["obj"] for y in rows if y["integrator"] == "path")
+    res = {}
+    for key in ("t", "wall"):                          # CPU s / cores, and wall seconds
+        fits = {name: fit_power(*zip(*[(x[key], x["obj"]) for x in rows if x["integrator"] == name]))
+                for name in ("path", "brightfield")}
+        speed = [(x["spp"], x["obj"], x[key], time_for(x["obj"], *fits["path"]),
+                  time_for(x["obj"], *fits["path"]) / x[key], lo <= x["obj"] <= hi)
+                 for x in rows if x["integrator"] == "brightfield"]
+        met = [x for x in rows if x["integrator"] == "brightfield" and x["obj"] < target and x[key] <= 2.0]
+        res[key] = {"fits": fits, "speed": speed, "met": bool(met),
+                    "bf_at_target": time_for(target, *fits["brightfield"]),
+                    "path_at_target": time_for(target, *fits["path"])}
+        label = "CPU s / cores" if key == "t" else "wall s"
+        for spp, o, t, tp, s, inside in speed:
+            print(f"[{label}] noise {o:.4f}: brightfield {t:.2f} s ({spp} spp), path {tp:.1f} s "
+                  f"({'interpolated' if inside else 'extrapolated'}) -> {s:.1f}x", flush=True)
+        print(f"[{label}] target: MC noise on the object < {target:.4f} (half the shot noise at mid grey) at "
+              f"<= 2 s/frame: {'met' if met else 'not met'}; brightfield fit reaches it at "
+              f"{res[key]['bf_at_target']:.2f} s/frame, path at {res[key]['path_at_target']:.0f} s/frame",
+              flush=True)
 
+    abl = ablation(a.ablation_spp, a.repeats)
     bias_rows, bias_spp_path, bias_seeds = bias_check(a.bias_seeds, a.bias_spp_path, a.bias_spp_bf)
 
     load = os.getloadavg()
     lines = [
         "# Render noise at equal time: `brightfield` against the stock `path`", "",
-        f"Machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}; "
-        f"load average at the end {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (a shared machine: the "
-        "absolute times vary with the other work on it; both integrators were timed interleaved, in one "
-        "process, so their ratio is the figure to trust). Produced by `python benchmarks/bench_integrator.py`.", "",
-        "Scene: 640x480, default optics and gear on its slide (the bench_render scenario, frame 2: focus at "
-        "the gear's mid-height), the telecentric sensor. Noise: after the diffraction PSF, std of the "
-        "difference of two seeds / sqrt 2, on the object (pixels whose smoothed mean departs from the "
-        "background by > 2 %) and on the background, as fractions of the background signal "
-        "(`simbench.render.estimate_mc_noise`). Settings above 64 spp: mean of passes of <= 64 spp, time summed.",
-        "",
-        "| integrator | spp | s / frame | MC noise on object | object p95 | MC noise on background |",
-        "|---|---:|---:|---:|---:|---:|",
+        f"Machine: {platform.machine()}, {CORES} cores, Python {platform.python_version()}; load average at "
+        f"the end {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f}. Produced by "
+        "`python benchmarks/bench_integrator.py`.", "",
+        "The machine is shared with other work, so wall times vary from run to run (the stock path "
+        "tracer's 4.25 s/frame at 64 spp in render.md, an idle machine, is about its CPU s / cores "
+        "figure here). Two time measures, both per frame: **wall** seconds, and **CPU s / cores**, the "
+        "CPU seconds of the rendering process (all Dr.Jit threads) over the number of cores: what the "
+        "frame takes on this machine when nothing else runs. Both integrators were timed interleaved in "
+        "one process (median of the repeats).", "",
+        "Scene: 640x480, default optics and gear on its slide (the bench_render scenario, frame 2: focus "
+        "at the gear's mid-height), the telecentric sensor, one scene for both. Noise: after the "
+        "diffraction PSF, std of the difference of two seeds / sqrt 2, on the object (pixels whose "
+        "smoothed mean departs from the background by > 2 %: gear and halo) and on the background, as "
+        "fractions of the background signal (`simbench.render.estimate_mc_noise`). Settings above 64 spp: "
+        "mean of passes of <= 64 spp, times summed.", "",
+        "| integrator | spp | wall s / frame | CPU s / cores | MC noise on object | object p95 | "
+        "MC noise on background |",
+        "|---|---:|---:|---:|---:|---:|---:|",
     ]
     for x in rows:
-        lines.append(f"| {x['integrator']} | {x['spp']} | {x['t']:.2f} | {x['obj']:.4f} | {x['p95']:.4f} | "
-                     f"{x['bg']:.5f} |")
+        lines.append(f"| {x['integrator']} | {x['spp']} | {x['wall']:.2f} | {x['t']:.2f} | {x['obj']:.4f} | "
+                     f"{x['p95']:.4f} | {x['bg']:.5f} |")
     lines += ["", f"Camera shot noise: {rows[0]['shot_bg']:.4f} at the background level, {shot_mid:.4f} at "
-              f"mid grey (half the full well); the target is MC noise < {target:.4f}.", "",
-              f"Power-law fits noise = a t^b: path a = {ap_:.4f}, b = {bp:.3f}; brightfield a = {ab:.4f}, "
-              f"b = {bb:.3f}.", "",
-              "| brightfield spp | noise | brightfield s | path s to the same noise | speed-up |",
-              "|---:|---:|---:|---:|---:|"]
-    for spp, o, t, tp, s, inside in speed:
-        lines.append(f"| {spp} | {o:.4f} | {t:.2f} | {tp:.1f}{'' if inside else ' (extrapolated)'} | "
-                     f"{s:.1f}x |")
-    lines += ["", f"Target (object MC noise < {target:.4f} at <= 2 s/frame): **{'met' if met else 'not met'}** "
-              f"on this run; the brightfield fit reaches {target:.4f} at {t_bf_target:.2f} s/frame, the path "
-              f"fit at {time_for(target, ap_, bp):.0f} s/frame.", "",
+              f"mid grey (half the full well); the target is MC noise on the object < {target:.4f}.", ""]
+    for key, label in (("t", "CPU s / cores"), ("wall", "wall s")):
+        r = res[key]
+        (ap_, bp), (ab, bb) = r["fits"]["path"], r["fits"]["brightfield"]
+        lines += [f"### Equal noise, time in {label}", "",
+                  f"Power-law fits noise = a t^b: path a = {ap_:.4f}, b = {bp:.3f}; brightfield a = {ab:.4f}, "
+                  f"b = {bb:.3f}. Path's time to each brightfield noise level read off its fit "
+                  "(extrapolated below its lowest measured noise).", "",
+                  "| brightfield spp | noise | brightfield s | path s to the same noise | speed-up |",
+                  "|---:|---:|---:|---:|---:|"]
+        for spp, o, t, tp, s, inside in r["speed"]:
+            lines.append(f"| {spp} | {o:.4f} | {t:.2f} | {tp:.1f}{'' if inside else ' (extrapolated)'} | "
+                         f"{s:.1f}x |")
+        lines += ["", f"Target (object MC noise < {target:.4f} at <= 2 s/frame, {label}): "
+                  f"**{'met' if r['met'] else 'not met'}** by a measured setting; the brightfield fit reaches "
+                  f"{target:.4f} at {r['bf_at_target']:.2f} s, the path fit at {r['path_at_target']:.0f} s.", ""]
+    lines += [f"## What each part does ({a.ablation_spp} spp, same frame)", "",
+              "Each row changes one thing (the brightfield rows cumulatively down to the default, then one "
+              "change from the default); time in CPU s / cores.", "",
+              "| variant | CPU s / cores | MC noise on object | MC noise on background |",
+              "|---|---:|---:|---:|"]
+    for name, t, o, b in abl:
+        lines.append(f"| {name} | {t:.2f} | {o:.4f} | {b:.5f} |")
+    lines += ["",
               f"## Bias check", "",
               f"A 48x48 crop at 0.074 um/px centred 8 um off axis (a tooth: walls, tip, halo), gear on its "
               f"slide, focus at z = 0; {bias_seeds} seeds each; reference: `path` at {bias_spp_path} spp. "

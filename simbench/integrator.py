@@ -27,11 +27,11 @@ Where the stock path tracer's noise comes from, and what replaces it
      rank-1 (Korobov/Fibonacci) lattice** in (r^2, phi), one random shift
      per pixel and stratum (Cranley-Patterson rotation): each sample is
      uniform in its stratum (unbiased), the set evenly spread;
-   - a **pilot plan** per frame: uniform pupil samples (``pilot_samples``
-     per pixel on a grid every ``pilot_stride`` pixels, about one sample
+   - a **pilot plan** per frame: uniform pupil samples (``pilot_samples`` =
+     128 per pixel on a grid every ``pilot_stride`` = 8 pixels, two samples
      per pixel in all, from a random stream of its own) give each
      stratum's within-pixel standard deviation, the annulus cut into
-     ``rings`` equal-area rings. Neyman allocation then sets the cone's
+     ``rings`` = 64 equal-area rings. Neyman allocation then sets the cone's
      share of a pixel's samples and a piecewise-uniform density over the
      rings (proportional to area x deviation, plus a ``defensive`` 5 % of
      the uniform density so that every part of the pupil keeps a positive
@@ -43,10 +43,12 @@ Where the stock path tracer's noise comes from, and what replaces it
      samples there.
 
    The position inside the pixel is jittered uniformly (box filter, as the
-   stock film). Measured, 640x480 default frame, 16 spp, object noise after
-   the PSF: the sensor's mixture with the stock path 7.9 %; two strata with
-   the uniform annulus 4.9 %; with the pilot plan (8 rings) 2.2 %, (32
-   rings) 1.6 %. Other sensors, or ``spp < 2``, or ``pupil = "sensor"``,
+   stock film). What each step buys is measured in the results file
+   (ablation table): on the default frame the pilot plan divides the object
+   noise by ~3 at equal time. The same Neyman rings inside the cone were
+   tried and dropped: the cone's pilot deviation is mostly the smooth
+   Fresnel variation, and a non-uniform density there brings pupil noise
+   back to the empty field. Other sensors, or ``spp < 2``, or ``pupil = "sensor"``,
    use the sensor's own sampling through Mitsuba's render loop
    (:meth:`BrightfieldIntegrator.sample`).
 
@@ -74,8 +76,10 @@ Where the stock path tracer's noise comes from, and what replaces it
    - ``"none"``: transmission only. Not for use: the grazing reflections
      off the gear's walls carry ~11 % of the light of a tooth crop.
 
-   Measured (2 strata, 16 spp, full frame): splitting lowers the object
-   noise from 6.0 % to 4.9 % at the same time per frame.
+   Splitting costs ~15 % more time per sample and lowers the object noise
+   by ~25 % (ablation table). ``"all"`` splits and samples at the slide's
+   top too, whose reflected branch runs down through the 60 um slide: five
+   times slower for no gain in the mean.
 
 3. **Hit-or-miss of the condenser disk.** With ``condenser = "cone"``
    (default) a ray that leaves the geometry (or reaches the emitter disk)
@@ -94,8 +98,10 @@ Where the stock path tracer's noise comes from, and what replaces it
 
 Bias against the stock ``path`` (results/benchmarks/integrator.md, a 48x48
 tooth crop, 16 seeds, path at 1024 spp): crop means agree within their
-statistical error (about 0.1-0.2 %), every variant but ``"none"``; per pixel
-z-scores rms ~1.1. Other differences, all below that: no Russian roulette
+standard error (0.03 %), blocks of 12x12 px within 0.25 %, per-pixel
+z-scores rms 1.03, for the default and for ``reflection = "all"`` and
+``condenser = "disk"``; ``"none"`` is 11 % low. Other differences, all
+within those figures: no Russian roulette
 (paths end at ``max_depth`` vertices, the stock convention: light collected
 at vertices 0 .. max_depth - 1); the emitter disk ends a path (the stock
 path tracer bounces off its default diffuse BSDF, which can reach the light
@@ -105,7 +111,9 @@ without emitter sampling (unbiased, other variance).
 
 Also tried, no gain, not kept: per-pixel sample counts from a pilot (the
 noisy pixels spread over the whole halo: equal efficiency), a lattice for
-the in-pixel position, 64 rings, a larger pilot.
+the in-pixel position, coherent ray tracing (slower), Fresnel computed in
+the loop instead of the BSDF call (same speed), a shorter ``max_depth``
+(the time goes into the first few segments).
 
 The path loop is one Dr.Jit symbolic loop (:func:`drjit.while_loop`), no
 Python per-sample work; the seed and the plan enter as opaque values, so
@@ -158,7 +166,7 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
       samples (telecentric sensor) or the sensor's mixture sampling through
       Mitsuba's render loop;
     - ``pilot`` (bool, true), ``pilot_stride`` (8 px), ``pilot_samples``
-      (64), ``rings`` (32), ``defensive`` (0.05): the per-frame pilot plan;
+      (128), ``rings`` (64), ``defensive`` (0.05): the per-frame pilot plan;
     - ``cone_fraction`` (0.25): share of the samples in the cone without a
       pilot (``pilot = false`` or ``spp < 4``), and half of it the least
       share the plan gives the cone.
@@ -183,12 +191,12 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
         self.split = int(props.get("split", 1))
         if not 0 <= self.split <= 4:
             raise ValueError(f"brightfield: split = {self.split} must be in [0, 4]")
-        self.rings = int(props.get("rings", 32))
+        self.rings = int(props.get("rings", 64))
         # the loop needs the hit, its normal and shading frame (face normals): no UV partials
         self.ray_flags = mi.RayFlags.Minimal | mi.RayFlags.ShadingFrame
         self.pilot = bool(props.get("pilot", True))
         self.pilot_stride = int(props.get("pilot_stride", 8))
-        self.pilot_samples = int(props.get("pilot_samples", 64))
+        self.pilot_samples = int(props.get("pilot_samples", 128))
         self.defensive = float(props.get("defensive", 0.05))
         if self.rings < 1 or self.pilot_stride < 1 or self.pilot_samples < 4:
             raise ValueError("brightfield: rings, pilot_stride >= 1, pilot_samples >= 4")
