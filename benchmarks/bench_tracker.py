@@ -178,8 +178,9 @@ def main(argv=None):
              "Frames: 640 x 480 px uint16, default microscope (0.074 um/px), synthetic brightfield "
              "gear (8 teeth, 5 um thick) with depth-dependent blur; calibration on an 82-frame "
              "up-and-down scan; a 60-frame sequence (stage triangle below focus, 2-4 deg tilt, "
-             "0.3 deg/frame spin, x-y drift). PaperTracker defaults (32 top-face windows of 15 px, "
-             "GLVN; GDER; templates 0.5 -> 0.1 deg on the 2x grid). The first frame of a sequence "
+             "0.3 deg/frame spin, x-y drift). PaperTracker defaults (contour on a crop around the "
+             "last contour, Otsu threshold; 32 top-face windows of 15 px, GLVN; GDER sigma 1 px; "
+             "templates 0.5 -> 0.1 deg on the 2x grid). The first frame of a sequence "
              "(template refinement of the clicked pose, mirror test) is timed apart. "
              "Target: 30 frames per second (33.3 ms per frame).", "",
              "| stage | global on object box: best ms | median ms | global on whole frame: best ms "
@@ -205,11 +206,13 @@ def main(argv=None):
                f"{o['rot_max']:.2f} deg (modulo symmetries), uv error max {o['uv_max']:.2f} px, "
                f"stage z RMSE {o['z_rmse']:.3f} um; whole frame: {f['rot_max']:.2f} deg, "
                f"{f['uv_max']:.2f} px, {f['z_rmse']:.3f} um.", "",
-               "The contour (full-frame filters) and the template search dominate; local depth "
+               "The contour (its filters on a crop of the last contour's box plus 40 px) and the "
+               "template search (about 60 templates per update, budget 100) dominate; local depth "
                "(32 windows, closed-form eq. 7) is a fraction of a millisecond; the global step "
                "is dominated by GDER, which the fixed-size box around the object cuts several-"
                "fold. The Kalman line is the predict + update + chart recentring of the 12-state "
-               "pose model."]
+               "pose model. The machine's load average (other jobs on its cores) inflates the "
+               "medians; the best-of column is the figure to compare."]
     print("\n".join(verdict))
     lines += verdict
     out = Path(args.out)
