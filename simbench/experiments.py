@@ -184,9 +184,27 @@ def run_experiment(name: str, out: str | Path = "results", cache: str | Path = "
                            feature_depth_relative=ex.relative_feature_depth)
     (outdir / "calibration.json").write_text(json.dumps(cal_info, indent=1, default=float))
     figs = _figures(ex, est, cal_ds, cal_info, seq_ds, result, outdir, plots)
+    diag = _diagnostics(result, seq_ds)
     report = _report(ex, cal_sc, seq_sc, cal_ds, seq_ds, scores, figs, outdir,
-                     time.perf_counter() - t0)
+                     time.perf_counter() - t0, diag)
     return report
+
+
+def _diagnostics(result, seq_ds) -> dict:
+    """Numbers the assessment quotes: how often local depths sit on the wrong
+    side of focus (eq. 7 has a solution either side of b)."""
+    out = {}
+    fd = result.feature_depth
+    if np.isfinite(fd).any():
+        gt = seq_ds.ground_truth.feature_depth
+        m = np.isfinite(fd) & (np.abs(gt) > 1.0)
+        if m.any():
+            out["wrong_side_fraction"] = float(np.mean(np.sign(fd[m]) != np.sign(gt[m])))
+            right = m & (np.sign(fd) == np.sign(gt))
+            if right.any():
+                out["rmse_right_side"] = float(np.sqrt(np.mean((fd[right] - gt[right]) ** 2)))
+        out["peak_fraction"] = float(np.mean(fd[np.isfinite(fd)] == 0.0))
+    return out
 
 
 def _figures(ex, est, cal_ds, cal_info, seq_ds, result, outdir, plots) -> list[tuple[str, str]]:
@@ -277,7 +295,7 @@ def _fmt(x, unit="", nd=3):
     return "n/a" if x is None else f"{x:.{nd}f}{unit}"
 
 
-def _report(ex, cal_sc, seq_sc, cal_ds, seq_ds, scores, figs, outdir, seconds) -> Path:
+def _report(ex, cal_sc, seq_sc, cal_ds, seq_ds, scores, figs, outdir, seconds, diag=None) -> Path:
     m = seq_sc.microscope
     d = scores.get("depth", {})
     lines = [f"# Experiment `{ex.name}`", "", ex.description, "",
@@ -343,7 +361,7 @@ def _report(ex, cal_sc, seq_sc, cal_ds, seq_ds, scores, figs, outdir, seconds) -
         unit = {"rotation_deg": " deg", "xy_px": " px"}.get(key, " um")
         lines.append(f"- {label} {_fmt(v, unit)} against the floor {floor}{unit}: "
                      f"**{'met' if ok else 'not met'}**.")
-    lines += [""] + _assessment(ex, scores, noise, pooled) + ["", "## Figures", ""]
+    lines += [""] + _assessment(ex, scores, noise, pooled, diag or {}) + ["", "## Figures", ""]
     for fname, cap in figs:
         lines += [f"![{cap}]({fname})", "", f"*{cap}*", ""]
     path = Path(outdir) / "report.md"
@@ -351,9 +369,20 @@ def _report(ex, cal_sc, seq_sc, cal_ds, seq_ds, scores, figs, outdir, seconds) -
     return path
 
 
-def _assessment(ex, scores, noise, pooled=None) -> list[str]:
+def _assessment(ex, scores, noise, pooled=None, diag=None) -> list[str]:
     """What matches the paper and what does not, derived from the numbers."""
     out = []
+    diag = diag or {}
+    if "wrong_side_fraction" in diag:
+        out.append(f"- {100 * diag['wrong_side_fraction']:.0f} % of the fresh per-feature estimates more "
+                   "than 1 um from focus lie on the wrong side of it: eq. (7) has a solution either side "
+                   "of each Gaussian's centre and the sharpness alone cannot tell them apart"
+                   + (f"; on the right side the absolute depth RMSE is {diag['rmse_right_side']:.2f} um"
+                      if "rmse_right_side" in diag else "") + ".")
+    if diag.get("peak_fraction"):
+        out.append(f"- {100 * diag['peak_fraction']:.0f} % of the fresh estimates sit exactly at a "
+                   "feature's focus: the measured sharpness exceeded the fitted Gaussian's peak (the "
+                   "single Gaussian is narrower and lower than the window's real focus curve, Fig. 3).")
     if ex.name == "local" and pooled:
         rmse = pooled.get("rmse")
         if rmse is not None and rmse < 0.5:
