@@ -44,6 +44,40 @@ MAX_PASS_SPP = 64
 CORES = os.cpu_count() or 1
 
 
+NOTES = """## How `brightfield` works, and what it approximates
+
+(Details and references to the code: the docstring of `simbench/integrator.py`.)
+
+- **Pupil sampling** (the main noise source of the stock path tracer: which pupil
+  directions the object refracts into the condenser cone). The integrator draws its own
+  pupil samples for the telecentric sensor: two disjoint strata, the condenser disk and the
+  annulus outside it, each a randomly shifted rank-1 lattice per pixel; an empty field is
+  then noise-free. A per-frame pilot (64 uniform pupil samples on every 8th pixel in x and
+  y, its own random stream, values discarded) measures each stratum's within-pixel
+  deviation, the annulus cut into 64 equal-area rings, and a Neyman allocation sets the
+  cone's share of the samples and a piecewise-uniform density over the rings (5 % of the
+  uniform density kept everywhere). Unbiased: the plan does not depend on the image's
+  samples and every part of the pupil keeps a positive density.
+- **Fresnel**: deterministic refraction with weight T and the dielectric's eta^2 radiance
+  scaling (the scene's own BSDF, sampled with sample1 = 1); total internal reflection
+  followed exactly. Reflected branches heading towards the condenser: the first one of a
+  path with R >= 0.1 (grazing reflections off the walls) is split (traced after the
+  transmitted path, weight R), the others sampled with probability R (the stock choice). Reflected branches heading away from the condenser are
+  dropped (second order in R: below the bias check's resolution, see the table; the
+  `reflection=none` row shows what dropping all of them would cost).
+- **Condenser**: an escaping ray is lit when its direction is inside the cone the condenser
+  disk subtends from the field centre (ideal Koehler illumination; the stock integrator's
+  disk at 1e4 um tilts this cone by field offset / 1e4 um, 0.2 % of the half-angle at the
+  frame's corners). `condenser=disk` intersects the disk instead: same mean within the bias
+  check's resolution, more background noise (its cone no longer matches the strata).
+- Not modelled differently from the stock `path`, but different in variance only: no Russian
+  roulette (paths end at `max_depth`), the emitter disk ends a path, non-dielectric surfaces
+  are BSDF-sampled without emitter sampling.
+- Tried and dropped (no gain): a soft cone edge, per-pixel sample counts from a pilot,
+  a lattice for the in-pixel position, Neyman rings inside the cone, coherent ray tracing.
+"""
+
+
 def make_renderer(integrator: str, spp: int):
     from scenes.scenario import scenario_from_dict
     from simbench.render import FrameRenderer
@@ -84,11 +118,12 @@ def time_for(noise, a, b):
 
 ABLATION = [
     ("stock path (reference)", None),
-    ("brightfield, the sensor's pupil mixture (Mitsuba render loop)", {"pupil": "sensor"}),
-    ("+ own pupil strata (cone / uniform annulus), no pilot", {"pilot": False}),
-    ("+ pilot plan, 8 rings, 64 pilot samples", {"rings": 8, "pilot_samples": 64}),
-    ("+ pilot plan, 32 rings, 64 pilot samples", {"rings": 32, "pilot_samples": 64}),
-    ("+ pilot plan, 64 rings, 128 pilot samples (default)", {}),
+    ("brightfield, the sensor's pupil mixture (Mitsuba render loop)", {"pupil": "sensor", "split_min_r": 0.0}),
+    ("+ own pupil strata (cone / uniform annulus), no pilot", {"pilot": False, "split_min_r": 0.0}),
+    ("+ pilot plan, 8 rings", {"rings": 8, "split_min_r": 0.0}),
+    ("+ pilot plan, 32 rings", {"rings": 32, "split_min_r": 0.0}),
+    ("+ pilot plan, 64 rings, 64 pilot samples", {"split_min_r": 0.0}),
+    ("+ split only where R >= 0.1 (default)", {}),
     ("default without splitting (split = 0)", {"split": 0}),
     ("default with reflection = all", {"reflection": "all"}),
     ("default with condenser = disk", {"condenser": "disk"}),
@@ -183,7 +218,7 @@ def bias_check(n_seeds: int, spp_path: int, spp_bf: int):
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--path-spp", type=int, nargs="+", default=[16, 64, 256])
-    ap.add_argument("--bf-spp", type=int, nargs="+", default=[8, 16, 32, 48, 64, 128])
+    ap.add_argument("--bf-spp", type=int, nargs="+", default=[8, 16, 32, 52, 64, 128])
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--bias-seeds", type=int, default=16)
     ap.add_argument("--bias-spp-path", type=int, default=1024)
@@ -311,7 +346,7 @@ def main() -> None:
         lines.append(f"| {r['name']} | {r['spp']} | {r['rel_diff']*100:+.3f} % | {r['rel_se']*100:.3f} % | "
                      f"{r['z_total']:+.1f} | {r['block_rel_max']*100:.2f} % | {r['block_z_max']:.1f} | "
                      f"{r['pixel_z_rms']:.2f} | {r['pixel_z_gt4']*100:.1f} % | {r['pixel_sd_ratio']:.2f} |")
-    lines.append("")
+    lines += ["", NOTES]
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text("\n".join(lines))
     print(f"wrote {a.out}")

@@ -28,7 +28,7 @@ Where the stock path tracer's noise comes from, and what replaces it
      per pixel and stratum (Cranley-Patterson rotation): each sample is
      uniform in its stratum (unbiased), the set evenly spread;
    - a **pilot plan** per frame: uniform pupil samples (``pilot_samples`` =
-     128 per pixel on a grid every ``pilot_stride`` = 8 pixels, two samples
+     64 per pixel on a grid every ``pilot_stride`` = 8 pixels, one sample
      per pixel in all, from a random stream of its own) give each
      stratum's within-pixel standard deviation, the annulus cut into
      ``rings`` = 64 equal-area rings. Neyman allocation then sets the cone's
@@ -63,9 +63,10 @@ Where the stock path tracer's noise comes from, and what replaces it
 
    - ``"toward"`` (default): where the reflected ray heads towards the
      condenser (positive component along its axis), the branch is kept: the
-     first such interface of a path is **split** (``split = 1`` slot: the
-     reflected ray, weight R, is stored and traced when the transmitted
-     path ends), later ones are sampled as the stock dielectric does
+     first such interface of a path with R >= ``split_min_r`` (0.1: the
+     grazing reflections off the walls) is **split** (``split = 1`` slot:
+     the reflected ray, weight R, is stored and traced when the transmitted
+     path ends), the others are sampled as the stock dielectric does
      (reflect with probability R, weight 1; else transmit, weight 1). Both
      unbiased. Where the reflected ray heads away from the condenser (off
      the slide's top or the gear's top face, back towards the objective),
@@ -76,8 +77,10 @@ Where the stock path tracer's noise comes from, and what replaces it
    - ``"none"``: transmission only. Not for use: the grazing reflections
      off the gear's walls carry ~11 % of the light of a tooth crop.
 
-   Splitting costs ~15 % more time per sample and lowers the object noise
-   by ~25 % (ablation table). ``"all"`` splits and samples at the slide's
+   Splitting every such branch costs ~15 % more time per sample and lowers
+   the object noise by ~25 % (ablation table); splitting only where R >=
+   0.1 keeps that noise at ~8 % less time (48 spp: 0.72 % either way,
+   1.90 against 2.06 CPU s / core pair). ``"all"`` splits and samples at the slide's
    top too, whose reflected branch runs down through the 60 um slide: five
    times slower for no gain in the mean.
 
@@ -158,15 +161,16 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
     Plugin properties (see the module docstring):
 
     - ``max_depth`` (int, 12): path vertices at which light is collected;
-    - ``reflection`` (``"toward"``, ``"all"``, ``"none"``) and ``split``
-      (0..4 slots, 1): the partially reflected branches;
+    - ``reflection`` (``"toward"``, ``"all"``, ``"none"``), ``split``
+      (0..4 slots, 1) and ``split_min_r`` (0.1): the partially reflected
+      branches;
     - ``condenser`` (``"cone"``, ``"disk"``): the analytic Koehler cone or
       the emitter disk's intersection;
     - ``pupil`` (``"strata"``, ``"sensor"``): the integrator's own pupil
       samples (telecentric sensor) or the sensor's mixture sampling through
       Mitsuba's render loop;
     - ``pilot`` (bool, true), ``pilot_stride`` (8 px), ``pilot_samples``
-      (128), ``rings`` (64), ``defensive`` (0.05): the per-frame pilot plan;
+      (64), ``rings`` (64), ``defensive`` (0.05): the per-frame pilot plan;
     - ``cone_fraction`` (0.25): share of the samples in the cone without a
       pilot (``pilot = false`` or ``spp < 4``), and half of it the least
       share the plan gives the cone.
@@ -191,12 +195,15 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
         self.split = int(props.get("split", 1))
         if not 0 <= self.split <= 4:
             raise ValueError(f"brightfield: split = {self.split} must be in [0, 4]")
+        self.split_min_r = float(props.get("split_min_r", 0.1))
+        if not 0.0 <= self.split_min_r <= 1.0:
+            raise ValueError(f"brightfield: split_min_r = {self.split_min_r} must be in [0, 1]")
         self.rings = int(props.get("rings", 64))
         # the loop needs the hit, its normal and shading frame (face normals): no UV partials
         self.ray_flags = mi.RayFlags.Minimal | mi.RayFlags.ShadingFrame
         self.pilot = bool(props.get("pilot", True))
         self.pilot_stride = int(props.get("pilot_stride", 8))
-        self.pilot_samples = int(props.get("pilot_samples", 128))
+        self.pilot_samples = int(props.get("pilot_samples", 64))
         self.defensive = float(props.get("defensive", 0.05))
         if self.rings < 1 or self.pilot_stride < 1 or self.pilot_samples < 4:
             raise ValueError("brightfield: rings, pilot_stride >= 1, pilot_samples >= 4")
@@ -249,6 +256,7 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
         ctx = mi.BSDFContext()
 
         n_slots = self.split
+        split_min_r = self.split_min_r
 
         def cond(ray, beta, L, depth, rng, active, slots):
             alive = mi.Bool(active)
@@ -303,7 +311,7 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
             # splitting: the reflected branch goes to the first free slot (weight R) ...
             split = mi.Bool(False)
             for s in slots:
-                put = wanted & ~split & ~s[3]
+                put = wanted & ~split & ~s[3] & (R >= split_min_r)
                 s[0] = dr.select(put, si.spawn_ray(d_refl), s[0])
                 s[1] = dr.select(put, beta * R, s[1])
                 s[2] = dr.select(put, depth + 1, s[2])

@@ -34,7 +34,7 @@ def test_plugin_is_registered_and_checks_its_properties():
     ig = mi.load_dict({"type": "brightfield", "max_depth": 7})
     assert isinstance(ig, BrightfieldIntegrator) and ig.max_depth == 7
     for bad in ({"reflection": "sometimes"}, {"condenser": "lamp"}, {"cone_fraction": 1.0},
-                {"split": -1}, {"rings": 0}, {"defensive": 0.0}):
+                {"split": -1}, {"split_min_r": 2.0}, {"rings": 0}, {"defensive": 0.0}):
         with pytest.raises(Exception):
             mi.load_dict({"type": "brightfield", **bad})
 
