@@ -197,13 +197,23 @@ def _diagnostics(result, seq_ds) -> dict:
     fd = result.feature_depth
     if np.isfinite(fd).any():
         gt = seq_ds.ground_truth.feature_depth
-        m = np.isfinite(fd) & (np.abs(gt) > 1.0)
+        m = np.isfinite(fd) & (fd != 0.0) & (np.abs(gt) > 1.0)    # exact 0: clipped at the peak
         if m.any():
             out["wrong_side_fraction"] = float(np.mean(np.sign(fd[m]) != np.sign(gt[m])))
             right = m & (np.sign(fd) == np.sign(gt))
             if right.any():
                 out["rmse_right_side"] = float(np.sqrt(np.mean((fd[right] - gt[right]) ** 2)))
         out["peak_fraction"] = float(np.mean(fd[np.isfinite(fd)] == 0.0))
+    if np.isfinite(result.uv).all(axis=1).sum() > 2:
+        from scenes.camera import project
+        g = seq_ds.ground_truth
+        uv_gt = np.stack([project(np.zeros((1, 3)), g.R[i], g.t[i], seq_ds.microscope)[0]
+                          for i in range(len(g.R))])
+        ok = np.isfinite(result.uv).all(axis=1)
+        err = np.linalg.norm(result.uv - uv_gt, axis=1)
+        out["uv_first_error_px"] = float(err[np.flatnonzero(ok)[0]])
+        steps = np.linalg.norm(np.diff(result.uv[ok] - uv_gt[ok], axis=0), axis=1)
+        out["uv_jitter_px"] = float(np.sqrt(np.mean(steps ** 2)) / np.sqrt(2.0))
     return out
 
 
@@ -379,6 +389,13 @@ def _assessment(ex, scores, noise, pooled=None, diag=None) -> list[str]:
                    "of each Gaussian's centre and the sharpness alone cannot tell them apart"
                    + (f"; on the right side the absolute depth RMSE is {diag['rmse_right_side']:.2f} um"
                       if "rmse_right_side" in diag else "") + ".")
+    xy = ((scores.get("xy") or {}).get("px") or {})
+    if "uv_jitter_px" in diag and xy.get("rmse") is not None and xy["rmse"] >= 0.5:
+        out.append(f"- The 2-D position misses 0.5 px: {diag['uv_first_error_px']:.1f} px off on the first "
+                   f"frame and a frame-to-frame jitter of {diag['uv_jitter_px']:.1f} px rms. Where it comes "
+                   "from the contour centroid (the tracker's position measurement), the rendered frames' "
+                   "asymmetric halos and Monte Carlo noise move the extracted contour; the registration "
+                   "from the clicks alone is reported by the `local` experiment.")
     if diag.get("peak_fraction"):
         out.append(f"- {100 * diag['peak_fraction']:.0f} % of the fresh estimates sit exactly at a "
                    "feature's focus: the measured sharpness exceeded the fitted Gaussian's peak (the "
@@ -395,6 +412,10 @@ def _assessment(ex, scores, noise, pooled=None, diag=None) -> list[str]:
         out.append(f"- {pooled.get('n_nan')} feature-frames had no fresh estimate: the paper's 'static' "
                    "behaviour (sharpness in a Gaussian's flat tail, the depth is held and not reported).")
     d = scores.get("depth", {})
+    if ex.name not in ("global", "smoke") and d and d.get("rmse") is not None and d["rmse"] >= 0.5:
+        out.append(f"- The estimator's stage z (its global depth) misses 0.5 um: RMSE {d['rmse']:.2f} um, "
+                   f"bias {d['bias']:.2f} um (Fig. 6). The global model was calibrated on the untilted "
+                   "gear; a tilt changes the frame's sharpness at every stage position.")
     if ex.name in ("global", "smoke") and d:
         rmse = d.get("rmse")
         frac = d.get("invalid_fraction") or 0.0

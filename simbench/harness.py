@@ -33,8 +33,11 @@ from .dataset import Dataset
 __all__ = ["simulate_clicks", "calibration_run", "TrackResult", "track", "write_estimates",
            "read_estimates", "ground_truth_fields", "score", "DEFAULT_CLICK_FEATURES"]
 
-#: Features an operator clicks by default: the top-face tooth-tip corners.
-DEFAULT_CLICK_FEATURES = "*_tip_*_top"
+#: Features an operator clicks by default: tooth-tip corners of both faces.
+#: Corners of one face alone are coplanar: under parallel projection the
+#: registration then cannot tell a tilt from its mirror image, and the model
+#: origin (mid-height) projects several pixels off for a 2 deg tilt.
+DEFAULT_CLICK_FEATURES = "*_tip_*"
 
 
 def simulate_clicks(ds: Dataset, frame: int = 0, pattern: str = DEFAULT_CLICK_FEATURES,
