@@ -204,6 +204,9 @@ def _diagnostics(result, seq_ds) -> dict:
             if right.any():
                 out["rmse_right_side"] = float(np.sqrt(np.mean((fd[right] - gt[right]) ** 2)))
         out["peak_fraction"] = float(np.mean(fd[np.isfinite(fd)] == 0.0))
+    acc = [e.get("template_accepted") for e in (result.extra or []) if "template_accepted" in e]
+    if acc:
+        out["template_accepted_fraction"] = float(np.mean([bool(a) for a in acc]))
     if np.isfinite(result.uv).all(axis=1).sum() > 2:
         from scenes.camera import project
         g = seq_ds.ground_truth
@@ -396,6 +399,11 @@ def _assessment(ex, scores, noise, pooled=None, diag=None) -> list[str]:
                    "from the contour centroid (the tracker's position measurement), the rendered frames' "
                    "asymmetric halos and Monte Carlo noise move the extracted contour; the registration "
                    "from the clicks alone is reported by the `local` experiment.")
+    if "template_accepted_fraction" in diag:
+        out.append(f"- The template orientation update was accepted on "
+                   f"{100 * diag['template_accepted_fraction']:.0f} % of the frames (the tracker gates it by "
+                   "the overlap of template and filled contour and by the step from the Kalman "
+                   "prediction); on the others the orientation is the prediction.")
     if diag.get("peak_fraction"):
         out.append(f"- {100 * diag['peak_fraction']:.0f} % of the fresh estimates sit exactly at a "
                    "feature's focus: the measured sharpness exceeded the fitted Gaussian's peak (the "
