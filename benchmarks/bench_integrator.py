@@ -52,7 +52,7 @@ NOTES = """## How `brightfield` works, and what it approximates
   directions the object refracts into the condenser cone). The integrator draws its own
   pupil samples for the telecentric sensor: two disjoint strata, the condenser disk and the
   annulus outside it, each a randomly shifted rank-1 lattice per pixel; an empty field is
-  then noise-free. A per-frame pilot (64 uniform pupil samples on every 8th pixel in x and
+  then noise-free. A per-frame pilot (128 uniform pupil samples on every 8th pixel in x and
   y, its own random stream, values discarded) measures each stratum's within-pixel
   deviation, the annulus cut into 64 equal-area rings, and a Neyman allocation sets the
   cone's share of the samples and a piecewise-uniform density over the rings (5 % of the
@@ -120,9 +120,9 @@ ABLATION = [
     ("stock path (reference)", None),
     ("brightfield, the sensor's pupil mixture (Mitsuba render loop)", {"pupil": "sensor", "split_min_r": 0.0}),
     ("+ own pupil strata (cone / uniform annulus), no pilot", {"pilot": False, "split_min_r": 0.0}),
-    ("+ pilot plan, 8 rings", {"rings": 8, "split_min_r": 0.0}),
-    ("+ pilot plan, 32 rings", {"rings": 32, "split_min_r": 0.0}),
-    ("+ pilot plan, 64 rings, 64 pilot samples", {"split_min_r": 0.0}),
+    ("+ pilot plan, 8 rings, 64 pilot samples", {"rings": 8, "pilot_samples": 64, "split_min_r": 0.0}),
+    ("+ pilot plan, 32 rings, 64 pilot samples", {"rings": 32, "pilot_samples": 64, "split_min_r": 0.0}),
+    ("+ pilot plan, 64 rings, 128 pilot samples", {"split_min_r": 0.0}),
     ("+ split only where R >= 0.1 (default)", {}),
     ("default without splitting (split = 0)", {"split": 0}),
     ("default with reflection = all", {"reflection": "all"}),
@@ -218,7 +218,7 @@ def bias_check(n_seeds: int, spp_path: int, spp_bf: int):
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--path-spp", type=int, nargs="+", default=[16, 64, 256])
-    ap.add_argument("--bf-spp", type=int, nargs="+", default=[8, 16, 32, 52, 64, 128])
+    ap.add_argument("--bf-spp", type=int, nargs="+", default=[8, 16, 32, 48, 56, 64, 128])
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--bias-seeds", type=int, default=16)
     ap.add_argument("--bias-spp-path", type=int, default=1024)

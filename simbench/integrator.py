@@ -28,7 +28,7 @@ Where the stock path tracer's noise comes from, and what replaces it
      per pixel and stratum (Cranley-Patterson rotation): each sample is
      uniform in its stratum (unbiased), the set evenly spread;
    - a **pilot plan** per frame: uniform pupil samples (``pilot_samples`` =
-     64 per pixel on a grid every ``pilot_stride`` = 8 pixels, one sample
+     128 per pixel on a grid every ``pilot_stride`` = 8 pixels, two samples
      per pixel in all, from a random stream of its own) give each
      stratum's within-pixel standard deviation, the annulus cut into
      ``rings`` = 64 equal-area rings. Neyman allocation then sets the cone's
@@ -170,7 +170,7 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
       samples (telecentric sensor) or the sensor's mixture sampling through
       Mitsuba's render loop;
     - ``pilot`` (bool, true), ``pilot_stride`` (8 px), ``pilot_samples``
-      (64), ``rings`` (64), ``defensive`` (0.05): the per-frame pilot plan;
+      (128), ``rings`` (64), ``defensive`` (0.05): the per-frame pilot plan;
     - ``cone_fraction`` (0.25): share of the samples in the cone without a
       pilot (``pilot = false`` or ``spp < 4``), and half of it the least
       share the plan gives the cone.
@@ -203,7 +203,7 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
         self.ray_flags = mi.RayFlags.Minimal | mi.RayFlags.ShadingFrame
         self.pilot = bool(props.get("pilot", True))
         self.pilot_stride = int(props.get("pilot_stride", 8))
-        self.pilot_samples = int(props.get("pilot_samples", 64))
+        self.pilot_samples = int(props.get("pilot_samples", 128))
         self.defensive = float(props.get("defensive", 0.05))
         if self.rings < 1 or self.pilot_stride < 1 or self.pilot_samples < 4:
             raise ValueError("brightfield: rings, pilot_stride >= 1, pilot_samples >= 4")
