@@ -69,6 +69,11 @@ def load_spec(path: str | Path) -> dict:
         axes[axis] = vals
     spec["axes"] = axes
     spec.setdefault("metric", "depth.rmse")
+    sections = {"depth", "xy", "rotation", "translation", "pose", "feature_depth", "timing"}
+    m = spec["metric"]
+    if not isinstance(m, str) or m.split(".")[0] not in sections or m.count(".") < 1:
+        raise ConfigError("metric", m, f"unknown metric; a dotted path into scores.json starting with one "
+                          f"of {', '.join(sorted(sections))}, e.g. depth.rmse or feature_depth.overall.rmse")
     return spec
 
 

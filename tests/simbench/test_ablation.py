@@ -25,6 +25,8 @@ def test_spec_validation(tmp_path):
         load_spec(write(tmp_path, 'name = "x"\nexperiment = "local"\n[grid]\nwindow = [9]\n'))
     with pytest.raises(ConfigError, match="colour"):
         load_spec(write(tmp_path, 'name = "x"\nexperiment = "local"\ncolour = 1\n[grid]\n"estimator.window" = [9]\n'))
+    with pytest.raises(ConfigError, match="unknown metric"):
+        load_spec(write(tmp_path, 'name = "x"\nexperiment = "local"\nmetric = "accuracy"\n[grid]\n"estimator.window" = [9]\n'))
     s = load_spec(write(tmp_path, 'name = "x"\nexperiment = "local"\n[grid]\n"estimator.focus" = "all"\n'))
     assert len(s["axes"]["estimator.focus"]) >= 28
 
