@@ -17,7 +17,7 @@ import numpy as np
 
 from scenes.camera import project
 from .depth import (GlobalDepthTracker, LocalDepthTracker, calibrate_global, calibrate_local,
-                    global_sharpness, local_sharpness_series)
+                    focus_offset_matched_filter, global_sharpness, local_sharpness_series)
 from .pose.registration import register_features
 from .focus import measure as focus_measure
 from .protocol import CalibrationRun, Estimate, InitialGuess
@@ -156,7 +156,7 @@ class LocalDepthEstimator:
         # faces' peaks are told apart even when only one face is tracked
         uv_all = project(model.feature_points, R, t, micro)
         phi_all = local_sharpness_series(run.frames, uv_all, size=self.window, code=self.focus)
-        C = self._matched_filter(phi_all, zk, (model.feature_points @ R.T)[:, 2])
+        C = focus_offset_matched_filter(phi_all, zk, (model.feature_points @ R.T)[:, 2])
         half = self.fit_half_range if self.fit_half_range is not None else 0.5 * float(np.ptp(
             model.mesh.vertices @ R.T, axis=0)[2])
         near = np.abs(zk[:, None] - (C - zw)[None, :]) <= half
@@ -169,21 +169,6 @@ class LocalDepthEstimator:
                 "a": self.calibration.a.tolist(), "b_depth": self.calibration.b.tolist(),
                 "c": self.calibration.c.tolist(), "success": self.calibration.success.tolist(),
                 "axial_scale": k, "matched_filter_C": C, "fit_half_range": half}
-
-    @staticmethod
-    def _matched_filter(phi, zk, zw) -> float:
-        """C maximising the windows' summed, normalised sharpness at k s = C - z_i."""
-        order = np.argsort(zk)
-        zs = zk[order]
-        p = phi[order]
-        p = (p - np.nanmin(p, axis=0)) / np.maximum(np.nanmax(p, axis=0) - np.nanmin(p, axis=0), 1e-300)
-        grid = np.linspace(zs[0] + zw.max(), zs[-1] + zw.min(), 400)
-        score = np.zeros(len(grid))
-        for i in range(p.shape[1]):
-            ok = np.isfinite(p[:, i])
-            if ok.sum() >= 2:
-                score += np.interp(grid - zw[i], zs[ok], p[ok, i], left=0.0, right=0.0)
-        return float(grid[int(np.argmax(score))])
 
     def working_range(self) -> tuple[float, float]:
         """Stage range (um) over which the calibrated features' sharpness changes:

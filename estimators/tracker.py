@@ -59,6 +59,7 @@ from scenes.model import ObjectModel
 
 from .depth import (HELD, INVALID, OK, PEAK, UNCALIBRATED, GlobalDepthTracker,
                     LocalDepthCalibration, LocalDepthTracker, calibrate_global, calibrate_local,
+                    focus_offset_matched_filter,
                     local_sharpness, local_sharpness_series)
 from .focus import get as focus_get, measure as focus_measure, measure_frames
 from .pose import (KalmanFilter, TemplateOrientationEstimator, extract_contour, mirror_twin,
@@ -185,32 +186,6 @@ class TrackerState:
     feature_status: np.ndarray
     ambiguous: bool = False
     reason: str = ""
-
-
-def _matched_filter(phi, zk, zw) -> float:
-    """C maximising the windows' summed, normalised sharpness at k s = C - z_i.
-
-    Parameters
-    ----------
-    phi : (T, F) ndarray
-        Window sharpness of F features over a calibration scan (NaN allowed).
-    zk : (T,) ndarray
-        k times the stage positions (um).
-    zw : (F,) ndarray
-        The features' world heights at the calibration pose (um).
-    """
-    order = np.argsort(zk, kind="stable")
-    zs, p = zk[order], phi[order]
-    with np.errstate(invalid="ignore"):
-        lo, hi = np.nanmin(p, axis=0), np.nanmax(p, axis=0)
-        p = (p - lo) / np.maximum(hi - lo, 1e-300)
-    grid = np.linspace(zs[0] + zw.max(), zs[-1] + zw.min(), 400)
-    score = np.zeros(len(grid))
-    for i in range(p.shape[1]):
-        ok = np.isfinite(p[:, i])
-        if ok.sum() >= 2:
-            score += np.interp(grid - zw[i], zs[ok], p[ok, i], left=0.0, right=0.0)
-    return float(grid[int(np.argmax(score))])
 
 
 # ---------------------------------------------------------------- the tracker
@@ -699,7 +674,7 @@ class PaperTracker:
                 phi_all = local_sharpness_series(frames, uv_all, self.window_size,
                                                  self.local_focus, **self.local_focus_params)
                 z_all = P_all @ np.asarray(Rc, float)[2]
-                C = _matched_filter(phi_all, k * s, z_all)
+                C = focus_offset_matched_filter(phi_all, k * s, z_all)
                 half = (0.5 * float(np.ptp(self._orient.renderer.vertices @ np.asarray(Rc)[2]))
                         if self.local_fit_half_range == "auto" else float(self.local_fit_half_range))
                 zi = self._heights(Rc)
