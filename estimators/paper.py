@@ -124,13 +124,25 @@ class LocalDepthEstimator:
     focus : str
         Focus measure code (GLVN, the paper's normalised measure).
     branch_rule : {"zone", "previous"}
-        How eq. (7)'s two solutions are told apart (see
+        How each feature's tracker tells eq. (7)'s two solutions apart (see
         :class:`estimators.depth.LocalDepthTracker`).
+    rigid : bool
+        Ours, beyond the paper: the features belong to one rigid body, so
+        they lie on the same side of focus (up to the tilt's spread). Each
+        frame, the common side is the one whose median depth S * median|d|
+        is nearest the constant-velocity prediction of the previous frames'
+        median depth; every fresh feature is put on that side (its tracker's
+        branch follows). Features clipped at their peak carry no side; a stay
+        with most of them at the peak, entered while approaching focus, counts
+        as a passage through it (the side flips on leaving), entered
+        otherwise as a turn-around. Off: every feature decides alone (the
+        paper).
     """
 
     def __init__(self, features: str = "*_tip_*_top", window: int = 15, focus: str = "GLVN",
-                 branch_rule: str = "zone", fit_half_range: float | None = None):
+                 branch_rule: str = "zone", fit_half_range: float | None = None, rigid: bool = True):
         self.pattern, self.window, self.focus, self.branch_rule = features, int(window), focus, branch_rule
+        self.rigid = bool(rigid)
         self.fit_half_range = fit_half_range
         self.calibration = None
 
@@ -199,6 +211,11 @@ class LocalDepthEstimator:
         self.tracker = LocalDepthTracker(self.calibration, self.model.feature_points[self.idx], self.micro,
                                          z0=z0, branch_rule=self.branch_rule)
         self.F = len(guess.model.feature_names)
+        ok = self.calibration.success
+        d0 = np.broadcast_to(np.asarray(z0, float), self.calibration.b.shape) - self.calibration.b
+        self._D = float(np.median(d0[ok])) if ok.any() else 0.0     # common signed depth
+        self._v = 0.0
+        self._peak = None      # (side at entry, entered approaching focus, frames, depth at entry)
 
     def estimate(self, frame: np.ndarray) -> Estimate:
         a = np.asarray(frame)
@@ -206,12 +223,48 @@ class LocalDepthEstimator:
             return Estimate(valid=False, reason=f"frame of shape {a.shape}, expected {self.micro.camera.shape}")
         est = self.tracker.update(a, self.R, self.t)
         depth = np.full(self.F, np.nan)
-        d = est.z - self.calibration.b
+        b = self.calibration.b
+        d = est.z - b
         d[~est.valid] = np.nan      # held (the paper's "static") and invalid features: no fresh depth
+        side = None
+        if self.rigid:
+            fin = np.isfinite(d)
+            fresh = fin & (d != 0.0)       # exact 0: clipped at the peak, no side
+            at_peak = fin.any() and (fin & (d == 0.0)).sum() >= 0.5 * fin.sum()
+            if fresh.any() and not at_peak:
+                mag = np.abs(d[fresh])
+                m = float(np.median(mag))
+                if self._peak is not None:
+                    # leaving the peak: an approach has passed through focus
+                    sgn, approach, n, D_in = self._peak
+                    S = -sgn if approach else sgn
+                    self._peak = None
+                    D = S * m
+                    self._v = (D - D_in) / (n + 1)
+                else:
+                    pred = self._D + self._v
+                    S = 1.0 if abs(m - pred) <= abs(-m - pred) else -1.0
+                    D = S * m
+                    self._v = 0.5 * self._v + 0.5 * (D - self._D)
+                d[fresh] = S * mag
+                # keep the per-feature trackers on the common side
+                self.tracker.z[fresh] = b[fresh] + d[fresh]
+                self.tracker.branch[fresh] = int(S)
+                self._D = D
+                side = int(S)
+            elif at_peak:                   # most fresh features at their peak: at focus
+                d[fresh] = 0.0              # the stragglers' sides are unknown too
+                if self._peak is None:
+                    sgn = 1.0 if self._D >= 0 else -1.0
+                    self._peak = (sgn, self._v * self._D < 0, 0, self._D)
+                else:
+                    sgn, approach, n, D_in = self._peak
+                    self._peak = (sgn, approach, n + 1, D_in)
         depth[self.idx] = d
         uv = project(np.zeros((1, 3)), self.R, self.t, self.micro)[0]
         return Estimate(uv=uv, R=self.R, feature_depth=depth, valid=bool(np.isfinite(d).any()),
                         reason="" if np.isfinite(d).any() else "no feature's depth could be estimated",
                         extra={"phi": est.phi.tolist(), "status": est.status.tolist(),
                                "held": int(est.held.sum()),
-                               "held_depth": (est.z - self.calibration.b).tolist()})
+                               "held_depth": (est.z - self.calibration.b).tolist(),
+                               "common_side": side})

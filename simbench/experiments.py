@@ -387,11 +387,18 @@ def _assessment(ex, scores, noise, pooled=None, diag=None) -> list[str]:
     out = []
     diag = diag or {}
     if "wrong_side_fraction" in diag:
-        out.append(f"- {100 * diag['wrong_side_fraction']:.0f} % of the fresh per-feature estimates more "
-                   "than 1 um from focus lie on the wrong side of it: eq. (7) has a solution either side "
-                   "of each Gaussian's centre and the sharpness alone cannot tell them apart"
-                   + (f"; on the right side the absolute depth RMSE is {diag['rmse_right_side']:.2f} um"
-                      if "rmse_right_side" in diag else "") + ".")
+        f = diag["wrong_side_fraction"]
+        tail = (f"; on the right side the absolute depth RMSE is {diag['rmse_right_side']:.2f} um (it "
+                "includes the offset between the sharpness peak and geometric focus: a phase object "
+                "has least contrast in focus)" if "rmse_right_side" in diag else "")
+        if f > 0.05:
+            out.append(f"- {100 * f:.0f} % of the fresh per-feature estimates more than 1 um from focus "
+                       "lie on the wrong side of it: eq. (7) has a solution either side of each "
+                       f"Gaussian's centre and the sharpness alone cannot tell them apart{tail}.")
+        else:
+            out.append(f"- {100 * f:.0f} % of the fresh per-feature estimates more than 1 um from focus "
+                       "lie on the wrong side of it (eq. 7's two solutions are told apart by the "
+                       f"estimator's side rule){tail}.")
     xy = ((scores.get("xy") or {}).get("px") or {})
     if "uv_jitter_px" in diag and xy.get("rmse") is not None and xy["rmse"] >= 0.5:
         out.append(f"- The 2-D position misses 0.5 px: {diag['uv_first_error_px']:.1f} px off on the first "

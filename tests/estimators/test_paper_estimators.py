@@ -98,3 +98,24 @@ def test_bad_frames_are_flagged_not_crashing(setup):
     assert not e.valid and "NaN" in e.reason
     with pytest.raises(ValueError, match="clicks"):
         LocalDepthEstimator().calibrate(CalibrationRun(frames, z_cal, MICRO, model, None))
+
+
+def test_rigid_side_rule_follows_a_sine_through_focus(setup):
+    """All top-face features share the side of focus: through focus and back,
+    the rigid rule keeps their depths on the true side."""
+    model, z_cal, frames, clicks, rng = setup
+    k = MICRO.optics.axial_scale
+    z0 = -5.6 / k                                   # the top face in focus
+    est = LocalDepthEstimator(rigid=True)
+    est.calibrate(CalibrationRun(frames, z_cal, MICRO, model, clicks))
+    s = z0 + 2.5 * np.cos(np.linspace(0, 4 * np.pi, 48))   # starts 2.5 um off focus
+    est.reset(InitialGuess(MICRO, model, clicks, stage_z=s[0]))
+    wrong = total = 0
+    for z in s:
+        e = est.estimate(synthetic_frame(model, z, rng))
+        true = model.feature_points[:, 2] + k * z
+        m = np.isfinite(e.feature_depth) & (e.feature_depth != 0) & (np.abs(true) > 1.0)
+        wrong += int((np.sign(e.feature_depth[m]) != np.sign(true[m])).sum())
+        total += int(m.sum())
+    assert total > 100
+    assert wrong / total < 0.05
