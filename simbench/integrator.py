@@ -39,8 +39,8 @@ Where the stock path tracer's noise comes from, and what replaces it
      numbers are independent of the image's, so the estimate stays
      unbiased whatever the pilot saw. On the default gear the light that
      refraction brings into the cone from outside it comes from a narrow
-     band of the annulus (about 0.5-0.7 NA): the plan puts most annulus
-     samples there.
+     band of the annulus (rho ~ 0.65-0.85, 0.5-0.7 of the NA): the plan puts
+     most annulus samples there.
 
    The position inside the pixel is jittered uniformly (box filter, as the
    stock film). What each step buys is measured in the results file
@@ -48,8 +48,8 @@ Where the stock path tracer's noise comes from, and what replaces it
    noise by ~3 at equal time. The same Neyman rings inside the cone were
    tried and dropped: the cone's pilot deviation is mostly the smooth
    Fresnel variation, and a non-uniform density there brings pupil noise
-   back to the empty field. Other sensors, or ``spp < 2``, or ``pupil = "sensor"``,
-   use the sensor's own sampling through Mitsuba's render loop
+   back to the empty field. Other sensors, ``spp < 2`` or ``pupil =
+   "sensor"`` use the sensor's own sampling through Mitsuba's render loop
    (:meth:`BrightfieldIntegrator.sample`).
 
 2. **Random choice between reflection and transmission** at each
@@ -73,16 +73,16 @@ Where the stock path tracer's noise comes from, and what replaces it
      the branch is **dropped**: it can reach the light only after a
      second partial reflection, a bias of order R1 R2 (R ~ 0.4-5 % for
      IP-L or glass against water at the pupil's angles).
-   - ``"all"``: the stock random choice at every interface (unbiased).
+   - ``"all"``: every partial reflection kept (split or sampled as above,
+     the away-heading ones too): unbiased; more background noise (the
+     slide's reflections are sampled) for no measurable change of the mean.
    - ``"none"``: transmission only. Not for use: the grazing reflections
      off the gear's walls carry ~11 % of the light of a tooth crop.
 
-   Splitting every such branch costs ~15 % more time per sample and lowers
-   the object noise by ~25 % (ablation table); splitting only where R >=
-   0.1 keeps that noise at ~8 % less time (48 spp: 0.72 % either way,
-   1.90 against 2.06 CPU s / core pair). ``"all"`` splits and samples at the slide's
-   top too, whose reflected branch runs down through the 60 um slide: five
-   times slower for no gain in the mean.
+   Splitting lowers the object noise by ~30 % (ablation table: 2.25 % ->
+   1.61 % at 16 spp); splitting every branch costs ~15 % more time per
+   sample, splitting only where R >= 0.1 keeps the noise at ~8 % less time
+   (48 spp: 0.72 % either way, 1.90 against 2.06 CPU s / core pair).
 
 3. **Hit-or-miss of the condenser disk.** With ``condenser = "cone"``
    (default) a ray that leaves the geometry (or reaches the emitter disk)
@@ -100,10 +100,10 @@ Where the stock path tracer's noise comes from, and what replaces it
    background (the ramp straddles the strata's boundary).
 
 Bias against the stock ``path`` (results/benchmarks/integrator.md, a 48x48
-tooth crop, 16 seeds, path at 1024 spp): crop means agree within their
-standard error (0.03 %), blocks of 12x12 px within 0.25 %, per-pixel
-z-scores rms 1.03, for the default and for ``reflection = "all"`` and
-``condenser = "disk"``; ``"none"`` is 11 % low. Other differences, all
+tooth crop, 16 seeds, path at 1024 spp): crop means agree within 1.3
+standard errors (0.03 %), blocks of 12x12 px within 0.2 %, per-pixel
+z-scores rms 1.04-1.06, for the default and for ``reflection = "all"`` and
+``condenser = "disk"``; ``"none"`` is 10.8 % low. Other differences, all
 within those figures: no Russian roulette
 (paths end at ``max_depth`` vertices, the stock convention: light collected
 at vertices 0 .. max_depth - 1); the emitter disk ends a path (the stock
