@@ -16,8 +16,9 @@ from __future__ import annotations
 import numpy as np
 
 from scenes.camera import project
-from .depth import (GlobalDepthTracker, LocalDepthTracker, calibrate_global, calibrate_local,
-                    focus_offset_matched_filter, global_sharpness, local_sharpness_series)
+from .depth import (GlobalDepthTracker, LocalDepthTracker, RigidSide, calibrate_global,
+                    calibrate_local, focus_offset_matched_filter, global_sharpness,
+                    local_sharpness_series)
 from .pose.registration import register_features
 from .focus import measure as focus_measure
 from .protocol import CalibrationRun, Estimate, InitialGuess
@@ -127,16 +128,9 @@ class LocalDepthEstimator:
         How each feature's tracker tells eq. (7)'s two solutions apart (see
         :class:`estimators.depth.LocalDepthTracker`).
     rigid : bool
-        Ours, beyond the paper: the features belong to one rigid body, so
-        they lie on the same side of focus (up to the tilt's spread). Each
-        frame, the common side is the one whose median depth S * median|d|
-        is nearest the constant-velocity prediction of the previous frames'
-        median depth; every fresh feature is put on that side (its tracker's
-        branch follows). Features clipped at their peak carry no side; a stay
-        with most of them at the peak, entered while approaching focus, counts
-        as a passage through it (the side flips on leaving), entered
-        otherwise as a turn-around. Off: every feature decides alone (the
-        paper).
+        Ours, beyond the paper: one side of focus for all features of the
+        rigid body (:class:`estimators.depth.RigidSide`). Off: every feature
+        decides alone (the paper).
     """
 
     def __init__(self, features: str = "*_tip_*_top", window: int = 15, focus: str = "GLVN",
@@ -213,9 +207,7 @@ class LocalDepthEstimator:
         self.F = len(guess.model.feature_names)
         ok = self.calibration.success
         d0 = np.broadcast_to(np.asarray(z0, float), self.calibration.b.shape) - self.calibration.b
-        self._D = float(np.median(d0[ok])) if ok.any() else 0.0     # common signed depth
-        self._v = 0.0
-        self._peak = None      # (side at entry, entered approaching focus, frames, depth at entry)
+        self._side = RigidSide(float(np.median(d0[ok])) if ok.any() else 0.0)
 
     def estimate(self, frame: np.ndarray) -> Estimate:
         a = np.asarray(frame)
@@ -228,38 +220,7 @@ class LocalDepthEstimator:
         d[~est.valid] = np.nan      # held (the paper's "static") and invalid features: no fresh depth
         side = None
         if self.rigid:
-            fin = np.isfinite(d)
-            fresh = fin & (d != 0.0)       # exact 0: clipped at the peak, no side
-            at_peak = fin.any() and (fin & (d == 0.0)).sum() >= 0.5 * fin.sum()
-            if fresh.any() and not at_peak:
-                mag = np.abs(d[fresh])
-                m = float(np.median(mag))
-                if self._peak is not None:
-                    # leaving the peak: an approach has passed through focus
-                    sgn, approach, n, D_in = self._peak
-                    S = -sgn if approach else sgn
-                    self._peak = None
-                    D = S * m
-                    self._v = (D - D_in) / (n + 1)
-                else:
-                    pred = self._D + self._v
-                    S = 1.0 if abs(m - pred) <= abs(-m - pred) else -1.0
-                    D = S * m
-                    self._v = 0.5 * self._v + 0.5 * (D - self._D)
-                d[fresh] = S * mag
-                # keep the per-feature trackers on the common side
-                self.tracker.z[fresh] = b[fresh] + d[fresh]
-                self.tracker.branch[fresh] = int(S)
-                self._D = D
-                side = int(S)
-            elif at_peak:                   # most fresh features at their peak: at focus
-                d[fresh] = 0.0              # the stragglers' sides are unknown too
-                if self._peak is None:
-                    sgn = 1.0 if self._D >= 0 else -1.0
-                    self._peak = (sgn, self._v * self._D < 0, 0, self._D)
-                else:
-                    sgn, approach, n, D_in = self._peak
-                    self._peak = (sgn, approach, n + 1, D_in)
+            d, side = self._side.apply(d, self.tracker)
         depth[self.idx] = d
         uv = project(np.zeros((1, 3)), self.R, self.t, self.micro)[0]
         return Estimate(uv=uv, R=self.R, feature_depth=depth, valid=bool(np.isfinite(d).any()),

@@ -59,7 +59,7 @@ from scenes.model import ObjectModel
 
 from .depth import (HELD, INVALID, OK, PEAK, UNCALIBRATED, GlobalDepthTracker,
                     LocalDepthCalibration, LocalDepthTracker, calibrate_global, calibrate_local,
-                    focus_offset_matched_filter,
+                    focus_offset_matched_filter, RigidSide,
                     local_sharpness, local_sharpness_series)
 from .focus import get as focus_get, measure as focus_measure, measure_frames
 from .pose import (KalmanFilter, TemplateOrientationEstimator, extract_contour, mirror_twin,
@@ -301,6 +301,9 @@ class PaperTracker:
         the object rides the stage as it did in calibration).
     click_sigma_px : float, optional
         Click noise for the registration's ambiguity test (estimated if None).
+    rigid : bool
+        One side of focus for all local features of the rigid body
+        (:class:`estimators.depth.RigidSide`, ours); off: each feature alone.
 
     Attributes
     ----------
@@ -326,7 +329,7 @@ class PaperTracker:
                  max_template_step_deg: float = 3.0, max_init_move_deg: float = 10.0,
                  contour_region: str = "object", contour_margin_px: int = 40,
                  mirror_chi2: float = 9.0, shift_search_um: float = 1.5,
-                 click_sigma_px: float | None = None):
+                 click_sigma_px: float | None = None, rigid: bool = True):
         focus_get(global_focus)
         focus_get(local_focus)
         if global_region not in ("object", "frame"):
@@ -352,6 +355,8 @@ class PaperTracker:
         self.branch_rule = branch_rule
         self.hold_fraction = float(hold_fraction)
         self.dt = float(dt)
+        self.rigid = bool(rigid)
+        self._side = None
         self.q_pos, self.q_rot, self.r_pos, self.r_rot = (float(q_pos), float(q_rot),
                                                           float(r_pos), float(r_rot))
         self.orientation_params = {"max_templates": 100, **(orientation_params or {})}
@@ -899,6 +904,10 @@ class PaperTracker:
         self._local = LocalDepthTracker(self.local_calibration, self.model.feature_points[self._local_idx],
                                         self.microscope, z0=z0, branch_rule=self.branch_rule,
                                         hold_fraction=self.hold_fraction)
+        if self.rigid:
+            d0 = np.asarray(z0, float) - self.local_calibration.b
+            ok = np.isfinite(d0) & self.local_calibration.success
+            self._side = RigidSide(float(np.median(d0[ok])) if ok.any() else 0.0)
         sil = self._orient.renderer.render(R, np.zeros(3), self.microscope,
                                            shape=self.microscope.camera.shape, fill_holes=True)
         self._expected_area = float(np.count_nonzero(sil))
@@ -1026,6 +1035,10 @@ class PaperTracker:
         fd = np.full(len(self.model.feature_names), np.nan)
         st = np.full(len(self.model.feature_names), -1, dtype=np.int8)
         fresh = (loc.status == OK) | (loc.status == PEAK)
+        if self._side is not None:     # one side of focus for the rigid body
+            b = self.local_calibration.b
+            d, _ = self._side.apply(np.where(fresh, loc.z - b, np.nan), self._local)
+            loc.z[fresh] = b[fresh] + d[fresh]
         fd[self._local_idx] = np.where(fresh, loc.z, np.nan)
         st[self._local_idx] = loc.status
         self._depth_all = np.full_like(fd, np.nan)

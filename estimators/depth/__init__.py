@@ -15,7 +15,7 @@ from .global_depth import (GlobalDepthCalibration, GlobalDepthEstimate, GlobalDe
 from .local_depth import (HELD, INVALID, OK, PEAK, STATUS_NAMES, UNCALIBRATED,
                           LocalDepthCalibration, LocalDepthEstimate, LocalDepthTracker,
                           WindowShiftResult, calibrate_local, calibrate_local_from_frames,
-                          focus_offset_matched_filter,
+                          focus_offset_matched_filter, RigidSide,
                           feature_depths, local_sharpness, local_sharpness_series,
                           solve_local_depth, solve_window_shift, windows_inside)
 
@@ -26,4 +26,4 @@ __all__ = ["GaussianSumFit", "fit_gaussian_sum", "gaussian_sum", "gaussian_sum_d
            "LocalDepthCalibration", "LocalDepthEstimate", "LocalDepthTracker",
            "WindowShiftResult", "calibrate_local", "calibrate_local_from_frames",
            "feature_depths", "local_sharpness", "local_sharpness_series", "solve_local_depth",
-           "solve_window_shift", "windows_inside", "focus_offset_matched_filter"]
+           "solve_window_shift", "windows_inside", "focus_offset_matched_filter", "RigidSide"]

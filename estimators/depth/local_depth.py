@@ -61,7 +61,7 @@ from .gaussians import fit_gaussian_sum
 __all__ = ["feature_depths", "windows_inside", "local_sharpness", "local_sharpness_series",
            "LocalDepthCalibration", "calibrate_local", "calibrate_local_from_frames",
            "LocalDepthEstimate", "solve_local_depth", "LocalDepthTracker",
-           "WindowShiftResult", "solve_window_shift", "focus_offset_matched_filter",
+           "WindowShiftResult", "solve_window_shift", "focus_offset_matched_filter", "RigidSide",
            "OK", "HELD", "PEAK", "INVALID", "UNCALIBRATED", "STATUS_NAMES"]
 
 #: status codes of a feature's estimate
@@ -917,3 +917,72 @@ def focus_offset_matched_filter(phi, zk, zw) -> float:
         if ok.sum() >= 2:
             score += np.interp(grid - zw[i], zs[ok], p[ok, i], left=0.0, right=0.0)
     return float(grid[int(np.argmax(score))])
+
+
+class RigidSide:
+    """One side of focus for all the features of a rigid body (ours, beyond the paper).
+
+    Eq. (7) has a solution either side of each feature's focus and a single
+    window's sharpness cannot tell them apart; the features of one rigid
+    object, though, lie on the same side (up to a tilt's spread). Each frame
+    the common side S is the one whose median depth S * median|d| is nearest
+    the constant-velocity prediction of the previous frames' median depth,
+    and every fresh feature is put on it. Features clipped at their peak
+    (depth exactly 0) carry no side; a stay with most of them at the peak,
+    entered while approaching focus, counts as a passage through it (the side
+    flips on leaving), entered otherwise as a turn-around.
+
+    Parameters
+    ----------
+    d0 : float
+        Initial common depth (um, relative to the features' focus), e.g. from
+        the stage position at the start.
+    """
+
+    def __init__(self, d0: float = 0.0):
+        self.D = float(d0)
+        self.v = 0.0
+        self.peak = None      # (side at entry, entered approaching focus, frames, depth at entry)
+
+    def apply(self, d: np.ndarray, tracker: "LocalDepthTracker"):
+        """Put the fresh depths ``d`` (F,) on the common side; returns (d, side).
+
+        ``d`` holds each feature's depth relative to its focus (NaN where not
+        fresh, 0 where clipped at the peak). The per-feature ``tracker``'s
+        state (``z``, ``branch``) is moved to the chosen side so that its
+        next frame starts there; ``side`` is +1, -1 or None (at the peak).
+        """
+        d = np.array(d, dtype=float, copy=True)
+        b = tracker.calibration.b
+        fin = np.isfinite(d)
+        fresh = fin & (d != 0.0)
+        at_peak = fin.any() and (fin & (d == 0.0)).sum() >= 0.5 * fin.sum()
+        side = None
+        if fresh.any() and not at_peak:
+            mag = np.abs(d[fresh])
+            m = float(np.median(mag))
+            if self.peak is not None:
+                sgn, approach, n, D_in = self.peak
+                S = -sgn if approach else sgn
+                self.peak = None
+                D = S * m
+                self.v = (D - D_in) / (n + 1)
+            else:
+                pred = self.D + self.v
+                S = 1.0 if abs(m - pred) <= abs(-m - pred) else -1.0
+                D = S * m
+                self.v = 0.5 * self.v + 0.5 * (D - self.D)
+            d[fresh] = S * mag
+            tracker.z[fresh] = b[fresh] + d[fresh]
+            tracker.branch[fresh] = int(S)
+            self.D = D
+            side = int(S)
+        elif at_peak:
+            d[fresh] = 0.0
+            if self.peak is None:
+                sgn = 1.0 if self.D >= 0 else -1.0
+                self.peak = (sgn, self.v * self.D < 0, 0, self.D)
+            else:
+                sgn, approach, n, D_in = self.peak
+                self.peak = (sgn, approach, n + 1, D_in)
+        return d, side

@@ -119,3 +119,34 @@ def test_rigid_side_rule_follows_a_sine_through_focus(setup):
         total += int(m.sum())
     assert total > 100
     assert wrong / total < 0.05
+
+
+def test_rigid_side_rule_on_magnitudes_alone():
+    """Magnitudes only (the sharpness cannot sign them): a common depth going
+    3, 2, 1, peak, peak, -1, -2 is signed by continuity and by the passage."""
+    from types import SimpleNamespace
+    from estimators.depth import RigidSide
+    F = 4
+    tr = SimpleNamespace(calibration=SimpleNamespace(b=np.zeros(F)), z=np.zeros(F),
+                         branch=np.ones(F, int))
+    rule = RigidSide(d0=3.5)
+    truth = [3.0, 2.0, 1.0, 0.0, 0.0, -1.0, -2.0, -2.5]
+    got = []
+    for D in truth:
+        mags = np.abs(D) + np.array([0.0, 0.1, -0.1, 0.05])
+        d = np.where(np.arange(F) % 2 == 0, mags, -mags)   # per-feature sides scrambled
+        if D == 0.0:
+            d = np.zeros(F)
+        out, side = rule.apply(d, tr)
+        got.append(np.median(out))
+        if D != 0.0:
+            assert np.all(np.sign(out) == np.sign(D))
+            assert np.all(tr.branch == np.sign(D))
+    assert np.allclose(got, truth, atol=0.11)
+    # a stay at the peak entered while moving away from focus is a turn-around
+    rule = RigidSide(d0=0.5)
+    for D in (1.0, 2.0):
+        rule.apply(np.full(F, D), tr)
+    rule.apply(np.zeros(F), tr)
+    out, _ = rule.apply(np.full(F, 1.0), tr)
+    assert np.all(out > 0)
