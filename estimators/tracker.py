@@ -304,6 +304,10 @@ class PaperTracker:
     rigid : bool
         One side of focus for all local features of the rigid body
         (:class:`estimators.depth.RigidSide`, ours); off: each feature alone.
+    r_centroid : float
+        Measurement noise (um, std) of the contour centroid, the position the
+        filter measures when the template result is rejected; a defocused
+        transparent object's halo moves it by several pixels.
 
     Attributes
     ----------
@@ -329,7 +333,8 @@ class PaperTracker:
                  max_template_step_deg: float = 3.0, max_init_move_deg: float = 10.0,
                  contour_region: str = "object", contour_margin_px: int = 40,
                  mirror_chi2: float = 9.0, shift_search_um: float = 1.5,
-                 click_sigma_px: float | None = None, rigid: bool = True):
+                 click_sigma_px: float | None = None, rigid: bool = True,
+                 r_centroid: float = 0.3):
         focus_get(global_focus)
         focus_get(local_focus)
         if global_region not in ("object", "frame"):
@@ -357,6 +362,9 @@ class PaperTracker:
         self.dt = float(dt)
         self.rigid = bool(rigid)
         self._side = None
+        if not (r_centroid > 0):
+            raise ConfigError("r_centroid", r_centroid, "must be > 0 (um)")
+        self.r_centroid = float(r_centroid)
         self.q_pos, self.q_rot, self.r_pos, self.r_rot = (float(q_pos), float(q_rot),
                                                           float(r_pos), float(r_rot))
         self.orientation_params = {"max_templates": 100, **(orientation_params or {})}
@@ -862,9 +870,10 @@ class PaperTracker:
         contour, ori = self._refine(frame, R, t)
         move = symmetric_geodesic_deg(ori.R, R, self.model.symmetries)
         if ori.score < self.min_template_score or move > self.max_init_move_deg:
-            # the mask does not support the refinement: keep the clicked pose, position
-            # from the contour centroid
-            xy = self._uv_to_xy(contour.centroid - self._centroid_offset(R))
+            # the mask does not support the refinement: keep the clicked pose, its
+            # position too (the clicks locate the object better than a contour
+            # centroid biased by defocus halos)
+            xy = np.asarray(t, float)[:2]
             ori = replace(ori, R=R, t=np.r_[xy, math.nan], R_twin=mirror_twin(R),
                           t_twin=np.r_[xy, math.nan], twin_distance_deg=symmetric_geodesic_deg(
                               R, mirror_twin(R), self.model.symmetries))
@@ -1019,7 +1028,7 @@ class PaperTracker:
             xy = self._uv_to_xy(contour.centroid - self._centroid_offset(R_pred))
             z = np.r_[xy, kf.x[3:6]]
             big = 1e6
-            kf.update(z, R=np.diag([self.r_pos ** 2, self.r_pos ** 2, big, big, big]))
+            kf.update(z, R=np.diag([self.r_centroid ** 2, self.r_centroid ** 2, big, big, big]))
             # no orientation measured: stop the rotation where it is (extrapolating a
             # noisy angular rate over many unmeasured frames drifts without bound)
             kf.x = kf.x.copy()
