@@ -92,6 +92,11 @@ class TelecentricSensor(mi.Sensor):
         return rho, w
 
     def _ray(self, sample2, rho):
+        """Ray of film sample ``sample2`` through pupil point ``rho`` (NA units).
+
+        The interface :mod:`simbench.integrator` builds its own pupil samples
+        on (it calls this with its stratified rho); keep its signature.
+        """
         # film position (pixel centres at integer u, v) -> focal-plane point
         u = sample2.x * self.width - 0.5
         v = sample2.y * self.height - 0.5
