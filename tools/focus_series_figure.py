@@ -16,7 +16,7 @@ import numpy as np
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--spp", type=int, default=64)
+    ap.add_argument("--spp", type=int, default=48)
     ap.add_argument("--out", type=Path, default=Path("results/figures/focus_series.png"))
     a = ap.parse_args()
     import matplotlib
@@ -46,7 +46,7 @@ def main() -> None:
     ax[1, 0].legend(loc="lower left", fontsize=7)
     fig.suptitle(f"Transparent IP-L micro-gear (n 1.52) in water, 640x480, {sc.microscope.um_per_px:.3f} um/px, "
                  f"NA {sc.microscope.optics.na_objective} / condenser {sc.microscope.optics.na_condenser}, "
-                 f"{a.spp} spp", fontsize=10)
+                 f"{a.spp} spp ({sc.render.integrator})", fontsize=10)
     fig.tight_layout()
     a.out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(a.out, dpi=72)
