@@ -54,7 +54,6 @@ class GlobalDepthEstimator:
         phi = global_sharpness(run.frames, self.focus, **self.focus_params)
         self.calibration = calibrate_global(run.stage_z, phi, focus_code=self.focus,
                                             focus_params=self.focus_params, n_max=self.n_max)
-        self.calibration_phi = phi
         return {"method": "global", "focus": self.focus, "phi": phi.tolist(),
                 "stage_z": np.asarray(run.stage_z, float).tolist(),
                 "calibration": self.calibration.to_dict()}

@@ -156,18 +156,14 @@ def _cmd_run(name: str, out: Path, cache: Path, workers) -> int:
 
 
 def _options(text: str) -> dict:
+    from scenes.errors import ConfigError
     try:
         d = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise ConfigErrorProxy("--options", text, f"not JSON: {exc}")
+        raise ConfigError("--options", text, f"not JSON: {exc}") from exc
     if not isinstance(d, dict):
-        raise ConfigErrorProxy("--options", text, "must be a JSON object")
+        raise ConfigError("--options", text, "must be a JSON object")
     return d
-
-
-def ConfigErrorProxy(field, value, reason):
-    from scenes.errors import ConfigError
-    return ConfigError(field, value, reason)
 
 
 def _dataset(path: Path, what: str):

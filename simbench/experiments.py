@@ -149,7 +149,6 @@ def run_experiment(name: str, out: str | Path = "results", cache: str | Path = "
         raise ConfigError("experiment", name, f"unknown; known: {', '.join(list_experiments())}")
     ex = EXPERIMENTS[name]
     from . import harness, plots
-    from .dataset import Dataset  # noqa: F401
     from estimators.protocol import load_estimator
     outdir = Path(out) / name
     outdir.mkdir(parents=True, exist_ok=True)

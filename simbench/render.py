@@ -230,6 +230,7 @@ def render_dataset(scenario: Scenario, out_dir: str | Path, workers: int | None 
         if dask is not None:
             from distributed import Client, as_completed
             client = dask if isinstance(dask, Client) else Client(dask)
+            n_workers = max(1, len(client.scheduler_info().get("workers", {})))
             try:
                 futs = [client.submit(_render_on_dask_worker, scenario.source,
                                       str(scenario.base_dir) if scenario.base_dir else None, i,
@@ -242,7 +243,6 @@ def render_dataset(scenario: Scenario, out_dir: str | Path, workers: int | None 
             finally:
                 if not isinstance(dask, Client):
                     client.close()
-            n_workers = len(client.scheduler_info().get("workers", {})) if client.status == "running" else n_workers
         elif n_workers <= 1 or len(todo) <= 1:
             local = FrameRenderer(scenario)
             for i in todo:

@@ -27,8 +27,6 @@ import trimesh
 from .backend import mitsuba
 
 mi = mitsuba()
-import drjit as dr  # noqa: E402
-
 from . import sensor as _sensor  # noqa: E402,F401  (registers "telecentric")
 
 __all__ = ["SceneHandle", "build_body", "EMITTER_DISTANCE_UM", "SLAB_HALF_WIDTH_UM",
