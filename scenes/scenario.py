@@ -21,7 +21,9 @@ key is validated and an unknown key is an error naming it)::
     [stage]     kind = ...         # piezo program (scenes.trajectory), default hold 0
     [rotation]  kind = ..., axis = "x" | "y" | "z"
     [motion]    kind = "random6dof", xy_um, z_um, tilt_deg, spin_deg, ...
-    [render]    spp, max_depth, psf, camera_noise, keep_radiance, workers
+    [render]    spp, max_depth, integrator, psf, camera_noise, keep_radiance, workers
+    [render.integrator_options]    options of the integrator plugin (see
+                                   INTEGRATOR_OPTIONS), e.g. split_min_r = 0.2
 
 World frame: z is the optical axis from the objective into the sample. The
 objective is fixed; the stage moves the sample (slide and object) along z.
@@ -45,11 +47,104 @@ from .model import ObjectModel, load_model
 from . import trajectory as traj
 
 __all__ = ["RenderSettings", "SampleSettings", "Scenario", "FramePoses", "load_scenario",
-           "scenario_from_dict", "preset_path", "list_presets"]
+           "scenario_from_dict", "preset_path", "list_presets", "INTEGRATOR_OPTIONS"]
 
 PRESET_DIR = Path(__file__).parent / "presets"
 _TOP_KEYS = {"name", "description", "seed", "frames", "fps", "gear", "model", "optics",
              "camera", "sample", "stage", "rotation", "motion", "render"}
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_real(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and v == v and abs(v) != float("inf")
+
+
+def _int_in(lo, hi):
+    def check(v):
+        if not _is_int(v) or not lo <= v <= hi:
+            return None, f"must be an integer in [{lo}, {hi}]"
+        return int(v), None
+    return check
+
+
+def _real_in(lo, hi, lo_open=False, hi_open=False):
+    def check(v):
+        ok = _is_real(v) and (lo < v if lo_open else lo <= v) and (v < hi if hi_open else v <= hi)
+        if not ok:
+            return None, (f"must be a number in {'(' if lo_open else '['}{lo}, {hi}"
+                          f"{')' if hi_open else ']'}")
+        return float(v), None
+    return check
+
+
+def _one_of(*choices):
+    def check(v):
+        if v not in choices or not isinstance(v, str):
+            return None, f"must be one of {', '.join(repr(c) for c in choices)}"
+        return v, None
+    return check
+
+
+def _boolean(v):
+    if not isinstance(v, bool):
+        return None, "must be true or false"
+    return v, None
+
+
+#: Options of each integrator that ``[render.integrator_options]`` may set:
+#: name -> checker (value -> (normalised value, None) or (None, reason)).
+#: They are the plugin properties of simbench.integrator.BrightfieldIntegrator
+#: (see its docstring for their meaning; its defaults apply to those not
+#: given) and of Mitsuba's stock ``path``. ``max_depth`` is ``render.max_depth``.
+#: This floor does not import Mitsuba; tests/simbench/test_integrator_options.py
+#: checks that every option here reaches the plugin.
+INTEGRATOR_OPTIONS = {
+    "brightfield": {
+        "reflection": _one_of("toward", "all", "none"),
+        "split": _int_in(0, 4),
+        "split_min_r": _real_in(0.0, 1.0),
+        "condenser": _one_of("cone", "disk"),
+        "pupil": _one_of("strata", "sensor"),
+        "pilot": _boolean,
+        "pilot_stride": _int_in(1, 1024),
+        "pilot_samples": _int_in(4, 4096),
+        "rings": _int_in(1, 256),
+        "defensive": _real_in(0.0, 1.0, lo_open=True),
+        "cone_fraction": _real_in(0.0, 1.0, lo_open=True, hi_open=True),
+    },
+    # Mitsuba's stock path tracer: Russian roulette from this path depth on.
+    # (Its hide_emitters would blank the unobstructed background: the
+    # condenser is the only light; not offered.)
+    "path": {
+        "rr_depth": _int_in(1, 1 << 16),
+    },
+}
+
+
+def _check_integrator_options(integrator: str, options) -> dict:
+    """Validated, normalised copy of ``render.integrator_options``."""
+    field_name = "render.integrator_options"
+    require(isinstance(options, dict), field_name, options, "must be a table")
+    spec = INTEGRATOR_OPTIONS.get(integrator, {})
+    out = {}
+    for key, value in options.items():
+        f = f"{field_name}.{key}"
+        if key == "max_depth":
+            raise ConfigError(f, value, "is set by render.max_depth, not here")
+        if key not in spec:
+            allowed = ", ".join(sorted(spec)) or "none"
+            takers = [k for k, v in INTEGRATOR_OPTIONS.items() if key in v and k != integrator]
+            hint = f" ({key} is an option of render.integrator = {takers[0]!r})" if takers else ""
+            raise ConfigError(f, value, f"not an option of render.integrator = {integrator!r}; "
+                                        f"allowed: {allowed}{hint}")
+        norm, reason = spec[key](value)
+        if reason is not None:
+            raise ConfigError(f, value, reason)
+        out[str(key)] = norm
+    return out
 
 
 @dataclass(frozen=True)
@@ -73,6 +168,10 @@ class RenderSettings:
         Also store the raw radiance (float32) per frame.
     workers : int
         Render processes (0 = one per core).
+    integrator_options : dict
+        Plugin options of the integrator (:data:`INTEGRATOR_OPTIONS`), empty
+        for its defaults. Left out of :meth:`Scenario.to_dict` when empty, so
+        that scenarios without it keep their dataset cache keys.
     """
 
     spp: int = 16
@@ -82,6 +181,7 @@ class RenderSettings:
     camera_noise: bool = True
     keep_radiance: bool = False
     workers: int = 0
+    integrator_options: dict = field(default_factory=dict, hash=False)
 
     def __post_init__(self):
         require(isinstance(self.spp, int) and 1 <= self.spp <= 1 << 16, "render.spp", self.spp,
@@ -92,6 +192,8 @@ class RenderSettings:
                 "must be 'path' or 'brightfield'")
         require(isinstance(self.workers, int) and 0 <= self.workers <= 256, "render.workers",
                 self.workers, "must be an integer in [0, 256]")
+        object.__setattr__(self, "integrator_options",
+                           _check_integrator_options(self.integrator, self.integrator_options))
 
 
 @dataclass(frozen=True)
@@ -193,11 +295,16 @@ class Scenario:
 
     def to_dict(self) -> dict:
         """The resolved scenario as plain data (recorded in dataset manifests)."""
+        render = asdict(self.render)
+        if not render["integrator_options"]:
+            # absent, not {}: the dataset cache key (scenario_sha256 of this dict)
+            # of every scenario without options stays what it was before the field
+            del render["integrator_options"]
         d = {"name": self.name, "description": self.description, "seed": self.seed,
              "frames": self.frames, "fps": self.fps,
              "model": {"info": self.model.info, "n_features": len(self.model.feature_names)},
              **self.microscope.to_dict(), "sample": asdict(self.sample),
-             "render": asdict(self.render), "stage": self.stage, "rotation": self.rotation,
+             "render": render, "stage": self.stage, "rotation": self.rotation,
              "motion": self.motion}
         if "model" in self.source:
             d["model"]["source"] = self.source["model"]

@@ -67,7 +67,8 @@ class FrameRenderer:
         opt = scenario.microscope.optics
         self.handle = SceneHandle.build(scenario.model, scenario.microscope,
                                         substrate=scenario.sample.substrate, spp=rs.spp,
-                                        max_depth=rs.max_depth, integrator=rs.integrator)
+                                        max_depth=rs.max_depth, integrator=rs.integrator,
+                                        integrator_options=rs.integrator_options)
         self.background = background_radiance(opt, scenario.sample.substrate)
         self.psf = airy_psf(opt.na_objective, opt.wavelength_um, scenario.microscope.um_per_px) \
             if rs.psf else None

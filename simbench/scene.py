@@ -91,17 +91,24 @@ class SceneHandle:
     @classmethod
     def build(cls, model, microscope, substrate: bool, spp: int, max_depth: int = 12,
               sampler: str = "stratified", extra_shapes: dict | None = None,
-              condenser_fraction: float = 0.5, integrator: str = "path") -> "SceneHandle":
+              condenser_fraction: float = 0.5, integrator: str = "path",
+              integrator_options: dict | None = None) -> "SceneHandle":
         """Load the scene once.
 
         ``model`` may be None (empty field); ``extra_shapes`` adds Mitsuba
         shape dicts that do not move (test targets such as a knife edge).
         ``integrator`` names a registered Mitsuba integrator plugin taking
         ``max_depth`` (the stock ``path``, or the bench's own, see
-        :data:`INTEGRATORS`).
+        :data:`INTEGRATORS`); ``integrator_options`` are further properties
+        of that plugin (``render.integrator_options``, validated by
+        :mod:`scenes.scenario`; the plugin rejects any it does not take).
         """
         if integrator not in INTEGRATORS:
             raise ValueError(f"render.integrator = {integrator!r}: known: {', '.join(INTEGRATORS)}")
+        options = dict(integrator_options or {})
+        if "max_depth" in options or "type" in options:
+            raise ValueError(f"render.integrator_options: {sorted({'max_depth', 'type'} & set(options))} "
+                             "are set by render.max_depth and render.integrator")
         if integrator == "brightfield":
             from . import integrator as _integrator  # noqa: F401  (registers the plugin)
         opt = microscope.optics
@@ -113,7 +120,7 @@ class SceneHandle:
         with tempfile.TemporaryDirectory() as tmp:
             T = mi.ScalarTransform4f
             sd = {"type": "scene",
-                  "integrator": {"type": integrator, "max_depth": int(max_depth)}}
+                  "integrator": {**options, "type": integrator, "max_depth": int(max_depth)}}
             if body is not None:
                 path = os.path.join(tmp, "body.ply")
                 body.export(path)
