@@ -7,7 +7,9 @@ One family, one signature::
     measure_frames(code, frames, region=None, **params) -> (N,)       # a sweep
 
 ``image`` is a 2-D float, integer or bool array (row, col); integers are
-converted to float64 exactly (no rescaling, no clipping). ``region`` is an
+converted to float64 exactly (no rescaling, no clipping). For speed, GDER
+filters images with a side above 96 px (frames, regions) in float32: its
+value there agrees with the float64 definition to float32 rounding (~1e-7). ``region`` is an
 optional (row0, row1, col0, col1) slice box. ``centers`` are (u, v) =
 (col, row) pixel positions of K windows of ``size`` x ``size`` pixels, all
 scored in one vectorised call.

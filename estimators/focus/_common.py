@@ -327,11 +327,14 @@ def dwt2_valid_level(stack: np.ndarray, h: np.ndarray, g: np.ndarray):
 # ------------------------------------------------------------------ registration
 
 def register_stack_operator(code: str, name: str, stack_func, *, family: str, reference: str,
-                            defaults: dict | None = None, sharper_is_higher: bool = True):
+                            defaults: dict | None = None, sharper_is_higher: bool = True,
+                            frame=None):
     """Register an operator written on (K, H, W) stacks under ``code``.
 
     The single form is the stack form on ``image[None]``, so the two agree by
-    construction; both take the same keyword parameters.
+    construction; both take the same keyword parameters. ``frame``: an
+    optional fast path on the unconverted image (see
+    :class:`~estimators.focus.registry.FocusMeasure`).
     """
     from .registry import FocusMeasure, register
 
@@ -358,4 +361,4 @@ def register_stack_operator(code: str, name: str, stack_func, *, family: str, re
                      f"\n\nNotes\n-----\n{body}\n")
     return register(FocusMeasure(code, name, single, batched, reference=reference,
                                  defaults=dict(defaults or {}), sharper_is_higher=sharper_is_higher,
-                                 family=family))
+                                 family=family, frame=frame))

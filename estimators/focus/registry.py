@@ -35,6 +35,15 @@ class FocusMeasure:
     family : str
         Pertuz's operator family: ``"gradient"``, ``"laplacian"``,
         ``"statistics"``, ``"transform"`` (DCT and wavelet) or ``"misc"``.
+    frame : callable or None
+        Optional fast path for one whole image or region,
+        ``frame(image: (M, N) ndarray, **params) -> float``, given the
+        checked image *unconverted* (any supported dtype, possibly a view)
+        so that it can skip the float64 copy of a frame. It must return
+        the value ``func`` would give on the float64 image (to the rounding
+        its docstring states), and a non-finite value when the image holds
+        NaN or infinite values (the registry then raises). ``None``:
+        :func:`measure` converts to float64 and calls ``func``.
     """
 
     code: str
@@ -45,6 +54,7 @@ class FocusMeasure:
     defaults: dict = field(default_factory=dict)
     sharper_is_higher: bool = True
     family: str = ""
+    frame: Callable | None = None
 
 
 FOCUS_MEASURES: dict[str, FocusMeasure] = {}
@@ -114,7 +124,9 @@ def measure(code: str, image, region=None, **params) -> float:
         Operator code (case-insensitive), see :func:`codes`.
     image : (M, N) array_like
         Float, integer or bool image; integers are converted to float64
-        exactly (no rescaling, no clipping).
+        exactly (no rescaling, no clipping). Operators with a ``frame``
+        fast path take the image unconverted (GDER filters frames in
+        float32: see its docstring).
     region : (row0, row1, col0, col1) or None
         Slice box to score; only its pixels are checked and used.
     **params
@@ -125,9 +137,19 @@ def measure(code: str, image, region=None, **params) -> float:
     float
     """
     fm = get(code)
-    a = _to_float(_crop(_check_image(image), region))
+    a = _crop(_check_image(image), region)
     p = {**fm.defaults, **params}
-    return float(fm.func(a, **p))
+    if fm.frame is not None:
+        return _frame_value(fm, a, "image", p)
+    return float(fm.func(_to_float(a), **p))
+
+
+def _frame_value(fm: FocusMeasure, a: np.ndarray, name: str, params: dict) -> float:
+    """``fm.frame`` on a checked image; a non-finite value is re-checked (raises on NaN/inf)."""
+    v = float(fm.frame(a, **params))
+    if not np.isfinite(v):
+        _to_float(a, name)              # raises ValueError if the image holds NaN or inf
+    return v
 
 
 def window_stack(image: np.ndarray, centers, size: int) -> np.ndarray:
@@ -202,7 +224,9 @@ def measure_frames(code: str, frames, region=None, chunk: int = 16, **params) ->
         Slice box applied to every frame.
     chunk : int
         Frames scored per vectorised call (bounds the temporaries: about
-        ``chunk`` x a few frame-sized float64 arrays).
+        ``chunk`` x a few frame-sized float64 arrays). Operators with a
+        ``frame`` fast path (GDER) score frame by frame as :func:`measure`
+        does; ``chunk`` then only groups the frames named in errors.
     **params
         Operator parameters, overriding ``get(code).defaults``.
 
@@ -228,6 +252,11 @@ def measure_frames(code: str, frames, region=None, chunk: int = 16, **params) ->
         a = a[:, r0:r1, c0:c1]
     p = {**fm.defaults, **params}
     out = np.empty(a.shape[0])
+    if fm.frame is not None:                      # per frame, as measure() does: the same values
+        for i in range(0, a.shape[0], n):
+            name = f"frames[{i}:{i + n}]"
+            out[i:i + n] = [_frame_value(fm, f, name, p) for f in a[i:i + n]]
+        return out
     for i in range(0, a.shape[0], n):
         block = _to_float(a[i:i + n], f"frames[{i}:{i + n}]")
         out[i:i + n] = fm.batched(block, **p) if fm.batched is not None else \
