@@ -3,7 +3,8 @@
 Per frame (640 x 480):
 
 - global depth step: the frame's focus measure (GDER, eq. 3, via the focus
-  registry) plus one :class:`GlobalDepthTracker` update (eqs. 5-6);
+  registry; sigma 1.0 px, the tracker's default, and 2.5 px, the paper
+  estimator's) plus one :class:`GlobalDepthTracker` update (eqs. 5-6);
 - local depth step for 24 features: projection of the CAD features with the
   pose, 15 x 15 window extraction, batched GLVN, eq. (7) for all features
   (closed form), i.e. one :meth:`LocalDepthTracker.update`; beside it the
@@ -16,7 +17,9 @@ Usage::
 
     python benchmarks/bench_depth.py [--repeats 200] [--out results/benchmarks]
 
-Prints the figures and writes ``depth.md`` in the output folder.
+Prints the figures and writes ``depth.md`` in the output folder: the median
+and the best (minimum) of the repeated calls; the best is the figure least
+disturbed by other processes on a shared machine.
 """
 from __future__ import annotations
 
@@ -51,8 +54,8 @@ from estimators.depth import (GlobalDepthTracker, LocalDepthCalibration,  # noqa
 H, W, K, S = 480, 640, 24, 15
 
 
-def _time(fn, repeats: int) -> float:
-    """Median wall time of ``fn()`` in ms (after two warm-up calls)."""
+def _time(fn, repeats: int):
+    """(median, best) wall time of ``fn()`` in ms (after two warm-up calls)."""
     fn()
     fn()
     ts = []
@@ -60,7 +63,7 @@ def _time(fn, repeats: int) -> float:
         t0 = time.perf_counter()
         fn()
         ts.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(ts)
+    return 1e3 * statistics.median(ts), 1e3 * min(ts)
 
 
 def _frames(n: int, seed: int = 0):
@@ -87,40 +90,46 @@ def _global_case(repeats: int):
     phis = gaussian_sum(np.linspace(-6, 6, 64), a, b, c)
     state = {"k": 0}
 
-    def focus_only():
+    def focus_only(sigma=1.0):
         state["k"] += 1
-        return measure("GDER", frames[state["k"] % 8])
+        return measure("GDER", frames[state["k"] % 8], sigma=sigma)
 
     def update_only():
         state["k"] += 1
         return tr.update(phis[state["k"] % 64])
 
-    def step():
+    def step(sigma=1.0):
         state["k"] += 1
-        phi = measure("GDER", frames[state["k"] % 8])
+        phi = measure("GDER", frames[state["k"] % 8], sigma=sigma)
         return tr.update(phis[state["k"] % 64] + 1e-9 * phi)
 
     frames_f = [f.astype(np.float64) for f in frames]
     # the gear (18 um tip diameter = 243 px) with a margin: a 280 x 280 box
     roi = (H // 2 - 140, H // 2 + 140, W // 2 - 140, W // 2 + 140)
 
-    def step_roi():
+    def step_roi(sigma=1.0):
         state["k"] += 1
-        phi = measure("GDER", frames[state["k"] % 8], region=roi)
+        phi = measure("GDER", frames[state["k"] % 8], region=roi, sigma=sigma)
         return tr.update(phis[state["k"] % 64] + 1e-9 * phi)
 
-    def focus_float():
+    def focus_float(sigma=1.0):
         state["k"] += 1
-        return measure("GDER", frames_f[state["k"] % 8])
+        return measure("GDER", frames_f[state["k"] % 8], sigma=sigma)
 
-    return {
-        "calibrate_global (300 samples, N<=4, sides N<=3)": t_cal,
-        "GDER on a 640x480 uint16 frame": _time(focus_only, repeats),
-        "GDER on a 640x480 float64 frame": _time(focus_float, repeats),
-        "GlobalDepthTracker.update": _time(update_only, repeats * 10),
-        "global step (GDER uint16 + update)": _time(step, repeats),
-        "global step, GDER on the gear's 280x280 box + update": _time(step_roi, repeats),
-    }
+    out = {"calibrate_global (300 samples, N<=4, sides N<=3)": t_cal}
+    for s in (1.0, 2.5):
+        out.update({
+            f"GDER sigma {s} on a 640x480 uint16 frame": _time(lambda: focus_only(s), repeats),
+            f"GDER sigma {s} on a 640x480 float64 frame": _time(lambda: focus_float(s), repeats),
+        })
+    out["GlobalDepthTracker.update"] = _time(update_only, repeats * 10)
+    for s in (1.0, 2.5):
+        out.update({
+            f"global step (GDER sigma {s} uint16 + update)": _time(lambda: step(s), repeats),
+            f"global step, GDER sigma {s} on the gear's 280x280 box + update":
+                _time(lambda: step_roi(s), repeats),
+        })
+    return out
 
 
 def _local_case(repeats: int):
@@ -192,30 +201,42 @@ def main(argv=None):
                f"load average before the run {load:.2f}")
     lines = ["# Depth estimators: speed per frame (single core)", "",
              f"Measured {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC by "
-             "`benchmarks/bench_depth.py`; median of repeated calls.", "",
+             f"`benchmarks/bench_depth.py --repeats {args.repeats}`; median and best (minimum) of "
+             "repeated calls (the best is the figure least disturbed by other processes on a "
+             "shared machine).", "",
              f"Machine: {machine}.", "",
              "Targets: global step and local step each under 2 ms per 640x480 frame.", "",
-             "| step | ms |", "|---|---:|"]
+             "| step | median ms | best ms |", "|---|---:|---:|"]
     print(f"machine: {machine}")
     for title, res in (("global depth (II-C)", g), ("local depth (II-D)", loc)):
         print(f"\n{title}")
-        lines.append(f"| **{title}** | |")
-        for k, v in res.items():
-            print(f"  {k:<62s} {v:9.3f} ms")
-            lines.append(f"| {k} | {v:.3f} |")
-    gs = g["global step (GDER uint16 + update)"]
+        lines.append(f"| **{title}** | | |")
+        for k, (med, best) in res.items():
+            print(f"  {k:<66s} {med:9.3f} ms  (best {best:8.3f})")
+            lines.append(f"| {k} | {med:.3f} | {best:.3f} |")
+
+    def verdict_of(med, best):
+        if med < 2:
+            return "meets the 2 ms target"
+        return "best meets the 2 ms target, median misses it" if best < 2 else "misses the 2 ms target"
+
+    gsteps = [(s, g[f"global step (GDER sigma {s} uint16 + update)"]) for s in (1.0, 2.5)]
     ls = [v for k, v in loc.items() if k.startswith("local step")][0]
-    verdict = [f"", f"Global step: {gs:.2f} ms per frame ({'meets' if gs < 2 else 'misses'} "
-               f"the 2 ms target); local step: {ls:.3f} ms per frame "
-               f"({'meets' if ls < 2 else 'misses'} it).", "",
-               "The global step is dominated by the focus measure on the whole frame "
-               "(the registry's GDER, see `bench_focus.py`); the "
-               "tracker update itself costs microseconds; restricting the measure to the "
-               "object's bounding box (``global_sharpness(..., region=...)``) cuts it more than in "
-               "proportion to the area (the 280x280 line). The local step is dominated by the "
-               "window cut and the batched GLVN; the closed-form eq. (7) is tens of "
-               "microseconds for all features, the BFGS reference path orders of magnitude "
-               "more."]
+    verdict = [""] + [
+        f"Global step, GDER sigma {s}: {med:.2f} ms median, {best:.2f} ms best per frame "
+        f"({verdict_of(med, best)})." for s, (med, best) in gsteps] + [
+        f"Local step: {ls[0]:.3f} ms median, {ls[1]:.3f} ms best per frame ({verdict_of(*ls)}).", "",
+        "The global step is dominated by the focus measure on the whole frame "
+        "(the registry's GDER, see `bench_focus.py`): on frames it filters in float32 with "
+        "`cv2.sepFilter2D` into per-thread cached buffers (see "
+        "`estimators.focus.operators_gradient.gder`), so its cost grows with the kernel "
+        "length (9 taps at sigma 1.0, 21 at 2.5). The tracker update itself costs "
+        "microseconds; restricting the measure to the object's bounding box "
+        "(``global_sharpness(..., region=...)``) cuts it about in proportion to the area "
+        "(the 280x280 lines). The local step is dominated by the "
+        "window cut and the batched GLVN; the closed-form eq. (7) is tens of "
+        "microseconds for all features, the BFGS reference path orders of magnitude "
+        "more."]
     print("\n".join(verdict))
     lines += verdict
     out = Path(args.out)

@@ -11,7 +11,10 @@ Usage::
     python benchmarks/bench_focus.py [--budget 0.4] [--no-reference-frame] [--out results/benchmarks]
 
 Prints the table and writes ``focus_measures.md`` and ``focus_measures.csv``
-in the output folder, with the machine description.
+in the output folder, with the machine description. The Markdown file also
+has GDER's frame path at sigma 1.0 and 2.5 px (uint16 and float64 frames,
+whole frame and a 280 x 280 region) and its deviation from the float64
+definition.
 """
 from __future__ import annotations
 
@@ -130,7 +133,29 @@ def run(budget: float, reference_frame: bool):
     return rows
 
 
-def write(rows, out: Path, info: dict, budget: float):
+def gder_frame_rows(budget: float):
+    """GDER frame path by sigma, input dtype and region: best ms and deviation from float64."""
+    from estimators.focus.operators_gradient import gaussian_gradient
+    img, _ = test_frame()
+    rng = np.random.default_rng(5)
+    u16 = np.clip(1500 + 1200 * img + rng.normal(0, 20, img.shape), 0, 4095).astype(np.uint16)
+    roi = (H // 2 - 140, H // 2 + 140, W // 2 - 140, W // 2 + 140)
+    rows = []
+    for sigma in (1.0, 2.5):
+        for label, frame in (("uint16 12-bit frame", u16), ("float64 texture", img)):
+            for where, region in (("640x480", None), ("280x280 region", roi)):
+                a = frame if region is None else frame[region[0]:region[1], region[2]:region[3]]
+                gx, gy = gaussian_gradient(a.astype(np.float64)[None], sigma)     # float64 filters
+                exact = float(np.mean(gx * gx + gy * gy))
+                v = measure("GDER", frame, region=region, sigma=sigma)
+                ms = timeit(lambda: measure("GDER", frame, region=region, sigma=sigma), budget)
+                rows.append((sigma, label, where, ms, v / exact - 1.0))
+                print(f"GDER sigma {sigma} {label:20s} {where:15s} {ms:6.2f} ms  rel. dev. {v / exact - 1:+.1e}",
+                      flush=True)
+    return rows
+
+
+def write(rows, out: Path, info: dict, budget: float, gder_rows=()):
     out.mkdir(parents=True, exist_ok=True)
     fields = list(rows[0])
     with open(out / "focus_measures.csv", "w", newline="") as fh:
@@ -159,8 +184,8 @@ def write(rows, out: Path, info: dict, budget: float):
     fr = np.array([r["frame_ms"] for r in rows])
     wi = np.array([r["windows_ms"] for r in rows])
     lines += ["", f"Median over operators: {np.median(fr):.2f} ms per frame, "
-                  f"{np.median(wi):.3f} ms per 24 windows.", "",
-              "Reading the table: for the one-line statistics and difference operators (ACMO, "
+                  f"{np.median(wi):.3f} ms per 24 windows.", ""]
+    lines += ["Reading the table: for the one-line statistics and difference operators (ACMO, "
               "GLVA, GLVN, HISR, GRAE, GRAS, GRAT, SFRQ, VOLA, BREN) the reference *is* the same "
               "numpy expression, so x ~ 1 on a frame is expected; their window gain comes from "
               "scoring all windows in one call instead of a Python loop. The large frame ratios "
@@ -170,10 +195,23 @@ def write(rows, out: Path, info: dict, budget: float):
               "(GDER, SFIL).", "",
               "Allocator note: on this VM, fresh multi-MB temporaries cost page faults when "
               "glibc hands large blocks back to the OS. In a short fresh process we measured "
-              "DCTR 14.5 ms, CURV 9.7 ms, GDER 5.1 ms per frame, and 7.7 / 4.4 / 2.6 ms with "
+              "DCTR 14.5 ms, CURV 9.7 ms per frame, and 7.7 / 4.4 ms with "
               "`MALLOC_MMAP_THRESHOLD_=268435456 MALLOC_TRIM_THRESHOLD_=268435456 "
               "MALLOC_TOP_PAD_=268435456`; in this long benchmark process glibc's dynamic mmap "
-              "threshold has already risen, so the table is close to the tuned figures.", "", "## Machine", ""]
+              "threshold has already risen, so the table is close to the tuned figures. GDER "
+              "allocates no frame-sized temporaries (cached float32 buffers), so it is not "
+              "affected.", ""]
+    if gder_rows:
+        lines += ["GDER's frame path (the global depth step's measure; target under 2 ms per "
+                  "640 x 480 frame): images with a side above 96 px are filtered in float32 "
+                  "(`cv2.sepFilter2D`, per-thread cached buffers, offset-centred input, squares "
+                  "summed in double); *rel. dev.* is the deviation from the same filters in "
+                  "float64 (float32 rounding). Best of repeats, as above.", "",
+                  "| sigma px | taps | input | scored | ms | rel. dev. |", "|---:|---:|---|---|---:|---:|"]
+        lines += [f"| {s} | {2 * int(4 * s + 0.5) + 1} | {lab} | {where} | {ms:.2f} | {dev:+.1e} |"
+                  for s, lab, where, ms, dev in gder_rows]
+        lines += [""]
+    lines += ["## Machine", ""]
     lines += [f"- {k}: {v}" for k, v in info.items()]
     (out / "focus_measures.md").write_text("\n".join(lines) + "\n")
 
@@ -188,7 +226,8 @@ def main(argv=None):
     info = machine()
     print("\n".join(f"{k}: {v}" for k, v in info.items()), flush=True)
     rows = run(args.budget, not args.no_reference_frame)
-    write(rows, args.out, info, args.budget)
+    gder_rows = gder_frame_rows(args.budget)
+    write(rows, args.out, info, args.budget, gder_rows)
     print(f"wrote {args.out / 'focus_measures.md'} and focus_measures.csv")
     return 0
 
