@@ -59,6 +59,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from .phase import object_phase
+
 __all__ = ["ContourResult", "extract_contour", "REFERENCE_POINTS"]
 
 REFERENCE_POINTS = ("centroid", "distance_max", "enclosing_circle")
@@ -106,6 +108,15 @@ class ContourResult:
         back to ``"half_level"``).
     energy : (M, N) float32 ndarray
         The deviation-energy map f (noise units).
+    phase_sign : int
+        With ``boundary="phase"``: the sign of the TIE phase plateau, +1 when
+        the object is nearer the objective than the focal plane (depth < 0),
+        -1 beyond it (for an object denser than its medium); 0 otherwise.
+    phase_snr : float
+        With ``boundary="phase"``: the plateau's median over the robust
+        spread of the phase map on the background (NaN otherwise); below a
+        few, ``phase_sign`` is not to be trusted (near focus the deviation,
+        and with it the phase map, vanishes).
     """
 
     mask: np.ndarray
@@ -125,6 +136,8 @@ class ContourResult:
     boundary_shift_px: float = 0.0
     boundary: str = ""
     energy: np.ndarray | None = None
+    phase_sign: int = 0
+    phase_snr: float = float("nan")
 
 
 def _as_image(image) -> np.ndarray:
@@ -261,10 +274,39 @@ def _zero_crossing_mask(mask_c, dist, g, f, depth):
     return new, float(mask_c.sum() - new.sum()) / per
 
 
+def _phase_mask(d, region, closing_radius, reg_px, min_area):
+    """Object mask from the TIE phase of ``d`` inside the filled ``region`` (both crops).
+
+    Returns (mask uint8 or None, sign, snr).
+    """
+    from skimage.filters import threshold_otsu
+
+    ph = object_phase(d, region, reg_px=reg_px)
+    if ph is None:
+        return None, 0, float("nan")
+    p, inside = ph.psi, region.astype(bool)
+    vals = p[inside]
+    if not np.ptp(vals) > 0:
+        return None, 0, float("nan")
+    m = ((p > float(threshold_otsu(vals))) & inside).astype(np.uint8)
+    if closing_radius > 0:
+        k = 2 * closing_radius + 1
+        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE,
+                             cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))) & region
+    n, lab, st, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    if n <= 1:
+        return None, 0, float("nan")
+    m = _fill_holes((lab == 1 + int(np.argmax(st[1:, cv2.CC_STAT_AREA]))).astype(np.uint8))
+    if int(m.sum()) < min_area:
+        return None, 0, float("nan")
+    return m, ph.sign, ph.snr
+
+
 def extract_contour(image, *, background="median", sigma: float = 1.5,
                     energy_sigma: float = 2.0, threshold="noise", k_noise: float = 5.0,
                     closing_radius: int = 3, min_area: float = 50.0,
-                    boundary: str = "zero_crossing", reference: str = "centroid") -> ContourResult:
+                    boundary: str = "zero_crossing", reference: str = "centroid",
+                    phase_reg_px: float = 800.0) -> ContourResult:
     """Extract the outer contour of a transparent object and its 2-D position.
 
     Parameters
@@ -288,10 +330,13 @@ def extract_contour(image, *, background="median", sigma: float = 1.5,
         Radius (px) of the disk for morphological closing, >= 0.
     min_area : float
         Smallest object area (px) accepted.
-    boundary : {"zero_crossing", "ridge", "outer"}
+    boundary : {"zero_crossing", "ridge", "outer", "phase"}
         Where to put the mask boundary (see module notes).
     reference : {"centroid", "distance_max", "enclosing_circle"}
         The reference point reported as ``reference_point``.
+    phase_reg_px : float
+        Regularisation length of the phase map for ``boundary="phase"`` (px,
+        > 0; see :func:`estimators.pose.phase.tie_phase`).
 
     Returns
     -------
@@ -307,9 +352,11 @@ def extract_contour(image, *, background="median", sigma: float = 1.5,
     a = _as_image(image)
     if reference not in REFERENCE_POINTS:
         raise ValueError(f"reference: expected one of {REFERENCE_POINTS}, got {reference!r}")
-    if boundary not in ("zero_crossing", "ridge", "outer"):
-        raise ValueError(f"boundary: expected 'zero_crossing', 'ridge' or 'outer', got {boundary!r}")
-    for name, v in (("sigma", sigma), ("energy_sigma", energy_sigma), ("k_noise", k_noise)):
+    if boundary not in ("zero_crossing", "ridge", "outer", "phase"):
+        raise ValueError(f"boundary: expected 'zero_crossing', 'ridge', 'outer' or 'phase', "
+                         f"got {boundary!r}")
+    for name, v in (("sigma", sigma), ("energy_sigma", energy_sigma), ("k_noise", k_noise),
+                    ("phase_reg_px", phase_reg_px)):
         if not (np.isfinite(v) and v > 0):
             raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
     if not (isinstance(closing_radius, (int, np.integer)) and closing_radius >= 0):
@@ -410,6 +457,27 @@ def extract_contour(image, *, background="median", sigma: float = 1.5,
 
     dist = cv2.distanceTransform(mask_c, cv2.DIST_L2, 5)
     shift = 0.0
+    phase_sign, phase_snr = 0, float("nan")
+    if boundary == "phase":
+        # the phase map needs background around the object: a margin, within the frame
+        mg = 16
+        ra, rb = max(y0 - mg, 0), min(y0 + bh + mg, H)
+        ca, cb = max(x0 - mg, 0), min(x0 + bw + mg, W)
+        region = np.zeros((rb - ra, cb - ca), np.uint8)
+        region[y0 - ra:y0 - ra + bh, x0 - ca:x0 - ca + bw] = mask_c[1:-1, 1:-1]
+        pm, phase_sign, phase_snr = _phase_mask(d[ra:rb, ca:cb], region, closing_radius,
+                                                phase_reg_px, min_area)
+        if pm is not None:
+            per = max(cv2.arcLength(max(cv2.findContours(mask_c, cv2.RETR_EXTERNAL,
+                                                         cv2.CHAIN_APPROX_NONE)[0], key=len),
+                                    True), 1.0)
+            new = np.zeros_like(mask_c)
+            new[1:-1, 1:-1] = pm[y0 - ra:y0 - ra + bh, x0 - ca:x0 - ca + bw]
+            shift = float(mask_c.sum() - new.sum()) / per
+            mask_c = new
+            dist = cv2.distanceTransform(mask_c, cv2.DIST_L2, 5)
+        else:
+            boundary = "zero_crossing"      # no plateau: fall back to the edges
     if boundary == "zero_crossing":
         new_mask, shift = _zero_crossing_mask(mask_c, dist, crop_of(g), crop_of(f),
                                               depth=max(4.0 * (sigma + energy_sigma) + 2,
@@ -461,4 +529,5 @@ def extract_contour(image, *, background="median", sigma: float = 1.5,
                          reference_point=points[reference], reference=reference, points=points,
                          area=area, bbox=bbox, valid=not touches, reason=reason,
                          touches_border=touches, background=bg, noise_sigma=sig_n,
-                         threshold=thr, boundary_shift_px=shift, boundary=boundary, energy=f)
+                         threshold=thr, boundary_shift_px=shift, boundary=boundary, energy=f,
+                         phase_sign=int(phase_sign), phase_snr=float(phase_snr))

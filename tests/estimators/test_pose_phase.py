@@ -1,0 +1,95 @@
+"""The TIE phase map and the phase boundary of extract_contour.
+
+The frames obey the transport-of-intensity equation by construction:
+``I = I0 (1 + c laplacian(G * thickness))`` with ``c`` of the sign of
+``-dz`` (an object denser than its medium), plus noise.
+"""
+import cv2
+import numpy as np
+import pytest
+
+from scenes import Microscope, build_gear, euler_zyx_to_matrix
+from estimators.pose.contour import extract_contour
+from estimators.pose.phase import tie_phase
+from estimators.pose.silhouette import SilhouetteRenderer
+
+MIC = Microscope()
+GEAR = build_gear()
+
+
+def tie_frame(cov, c=3.0, blur=2.0, bg=1000.0, noise=10.0, seed=0):
+    """A frame of a uniform slab of footprint ``cov`` at defocus sign -sign(c)."""
+    thick = cv2.GaussianBlur(cov.astype(np.float64), (0, 0), blur)
+    lap = cv2.Laplacian(thick, cv2.CV_64F, ksize=1)
+    img = bg * (1.0 + c * lap)
+    return img + np.random.default_rng(seed).normal(0.0, noise, img.shape)
+
+
+def gear_cov(R, t):
+    return SilhouetteRenderer(GEAR).render(R, t, MIC, shape=MIC.camera.shape, mode="coverage",
+                                           supersample=4)
+
+
+def test_tie_phase_inverts_a_laplacian():
+    yy, xx = np.mgrid[:200, :240]
+    phi = np.exp(-((xx - 117.0) ** 2 + (yy - 93.0) ** 2) / (2 * 12.0 ** 2))
+    lap = cv2.Laplacian(phi, cv2.CV_64F, ksize=1)
+    psi = tie_phase(lap, reg_px=2000.0)
+    # away from the zero frequency the inverse is exact: compare shapes, not offsets
+    a, b = psi - psi[0, 0], phi - phi[0, 0]
+    assert np.corrcoef(a.ravel(), b.ravel())[0, 1] > 0.999
+    assert abs(a.max() / b.max() - 1) < 0.05
+    # strong regularisation damps a large plateau (the documented trade-off)
+    assert np.ptp(tie_phase(lap, reg_px=5.0)) < 0.5 * np.ptp(psi)
+
+
+@pytest.mark.parametrize("c,sign", [(3.0, 1), (-3.0, -1)], ids=["near-side", "far-side"])
+def test_phase_boundary_fills_the_silhouette_and_reads_the_side(c, sign):
+    R, t = euler_zyx_to_matrix(12.0, 6.0, -3.0), np.array([0.8, -0.6, 0.0])
+    cov = gear_cov(R, t)
+    img = tie_frame(cov, c=c, seed=1)
+    res = extract_contour(img, boundary="phase")
+    assert res.valid and res.boundary == "phase"
+    gt = cov > 0.5
+    iou = (gt & res.mask).sum() / (gt | res.mask).sum()
+    assert iou > 0.93
+    rows, cols = np.nonzero(gt)
+    # the inverse Laplacian integrates the noise twice (1/f^2): at 1 % pixel noise
+    # the centroid scatters by about 0.25 px (0.52 px at worst over six seeds)
+    assert np.hypot(*(res.centroid - [cols.mean(), rows.mean()])) < 0.75
+    assert res.phase_sign == sign and res.phase_snr > 5
+    # the other rules report no phase
+    zc = extract_contour(img)
+    assert zc.phase_sign == 0 and np.isnan(zc.phase_snr)
+
+
+def test_phase_boundary_under_uneven_contrast():
+    """Contrast growing fourfold across the object (uneven defocus): the plateau
+    is uneven too, and Otsu's level still puts the mask on the silhouette."""
+    R, t = np.eye(3), np.zeros(3)
+    cov = gear_cov(R, t)
+    img = tie_frame(cov, c=3.0, noise=8.0, seed=2)
+    ramp = np.linspace(0.4, 1.6, img.shape[1])[None, :]
+    img = 1000.0 + (img - 1000.0) * ramp           # contrast grows from left to right
+    rows, cols = np.nonzero(cov > 0.5)
+    truth = np.array([cols.mean(), rows.mean()])
+    ph = extract_contour(img, boundary="phase")
+    assert ph.valid and ph.boundary == "phase"
+    assert np.hypot(*(ph.centroid - truth)) < 1.0
+    assert abs(ph.area / (cov > 0.5).sum() - 1) < 0.15
+
+
+def test_phase_boundary_bad_input():
+    img = tie_frame(gear_cov(np.eye(3), np.zeros(3)))
+    with pytest.raises(ValueError, match="phase_reg_px"):
+        extract_contour(img, boundary="phase", phase_reg_px=0.0)
+    with pytest.raises(ValueError, match="reg_px"):
+        tie_phase(img, reg_px=-1.0)
+    with pytest.raises(ValueError, match="pad_px"):
+        tie_phase(img, pad_px=-2)
+    with pytest.raises(ValueError, match="2-D"):
+        tie_phase(np.zeros(10))
+    bad = img.copy()
+    bad[2, 2] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        tie_phase(bad)
