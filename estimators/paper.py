@@ -16,10 +16,14 @@ from __future__ import annotations
 import numpy as np
 
 from scenes.camera import project
+from scenes.errors import ConfigError
 from .depth import (GlobalDepthTracker, LocalDepthTracker, RigidSide, calibrate_global,
-                    calibrate_local, focus_offset_matched_filter, global_sharpness,
-                    local_sharpness_series)
+                    calibrate_local, calibrate_phase_side, calibrate_window_side,
+                    focus_offset_matched_filter, global_sharpness, local_sharpness_series,
+                    window_mean_deviation)
+from .pose.phase import phase_side
 from .pose.registration import register_features
+from .pose.silhouette import render_silhouette
 from .focus import measure as focus_measure
 from .protocol import CalibrationRun, Estimate, InitialGuess
 
@@ -130,12 +134,28 @@ class LocalDepthEstimator:
         Ours, beyond the paper: one side of focus for all features of the
         rigid body (:class:`estimators.depth.RigidSide`). Off: every feature
         decides alone (the paper).
+    side_cue : {"window", "phase", None}
+        Ours, with ``rigid``: a measured side of focus instead of the rigid
+        rule's prediction, calibrated on the same scan. ``"window"``: each
+        window's mean grey level, odd in defocus where the sharpness is even
+        (:mod:`estimators.depth.window_side`); ``"phase"``: the sign of the
+        whole gear's TIE phase inside its silhouette
+        (:mod:`estimators.depth.phase_side`; it sees the side of the gear's
+        mid-plane, not of one face's features); None: the prediction only.
+        Where the cue does not decide, the prediction is the fallback. If the
+        scan does not support the phase cue, the estimator runs without it
+        and its calibration info says why (``phase_side_error``).
     """
 
     def __init__(self, features: str = "*_tip_*_top", window: int = 15, focus: str = "GLVN",
-                 branch_rule: str = "zone", fit_half_range: float | None = None, rigid: bool = True):
+                 branch_rule: str = "zone", fit_half_range: float | None = None, rigid: bool = True,
+                 side_cue: str | None = "window"):
         self.pattern, self.window, self.focus, self.branch_rule = features, int(window), focus, branch_rule
         self.rigid = bool(rigid)
+        if side_cue not in ("window", "phase", None):
+            raise ConfigError("side_cue", side_cue, "expected 'window', 'phase' or None")
+        self.side_cue = side_cue
+        self.phase_calibration = self.window_cue = None
         self.fit_half_range = fit_half_range
         self.calibration = None
 
@@ -168,7 +188,25 @@ class LocalDepthEstimator:
         self.calibration = calibrate_local(np.where(near, phi, np.nan), zk, self.names,
                                            focus_code=self.focus, window_size=self.window)
         self.k, self.C = k, C
-        return {"method": "local", "focus": self.focus, "window": self.window,
+        phase_info = {}
+        if self.side_cue == "window":
+            means = np.stack([window_mean_deviation(f, uv, self.window) for f in run.frames])
+            self.window_cue = calibrate_window_side(means, zk, self.calibration.b)
+            phase_info["window_mean"] = np.where(np.isfinite(means), means, None).tolist()
+        if self.side_cue == "phase":
+            mask = render_silhouette(model, R, t, micro, shape=micro.camera.shape, fill_holes=True)
+            sides = np.array([phase_side(f, mask) for f in run.frames], dtype=float)
+            phase_info = {"phase_sign": sides[:, 0].astype(int).tolist(),
+                          "phase_snr": np.where(np.isfinite(sides[:, 1]), sides[:, 1], None).tolist()}
+            try:
+                self.phase_calibration = calibrate_phase_side(run.stage_z, sides[:, 0], sides[:, 1])
+                pc = self.phase_calibration
+                phase_info.update(phase_flip_stage=pc.flip_stage, phase_polarity=pc.polarity,
+                                  phase_frames_used=pc.n_used, phase_frames_wrong=pc.n_wrong)
+            except ConfigError as exc:
+                self.phase_calibration = None
+                phase_info["phase_side_error"] = str(exc)
+        return {"method": "local", "focus": self.focus, "window": self.window, **phase_info,
                 "features": self.names, "stage_z": np.asarray(run.stage_z, float).tolist(),
                 "phi": np.where(np.isfinite(phi), phi, None).tolist(),
                 "a": self.calibration.a.tolist(), "b_depth": self.calibration.b.tolist(),
@@ -207,6 +245,12 @@ class LocalDepthEstimator:
         ok = self.calibration.success
         d0 = np.broadcast_to(np.asarray(z0, float), self.calibration.b.shape) - self.calibration.b
         self._side = RigidSide(float(np.median(d0[ok])) if ok.any() else 0.0)
+        self._mask = None
+        self._uv = project(self.model.feature_points[self.idx], self.R, self.t, self.micro)
+        if self.side_cue == "phase" and self.phase_calibration is not None:
+            self._mask = render_silhouette(self.model, self.R, self.t, self.micro,
+                                           shape=self.micro.camera.shape, fill_holes=True)
+            self._flip = self.k * self.phase_calibration.flip_stage - self.calibration.b
 
     def estimate(self, frame: np.ndarray) -> Estimate:
         a = np.asarray(frame)
@@ -217,9 +261,15 @@ class LocalDepthEstimator:
         b = self.calibration.b
         d = est.z - b
         d[~est.valid] = np.nan      # held (the paper's "static") and invalid features: no fresh depth
-        side = None
+        side = hint = None
+        sgn, q = 0, float("nan")
         if self.rigid:
-            d, side = self._side.apply(d, self.tracker)
+            if self.side_cue == "window" and self.window_cue is not None:
+                hint, _ = self.window_cue.side_hint(d, window_mean_deviation(a, self._uv, self.window))
+            elif self._mask is not None:
+                sgn, q = phase_side(a, self._mask)
+                hint = self.phase_calibration.side_hint(d, self._flip, sgn, q)
+            d, side = self._side.apply(d, self.tracker, hint=hint)
         depth[self.idx] = d
         uv = project(np.zeros((1, 3)), self.R, self.t, self.micro)[0]
         return Estimate(uv=uv, R=self.R, feature_depth=depth, valid=bool(np.isfinite(d).any()),
@@ -227,4 +277,6 @@ class LocalDepthEstimator:
                         extra={"phi": est.phi.tolist(), "status": est.status.tolist(),
                                "held": int(est.held.sum()),
                                "held_depth": (est.z - self.calibration.b).tolist(),
-                               "common_side": side})
+                               "common_side": side, "phase_sign": int(sgn),
+                               "phase_snr": float(q) if np.isfinite(q) else None,
+                               "side_hint": hint})

@@ -7,6 +7,10 @@
   switching tracker of eqs. (5)-(6).
 - :mod:`.local_depth`: local depth of CAD feature points from the sharpness
   of small windows around their projections (II-D), eq. (7).
+- :mod:`.phase_side`: the side of focus from the sign of the object's phase
+  (ours), calibrated on the same stage scan.
+- :mod:`.window_side`: the side of each feature's focus from its window's
+  mean grey level (ours), calibrated on the same stage scan.
 """
 from .gaussians import (GaussianSumFit, fit_gaussian_sum, gaussian_sum, gaussian_sum_derivative,
                         information_criteria)
@@ -18,6 +22,8 @@ from .local_depth import (HELD, INVALID, OK, PEAK, STATUS_NAMES, UNCALIBRATED,
                           focus_offset_matched_filter, RigidSide,
                           feature_depths, local_sharpness, local_sharpness_series,
                           solve_local_depth, solve_window_shift, windows_inside)
+from .phase_side import PhaseSideCalibration, calibrate_phase_side
+from .window_side import WindowSideCue, calibrate_window_side, window_mean_deviation
 
 __all__ = ["GaussianSumFit", "fit_gaussian_sum", "gaussian_sum", "gaussian_sum_derivative",
            "information_criteria", "GlobalDepthCalibration", "GlobalDepthEstimate",
@@ -26,4 +32,6 @@ __all__ = ["GaussianSumFit", "fit_gaussian_sum", "gaussian_sum", "gaussian_sum_d
            "LocalDepthCalibration", "LocalDepthEstimate", "LocalDepthTracker",
            "WindowShiftResult", "calibrate_local", "calibrate_local_from_frames",
            "feature_depths", "local_sharpness", "local_sharpness_series", "solve_local_depth",
-           "solve_window_shift", "windows_inside", "focus_offset_matched_filter", "RigidSide"]
+           "solve_window_shift", "windows_inside", "focus_offset_matched_filter", "RigidSide",
+           "PhaseSideCalibration", "calibrate_phase_side",
+           "WindowSideCue", "calibrate_window_side", "window_mean_deviation"]

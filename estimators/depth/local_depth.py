@@ -944,13 +944,16 @@ class RigidSide:
         self.v = 0.0
         self.peak = None      # (side at entry, entered approaching focus, frames, depth at entry)
 
-    def apply(self, d: np.ndarray, tracker: "LocalDepthTracker"):
+    def apply(self, d: np.ndarray, tracker: "LocalDepthTracker", hint: int | None = None):
         """Put the fresh depths ``d`` (F,) on the common side; returns (d, side).
 
         ``d`` holds each feature's depth relative to its focus (NaN where not
         fresh, 0 where clipped at the peak). The per-feature ``tracker``'s
         state (``z``, ``branch``) is moved to the chosen side so that its
         next frame starts there; ``side`` is +1, -1 or None (at the peak).
+        ``hint`` (+1 / -1), a measured side such as the phase sign's
+        (:meth:`estimators.depth.PhaseSideCalibration.side_hint`), overrides
+        the prediction when given.
         """
         d = np.array(d, dtype=float, copy=True)
         b = tracker.calibration.b
@@ -961,7 +964,14 @@ class RigidSide:
         if fresh.any() and not at_peak:
             mag = np.abs(d[fresh])
             m = float(np.median(mag))
-            if self.peak is not None:
+            if hint is not None:
+                S = 1.0 if hint > 0 else -1.0
+                D = S * m
+                n_in = self.peak[2] + 1 if self.peak is not None else 1
+                D_prev = self.peak[3] if self.peak is not None else self.D
+                self.peak = None
+                self.v = 0.5 * self.v + 0.5 * (D - D_prev) / n_in
+            elif self.peak is not None:
                 sgn, approach, n, D_in = self.peak
                 S = -sgn if approach else sgn
                 self.peak = None

@@ -1,0 +1,108 @@
+"""The measured side-of-focus cues: window means and the phase sign."""
+import numpy as np
+import pytest
+
+from scenes.errors import ConfigError
+from estimators.depth import (LocalDepthTracker, RigidSide, calibrate_phase_side,
+                              calibrate_window_side, window_mean_deviation)
+
+
+def odd_curve(x):
+    """A window-mean curve falling monotonically through focus (x = 0)."""
+    return -0.1 * np.tanh(x / 2.0) - 0.05
+
+
+def test_window_mean_deviation_is_the_window_mean():
+    rng = np.random.default_rng(0)
+    f = 1000.0 + rng.normal(0, 5, (60, 80))
+    f[20:35, 30:45] = 800.0
+    uv = np.array([[37.0, 27.0], [10.0, 10.0], [2.0, 2.0], [np.nan, 5.0]])
+    m = window_mean_deviation(f, uv, size=15, background=1000.0)
+    assert m[0] == pytest.approx(f[20:35, 30:45].mean() / 1000.0 - 1.0)
+    assert m[1] == pytest.approx(f[3:18, 3:18].mean() / 1000.0 - 1.0)
+    assert np.isnan(m[2]) and np.isnan(m[3])          # off the image, no centre
+    # gain-invariant with the frame's own background
+    assert np.allclose(window_mean_deviation(3.0 * f, uv[:2], 15), window_mean_deviation(f, uv[:2], 15))
+    with pytest.raises(ConfigError, match="size"):
+        window_mean_deviation(f, uv, size=14)
+
+
+def test_window_cue_tells_the_two_solutions_apart():
+    rng = np.random.default_rng(1)
+    b = np.array([0.3, -0.2, 0.1, 0.0])
+    zk = np.r_[np.linspace(-6, 6, 49), np.linspace(6, -6, 49)]        # up and down
+    means = odd_curve(zk[:, None] - b[None, :]) + rng.normal(0, 0.002, (zk.size, b.size))
+    cue = calibrate_window_side(means, zk, b)
+    assert np.all(cue.noise < 0.004)
+    for z_true in (-3.0, -1.2, 1.5, 4.0):
+        d_true = z_true - b
+        measured = odd_curve(d_true) + rng.normal(0, 0.002, b.size)
+        hint, votes = cue.side_hint(np.abs(d_true), measured)      # the sign is hidden
+        assert hint == np.sign(z_true)
+        assert np.all(votes == np.sign(z_true))
+    # at the peak (d = 0) and for absent features there is no vote
+    hint, votes = cue.side_hint(np.array([0.0, np.nan, 0.0, 0.0]), odd_curve(np.zeros(4)))
+    assert hint is None and not votes.any()
+
+
+def test_window_cue_abstains_on_an_even_curve():
+    b = np.zeros(3)
+    zk = np.linspace(-5, 5, 41)
+    means = np.exp(-zk[:, None] ** 2 / 4) + 0.0 * b        # even: both solutions look alike
+    means = means + np.random.default_rng(2).normal(0, 0.01, means.shape)
+    cue = calibrate_window_side(means, zk, b)
+    hint, votes = cue.side_hint(np.full(3, 2.0), np.full(3, np.exp(-1.0)))
+    assert hint is None and not votes.any()
+
+
+def test_rigid_side_follows_the_hint_over_its_prediction():
+    class _T:        # the attributes RigidSide moves
+        def __init__(self, n):
+            self.calibration = type("C", (), {"b": np.zeros(n)})()
+            self.z = np.zeros(n)
+            self.branch = np.zeros(n, int)
+
+    tr = _T(3)
+    side = RigidSide(d0=-3.0)
+    side.v = -0.5                                      # moving away from focus, nearer side
+    d, s = side.apply(np.full(3, 2.0), tr)             # prediction: -2.5 -> the near side
+    assert s == -1 and np.all(d == -2.0)
+    d, s = side.apply(np.full(3, 2.0), tr, hint=1)     # a measured side wins
+    assert s == 1 and np.all(d == 2.0) and np.all(tr.branch == 1)
+
+
+def test_phase_side_calibration_finds_the_flip():
+    stage = np.r_[np.arange(-12, 14.5, 0.5), np.arange(14, -12.5, -0.5)]
+    signs = np.where(stage < 1.25, 1, -1)
+    snr = np.full(stage.size, 20.0)
+    signs[np.argmin(np.abs(stage - 1.0))] = -1         # one misread frame near the flip
+    cal = calibrate_phase_side(stage, signs, snr)
+    assert cal.polarity == 1 and abs(cal.flip_stage - 1.25) <= 0.5 and cal.n_wrong == 1
+    assert cal.stage_below(1, 20.0) is True and cal.stage_below(-1, 20.0) is False
+    assert cal.stage_below(1, 1.0) is None                 # below snr_min
+    # features focused at b (d = s - b): far beyond the flip only the + solution agrees
+    flip = cal.flip_stage - np.array([0.0, 0.5])
+    assert cal.side_hint(np.array([4.0, 4.0]), flip, -1, 20.0) == 1
+    assert cal.side_hint(np.array([4.0, 4.0]), flip, 1, 20.0) == -1
+    assert cal.side_hint(np.array([0.2, 0.1]), flip, 1, 20.0) is None   # both agree: undecided
+    # an object less dense than its medium: the polarity flips
+    assert calibrate_phase_side(stage, -signs, snr).polarity == -1
+
+
+def test_phase_side_calibration_rejects_a_useless_scan():
+    stage = np.linspace(-5, 5, 21)
+    with pytest.raises(ConfigError, match="flips"):
+        calibrate_phase_side(stage, np.ones(21), np.full(21, 10.0))
+    with pytest.raises(ConfigError, match="usable"):
+        calibrate_phase_side(stage, np.where(stage < 0, 1, -1), np.full(21, 1.0))
+    noisy = np.random.default_rng(3).choice([-1, 1], 21)
+    with pytest.raises(ConfigError, match="does not follow"):
+        calibrate_phase_side(stage, noisy, np.full(21, 10.0))
+    with pytest.raises(ConfigError, match="signs"):
+        calibrate_phase_side(stage, np.ones(5), np.ones(21))
+
+
+def test_local_estimator_rejects_an_unknown_side_cue():
+    from estimators.paper import LocalDepthEstimator
+    with pytest.raises(ConfigError, match="side_cue"):
+        LocalDepthEstimator(side_cue="sharpness")
