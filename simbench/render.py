@@ -25,9 +25,15 @@ from scenes.camera import project
 from scenes.scenario import Scenario, scenario_from_dict
 
 __all__ = ["frame_seed", "frame_truth", "FrameRenderer", "render_dataset", "estimate_mc_noise",
-           "software_versions"]
+           "noise_pair_streams", "default_noise_pairs", "software_versions"]
 
 STREAM_RENDER, STREAM_CAMERA, STREAM_NOISE_CHECK = 0, 1, 2
+#: streams from here on belong to the noise check's further seed pairs (noise_pair_streams)
+STREAM_NOISE_PAIRS = 1 << 16
+#: seed pairs of :func:`estimate_mc_noise` by default, and the most a dataset's check uses
+#: by default (:func:`default_noise_pairs`)
+NOISE_PAIRS = 4
+NOISE_PAIRS_LIMIT = 256
 
 
 def frame_seed(seed: int, index: int, stream: int = STREAM_RENDER) -> int:
@@ -97,43 +103,122 @@ class FrameRenderer:
         return self.digitise(i, rad), rad
 
 
-def estimate_mc_noise(renderer: FrameRenderer, i: int, radiance: np.ndarray | None = None) -> dict:
+def noise_pair_streams(j: int) -> tuple[int, int]:
+    """Random streams of the two renders of noise-check pair ``j``.
+
+    Pair 0 is the frame itself (:data:`STREAM_RENDER`) against
+    :data:`STREAM_NOISE_CHECK`, the one pair of manifests before ``n_pairs``;
+    pair j >= 1 uses streams ``STREAM_NOISE_PAIRS + 2 j`` and ``+ 2 j + 1``.
+    """
+    if j == 0:
+        return STREAM_RENDER, STREAM_NOISE_CHECK
+    return STREAM_NOISE_PAIRS + 2 * j, STREAM_NOISE_PAIRS + 2 * j + 1
+
+
+def default_noise_pairs(frames: int) -> int:
+    """Seed pairs of a dataset's noise check: one per 20 frames, 1 to :data:`NOISE_PAIRS`.
+
+    The check renders its frame twice per pair, so it costs at most ~10 % of
+    the dataset's render time (2 x 4 renders for 100 frames); a short
+    dataset keeps the single pair it always had.
+    """
+    return min(NOISE_PAIRS, max(1, int(frames) // 20))
+
+
+def _check_pairs(pairs, name: str) -> int:
+    from scenes.errors import require
+    require(isinstance(pairs, (int, np.integer)) and not isinstance(pairs, bool)
+            and 1 <= pairs <= NOISE_PAIRS_LIMIT, name, pairs,
+            f"must be an integer in [1, {NOISE_PAIRS_LIMIT}]")
+    return int(pairs)
+
+
+def estimate_mc_noise(renderer: FrameRenderer, i: int, radiance: np.ndarray | None = None,
+                      pairs: int = NOISE_PAIRS) -> dict:
     """Monte Carlo noise of frame ``i`` against the camera's noise.
 
-    Two renders of the frame with independent seeds, both through the PSF:
-    the per-pixel MC standard deviation is std(a - b) / sqrt(2). Reported
-    relative to the background radiance, on the background (pixels within 2 %
-    of it in the mean image) and on the object (the rest), beside the camera's
-    shot noise at the background level and its read noise, as fractions of
-    the background signal, and its shot noise at mid grey (half the full
-    well) as a fraction of that signal.
+    ``pairs`` pairs of renders of the frame, every render with its own seed
+    (:func:`noise_pair_streams`), all through the PSF. Per pair j the
+    per-pixel MC variance is estimated as var(a_j - b_j) / 2 over a pixel
+    class; the reported noise is the root of its mean over the pairs, with a
+    leave-one-pair-out (jackknife) standard error (``None`` for one pair):
+    for fixed pixel classes it is the pairs' scatter / sqrt(pairs) (delta
+    method), and it also covers the classes' dependence on the noise. One pair
+    scatters by ~2 % (320x240, 16-48 spp) to ~13 % (640x480, 48 spp
+    brightfield: rare bright outliers); the error falls as 1 / sqrt(pairs).
+
+    Reported relative to the background radiance, on the background (pixels
+    within 2 % of it in the mean of all the renders, smoothed) and on the
+    object (the rest), beside the camera's shot noise at the background level
+    and its read noise, as fractions of the background signal, and its shot
+    noise at mid grey (half the full well) as a fraction of that signal.
+
+    ``radiance`` is the frame's own raw radiance (the first render of pair 0)
+    when the caller has it.
     """
-    a = renderer.optical(radiance if radiance is not None else renderer.radiance(i))
-    b = renderer.optical(renderer.radiance(i, STREAM_NOISE_CHECK))
+    pairs = _check_pairs(pairs, "pairs")
     bg = renderer.background
-    diff = (a.astype(np.float64) - b) / bg
-    mean = 0.5 * (a.astype(np.float64) + b) / bg
+    diffs, sums = [], []
+    for j in range(pairs):
+        sa, sb = noise_pair_streams(j)
+        ra = radiance if (j == 0 and radiance is not None) else renderer.radiance(i, sa)
+        a = renderer.optical(ra).astype(np.float64)
+        b = renderer.optical(renderer.radiance(i, sb)).astype(np.float64)
+        diffs.append((a - b) / bg)
+        sums.append((a + b) / bg)
     from scipy import ndimage
-    # background: flat pixels far from the object (smoothed mean within 2 %)
-    smooth = ndimage.uniform_filter(mean, 9)
-    is_bg = np.abs(smooth - 1.0) < 0.02
-    is_obj = ~ndimage.binary_dilation(is_bg, iterations=2)
 
-    def robust_std(x):
-        if x.size < 16:
-            return None
-        return float(np.std(x) / np.sqrt(2.0))
+    def classes(keep):
+        """(background, object) pixel masks from the mean of the pairs ``keep``."""
+        mean = sum(sums[k] for k in keep) / (2.0 * len(keep))
+        # background: flat pixels far from the object (smoothed mean within 2 %)
+        is_bg = np.abs(ndimage.uniform_filter(mean, 9) - 1.0) < 0.02
+        return is_bg, ~ndimage.binary_dilation(is_bg, iterations=2)
 
+    def variances(keep, mask):
+        return np.array([np.var(diffs[k][mask]) / 2.0 for k in keep])
+
+    every = list(range(pairs))
+    is_bg, is_obj = classes(every)
+    # leave-one-pair-out (jackknife) estimates: the standard error then also
+    # covers the pixel classes' own dependence on the noise (small films)
+    loo = [classes([k for k in every if k != j]) for j in every] if pairs > 1 else []
+
+    def pooled(c):
+        """(noise, its standard error, per-pair noise) of pixel class ``c``; Nones below 16 px."""
+        mask = (is_bg, is_obj)[c]
+        if mask.sum() < 16:
+            return None, None, None
+        v = variances(every, mask)
+        mc = float(np.sqrt(v.mean()))
+        se = None
+        if pairs > 1:
+            theta = []
+            for j, m in enumerate(loo):
+                if m[c].sum() < 16:
+                    break
+                theta.append(np.sqrt(variances([k for k in every if k != j], m[c]).mean()))
+            else:
+                theta = np.array(theta)
+                se = float(np.sqrt((pairs - 1) / pairs * np.sum((theta - theta.mean()) ** 2)))
+        return mc, se, [float(np.sqrt(x)) for x in v]
+
+    mc_bg, se_bg, per_bg = pooled(0)
+    mc_obj, se_obj, per_obj = pooled(1)
     cam = renderer.scenario.microscope.camera
     e_bg = cam.background_electrons
     shot_bg = 1.0 / np.sqrt(e_bg) if e_bg > 0 else None
     mid = cam.full_well_e / 2.0
     out = {
-        "frame": int(i), "spp": renderer.scenario.render.spp,
-        "mc_noise_background": robust_std(diff[is_bg]),
-        "mc_noise_object": robust_std(diff[is_obj]),
-        "mc_noise_object_p95": float(np.percentile(np.abs(diff[is_obj]), 95) / np.sqrt(2.0))
-        if is_obj.sum() >= 16 else None,
+        "frame": int(i), "spp": renderer.scenario.render.spp, "n_pairs": pairs,
+        "mc_noise_background": mc_bg,
+        "mc_noise_background_se": se_bg,
+        "mc_noise_object": mc_obj,
+        "mc_noise_object_se": se_obj,
+        "mc_noise_object_p95": float(np.percentile(np.abs(np.concatenate(
+            [d[is_obj] for d in diffs])), 95) / np.sqrt(2.0)) if is_obj.sum() >= 16 else None,
+        "mc_noise_background_per_pair": per_bg,
+        "mc_noise_object_per_pair": per_obj,
         "object_pixels": int(is_obj.sum()),
         "camera_shot_noise_background": shot_bg,
         "camera_shot_noise_mid_grey": float(1.0 / np.sqrt(mid)),
@@ -194,7 +279,8 @@ def _workers(scenario: Scenario, workers: int | None) -> int:
 
 
 def render_dataset(scenario: Scenario, out_dir: str | Path, workers: int | None = None,
-                   progress: bool = True, noise_check: bool = True, dask=None):
+                   progress: bool = True, noise_check: bool = True, dask=None,
+                   noise_pairs: int | None = None):
     """Render (or resume) the dataset of ``scenario`` into ``out_dir``.
 
     Returns the finished :class:`simbench.dataset.Dataset`. Frames already
@@ -210,7 +296,13 @@ def render_dataset(scenario: Scenario, out_dir: str | Path, workers: int | None 
     with one command each (``dask scheduler`` / ``dask worker ADDRESS``) on
     any machines that share the package, and nothing to run for the local
     default.
+
+    ``noise_check`` records the Monte Carlo noise of the sharpest frame in the
+    manifest (:func:`estimate_mc_noise`) from ``noise_pairs`` seed pairs,
+    by default :func:`default_noise_pairs` of the frame count.
     """
+    n_pairs = default_noise_pairs(scenario.frames) if noise_pairs is None else \
+        _check_pairs(noise_pairs, "noise_pairs")
     from .backend import init
     init()
     from .dataset import DatasetWriter
@@ -268,7 +360,7 @@ def render_dataset(scenario: Scenario, out_dir: str | Path, workers: int | None 
         local = local or FrameRenderer(scenario)
         depth_c = np.abs(poses.t[:, 2] - poses.focal_z)
         k = int(np.argmin(depth_c))  # the sharpest frame shows the most edge noise
-        noise = estimate_mc_noise(local, k)
+        noise = estimate_mc_noise(local, k, pairs=n_pairs)
     extra = {"render_seconds": elapsed, "frames_rendered": len(todo), "workers": n_workers,
              "background_radiance": (local.background if local else None)}
     return writer.finalize(noise, extra)
