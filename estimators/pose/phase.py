@@ -155,8 +155,9 @@ def object_phase(deviation, region, reg_px: float = 800.0, ring_px: int = 4):
     if not (isinstance(ring_px, (int, np.integer)) and ring_px >= 0):
         raise ValueError(f"ring_px: must be an integer >= 0 px, got {ring_px!r}")
     inside = reg.astype(bool)
-    k = 2 * int(ring_px) + 1
-    ring = cv2.dilate(reg, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))) == 0
+    # distance to the region (Euclidean, 3x3 mask): cheaper than a large dilation
+    dist = cv2.distanceTransform((~inside).astype(np.uint8), cv2.DIST_L2, 3)
+    ring = dist > ring_px
     if int(ring.sum()) < 50:
         ring = np.zeros_like(inside)
         ring[[0, -1], :] = True
@@ -164,14 +165,20 @@ def object_phase(deviation, region, reg_px: float = 800.0, ring_px: int = 4):
         ring &= ~inside
     if int(ring.sum()) < 8 or int(inside.sum()) < 8:
         return None
-    psi = tie_phase(d - np.float32(np.median(d[ring])), reg_px=reg_px)
     rr, cc = np.nonzero(ring)
+    step = max(1, rr.size // 20000)          # the statistics of the surroundings from a sample
+    rr, cc = rr[::step], cc[::step]
+    psi = tie_phase(d - np.float32(np.median(d[rr, cc])), reg_px=reg_px)
+    v = psi[rr, cc].astype(np.float64)
     A = np.stack([np.ones(rr.size), cc - cc.mean(), rr - rr.mean()], axis=1)
-    coef = np.linalg.lstsq(A, psi[ring].astype(np.float64), rcond=None)[0]
-    yy, xx = np.mgrid[:psi.shape[0], :psi.shape[1]]
-    psi = psi - (coef[0] + coef[1] * (xx - cc.mean()) + coef[2] * (yy - rr.mean())).astype(np.float32)
-    base = float(np.median(psi[ring]))
-    spread = 1.4826 * float(np.median(np.abs(psi[ring] - base)))
+    coef = np.linalg.solve(A.T @ A, A.T @ v)
+    plane_x = (coef[1] * (np.arange(psi.shape[1]) - cc.mean())).astype(np.float32)
+    plane_y = (coef[0] + coef[2] * (np.arange(psi.shape[0]) - rr.mean())).astype(np.float32)
+    psi -= plane_y[:, None]
+    psi -= plane_x[None, :]
+    vr = psi[rr, cc]
+    base = float(np.median(vr))
+    spread = 1.4826 * float(np.median(np.abs(vr - base)))
     sign = 1 if float(np.mean(psi[inside])) >= base else -1
     p = np.float32(sign) * (psi - np.float32(base))
     plateau = float(np.median(p[inside]))
