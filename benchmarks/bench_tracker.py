@@ -123,7 +123,9 @@ def sequence(T=60):
 
 
 def run_case(global_region: str, cal_frames, seq, repeats: int) -> dict:
-    tr = PaperTracker(global_region=global_region)
+    # these frames model an absorbing rim (DoG): the zero-crossing contour, not the phase default
+    tr = PaperTracker(global_region=global_region,
+                      contour_params={"threshold": "otsu", "boundary": "zero_crossing"})
     t0 = time.perf_counter()
     tr.calibrate(CalibrationRun(frames=cal_frames, stage_z=S_CAL, microscope=MIC, model=GEAR,
                                 clicks=clicks_for(R_CAL, world_t(T_CAL_XY, 0.0), seed=1)))

@@ -59,9 +59,11 @@ from scenes.model import ObjectModel
 
 from .depth import (HELD, INVALID, OK, PEAK, UNCALIBRATED, GlobalDepthTracker,
                     LocalDepthCalibration, LocalDepthTracker, calibrate_global, calibrate_local,
-                    focus_offset_matched_filter, RigidSide,
-                    local_sharpness, local_sharpness_series)
+                    focus_offset_matched_filter, RigidSide, calibrate_phase_side,
+                    calibrate_window_side,
+                    local_sharpness, local_sharpness_series, window_mean_deviation)
 from .focus import get as focus_get, measure as focus_measure, measure_frames
+from .pose.phase import phase_side
 from .pose import (KalmanFilter, TemplateOrientationEstimator, extract_contour, mirror_twin,
                    pose_constant_velocity_model, pose_to_measurement, recentre,
                    register_features, state_to_pose, symmetric_geodesic_deg)
@@ -304,6 +306,18 @@ class PaperTracker:
     rigid : bool
         One side of focus for all local features of the rigid body
         (:class:`estimators.depth.RigidSide`, ours); off: each feature alone.
+    global_side_cue : {"phase", None}
+        The global method's branch (eqs. 5-6: which side of the split z_s)
+        measured from the sign of the gear's TIE phase inside its silhouette
+        at the current pose (:func:`estimators.pose.phase.phase_side`), with
+        the flip fitted on the calibration scan
+        (:func:`estimators.depth.calibrate_phase_side`); where the sign does
+        not decide, the switching rules do. None: the rules only (the paper).
+    side_cue : {"window", None}
+        With ``rigid``: the side measured from each window's mean grey level
+        (odd in defocus; :mod:`estimators.depth.window_side`), calibrated on
+        the scan at the calibration pose, instead of the rigid rule's
+        prediction where it decides; None: the prediction only.
     r_centroid : float
         Measurement noise (um, std) of the contour centroid, the position the
         filter measures when the template result is rejected; a defocused
@@ -334,7 +348,8 @@ class PaperTracker:
                  contour_region: str = "object", contour_margin_px: int = 40,
                  mirror_chi2: float = 9.0, shift_search_um: float = 1.5,
                  click_sigma_px: float | None = None, rigid: bool = True,
-                 r_centroid: float = 0.3):
+                 r_centroid: float = 0.3, side_cue: str | None = "window",
+                 global_side_cue: str | None = None):
         focus_get(global_focus)
         focus_get(local_focus)
         if global_region not in ("object", "frame"):
@@ -361,6 +376,14 @@ class PaperTracker:
         self.hold_fraction = float(hold_fraction)
         self.dt = float(dt)
         self.rigid = bool(rigid)
+        if side_cue not in ("window", None):
+            raise ConfigError("side_cue", side_cue, "expected 'window' or None")
+        self.side_cue = side_cue
+        self.window_cue = None
+        if global_side_cue not in ("phase", None):
+            raise ConfigError("global_side_cue", global_side_cue, "expected 'phase' or None")
+        self.global_side_cue = global_side_cue
+        self.phase_calibration = None
         self._side = None
         if not (r_centroid > 0):
             raise ConfigError("r_centroid", r_centroid, "must be > 0 (um)")
@@ -370,7 +393,7 @@ class PaperTracker:
         self.orientation_params = {"max_templates": 100, **(orientation_params or {})}
         self.init_orientation_params = {"step_deg": 1.0, "directions": "axes+diagonals",
                                         **(init_orientation_params or {})}
-        self.contour_params = {"threshold": "otsu", **(contour_params or {})}
+        self.contour_params = {"threshold": "otsu", "boundary": "phase", **(contour_params or {})}
         self.mirror_chi2 = float(mirror_chi2)
         self.shift_search_um = float(shift_search_um)
         self.local_min_r2 = float(local_min_r2)
@@ -536,6 +559,11 @@ class PaperTracker:
 
     def _uv(self, R, t) -> np.ndarray:
         return project(np.zeros((1, 3)), R, np.r_[t[:2], 0.0], self.microscope)[0]
+
+    def _silhouette(self, R, t) -> np.ndarray:
+        """The filled silhouette (bool, frame shape) at pose (R, t)."""
+        return self._orient.renderer.render(R, np.r_[t[:2], 0.0], self.microscope,
+                                            shape=self.microscope.camera.shape, fill_holes=True)
 
     def _feature_uv(self, R, t) -> np.ndarray:
         P = self.model.feature_points[self._local_idx]
@@ -743,12 +771,28 @@ class PaperTracker:
         self._local_table = (zt, pt)
         self.local_calibration_stage = cal_s
         self.local_calibration = depth_calibration_from_stage(cal_s, k)
+        if self.side_cue == "window":
+            means = np.stack([window_mean_deviation(f, uv_l, self.window_size) for f in frames])
+            self.window_cue = calibrate_window_side(means, k * s, k * cal_s.b)
         ok = cal_s.calibrated
         # origin in focus at s0: depth of the origin = k (s - s0)
         h = self._heights(R)
         self._origin_focus_stage = (float(np.median(cal_s.b[ok] + h[ok] / k)) if ok.any()
                                     else float(self.global_calibration.z_s))
 
+        self.phase_calibration = None
+        if self.global_side_cue == "phase":
+            sil = self._silhouette(R, t)
+            sides = np.array([phase_side(f, sil) for f in frames], dtype=float)
+            ph = {"sign": sides[:, 0].astype(int), "snr": sides[:, 1]}
+            try:
+                pc = calibrate_phase_side(s, sides[:, 0], sides[:, 1])
+                self.phase_calibration = pc
+                ph.update(flip_stage=pc.flip_stage, polarity=pc.polarity, n_used=pc.n_used,
+                          n_wrong=pc.n_wrong)
+            except ConfigError as exc:
+                ph["error"] = str(exc)
+            info["phase_side"] = ph
         info.update({
             "phi": phi_g, "region": list(region), "focus": self.global_focus,
             "pose": {"R": R, "t": t}, "local_uv": uv_l, "local_phi": phi_l,
@@ -1046,7 +1090,12 @@ class PaperTracker:
         fresh = (loc.status == OK) | (loc.status == PEAK)
         if self._side is not None:     # one side of focus for the rigid body
             b = self.local_calibration.b
-            d, _ = self._side.apply(np.where(fresh, loc.z - b, np.nan), self._local)
+            d_f = np.where(fresh, loc.z - b, np.nan)
+            hint = None
+            if self.window_cue is not None:
+                hint, _ = self.window_cue.side_hint(
+                    d_f, window_mean_deviation(frame, self._feature_uv(R, t), self.window_size))
+            d, _ = self._side.apply(d_f, self._local, hint=hint)
             loc.z[fresh] = b[fresh] + d[fresh]
         fd[self._local_idx] = np.where(fresh, loc.z, np.nan)
         st[self._local_idx] = loc.status
@@ -1057,7 +1106,12 @@ class PaperTracker:
         ta = time.perf_counter()
         region = self._box(uv)
         phi = focus_measure(self.global_focus, frame, region=region, **self.global_focus_params)
-        g = self._global.update(phi)
+        branch = None
+        sgn, q = 0, math.nan
+        if self.phase_calibration is not None:
+            sgn, q = phase_side(frame, self._silhouette(R, t))
+            branch = self.phase_calibration.branch_hint(*self._global.candidates(phi), sgn, q)
+        g = self._global.update(phi, branch=branch)
         timings["global_depth"] = time.perf_counter() - ta
         # -- commit
         self._pose = (R, t)
@@ -1088,6 +1142,7 @@ class PaperTracker:
                                "branch": int(g.branch), "global_valid": bool(g.valid),
                                "global_reason": g.reason, "region": region,
                                "template_score": float(ori.score),
+                               "phase_sign": int(sgn), "global_branch_measured": branch,
                                "template_accepted": bool(accepted),
                                "ambiguous": self._ambiguous, "contour_uv": contour.centroid,
                                "timings": dict(timings)})

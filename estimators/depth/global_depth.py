@@ -504,8 +504,20 @@ class GlobalDepthTracker:
         p, zz = self._tables[k - 1]
         return float(np.interp(phi, p, zz))
 
-    def update(self, phi: float) -> GlobalDepthEstimate:
-        """Estimate the depth of the next frame from its sharpness ``phi``."""
+    def candidates(self, phi: float) -> tuple[float, float]:
+        """The depths of sharpness ``phi`` on branch 1 (z <= z_s) and branch 2."""
+        return self._inv(float(phi), 1), self._inv(float(phi), 2)
+
+    def update(self, phi: float, branch: int | None = None) -> GlobalDepthEstimate:
+        """Estimate the depth of the next frame from its sharpness ``phi``.
+
+        ``branch`` (1 or 2), a branch measured by other means (e.g. the
+        phase sign, :meth:`estimators.depth.PhaseSideCalibration.branch_hint`),
+        overrides the switching rules for this frame; the rules' state
+        (velocity, peak zone) is kept up to date.
+        """
+        if branch is not None and branch not in (1, 2):
+            raise ConfigError("branch", branch, "must be 1, 2 or None")
         phi = float(phi)
         if not math.isfinite(phi):
             held = math.nan if self.z is None else self.z
@@ -544,8 +556,11 @@ class GlobalDepthTracker:
                     note = "jumped over the peak"
         if not self.in_zone and phi < self.zone_rearm:
             self._armed = True
+        if branch is not None and branch != k:
+            k, switched = branch, True
+            note = "measured branch"
         k_report = k
-        approaching = self.in_zone and self._entry == "approach"
+        approaching = self.in_zone and self._entry == "approach" and branch is None
         if approaching:
             # inside the zone: report on the side the entry motion predicts
             self._n_zone += 1

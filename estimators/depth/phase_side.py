@@ -70,6 +70,22 @@ class PhaseSideCalibration:
             return None
         return bool(sign == self.polarity)
 
+    def branch_hint(self, z1: float, z2: float, sign: int, snr: float) -> int | None:
+        """The global method's branch (1: z <= z_s, 2: beyond) from one frame's sign.
+
+        ``z1``, ``z2``: the stage positions of the frame's sharpness on the
+        two branches (:meth:`GlobalDepthTracker.candidates`). The branch whose
+        candidate lies on the side of the flip the sign says; None when the
+        sign is unusable or both (or neither) candidates agree with it.
+        """
+        below = self.stage_below(sign, snr)
+        if below is None or not (np.isfinite(z1) and np.isfinite(z2)):
+            return None
+        ok1, ok2 = (z1 < self.flip_stage) == below, (z2 < self.flip_stage) == below
+        if ok1 == ok2:
+            return None
+        return 1 if ok1 else 2
+
     def side_hint(self, d: np.ndarray, flip: np.ndarray, sign: int, snr: float) -> int | None:
         """The rigid body's side of focus (+1 beyond, -1 nearer) from one frame's sign.
 

@@ -232,3 +232,19 @@ def test_end_to_end_on_frames_of_a_two_faced_transparent_object():
     assert np.sqrt(np.mean((tr.z - z_true) ** 2)) < 0.1
     far = GlobalDepthTracker(cal, z0=-2.0).update(global_sharpness([frame(-10.0)])[0])
     assert not far.valid and far.value == pytest.approx(lo)
+
+
+def test_a_measured_branch_overrides_the_rules(cal):
+    """update(phi, branch=...) takes the branch given (e.g. by the phase sign); the
+    candidates are the two branches' depths of one sharpness."""
+    tr = GlobalDepthTracker(cal, z0=cal.z_s - 3.0)
+    phi = float(gaussian_sum(np.array([cal.z_s - 2.0]), A, B, C)[0])
+    z1, z2 = tr.candidates(phi)
+    assert z1 < cal.z_s < z2
+    e = tr.update(phi)                       # the rules keep branch 1
+    assert e.branch == 1 and e.value == pytest.approx(z1)
+    e = tr.update(phi, branch=2)             # measured: beyond the split
+    assert e.branch == 2 and e.switched and e.value == pytest.approx(z2)
+    assert tr.update(phi).branch == 2        # and the state follows
+    with pytest.raises(ConfigError, match="branch"):
+        tr.update(phi, branch=3)

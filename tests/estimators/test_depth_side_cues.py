@@ -106,3 +106,85 @@ def test_local_estimator_rejects_an_unknown_side_cue():
     from estimators.paper import LocalDepthEstimator
     with pytest.raises(ConfigError, match="side_cue"):
         LocalDepthEstimator(side_cue="sharpness")
+
+
+# -- the window cue in LocalDepthEstimator, on frames whose window mean is odd in depth
+
+def _odd_frame(model, stage_z, rng, micro, k):
+    """Textured tooth-corner patches blurred by their depth (even), on a smooth
+    blob whose brightness is odd in depth (-8 % tanh(d / 2): the Becke balance)."""
+    from scipy import ndimage
+    from scenes.camera import project
+    H, W = micro.camera.shape
+    img = np.ones((H, W))
+    uv = project(model.feature_points, np.eye(3), np.zeros(3), micro)
+    depth = model.feature_points[:, 2] + k * stage_z
+    tex = np.random.default_rng(0).normal(0, 1, (9, 9))
+    yy, xx = np.mgrid[-20:21, -20:21]
+    blob = np.exp(-(xx ** 2 + yy ** 2) / (2 * 8.0 ** 2))
+    for (u, v), d in zip(uv, depth):
+        patch = np.zeros((41, 41))
+        patch[16:25, 16:25] = tex
+        patch = 0.5 * ndimage.gaussian_filter(patch, 0.6 + 0.9 * abs(d))
+        patch -= 0.08 * np.tanh(d / 2.0) * blob
+        r, c = int(round(v)) - 20, int(round(u)) - 20
+        img[r:r + 41, c:c + 41] += patch
+    return img * 1000 + rng.normal(0, 10.0, img.shape)
+
+
+@pytest.mark.parametrize("cue,ok", [("window", True), (None, False)])
+def test_window_cue_survives_a_turn_around_at_the_peak(cue, ok):
+    """The top face comes up to its focus and goes back the way it came. The rigid
+    rule alone reads a stay at the peak entered while approaching as a passage
+    (wrong side after it); the window means see the side."""
+    from estimators.paper import LocalDepthEstimator
+    from estimators.protocol import CalibrationRun, Clicks, InitialGuess
+    from scenes.camera import Camera, Microscope, project
+    from scenes.gear import build_gear
+    micro = Microscope(camera=Camera(width=400, height=320))
+    k = micro.optics.axial_scale
+    model = build_gear()
+    rng = np.random.default_rng(5)
+    z_cal = np.concatenate([np.linspace(-10, 10, 41), np.linspace(10, -10, 41)[1:]])
+    frames = np.stack([_odd_frame(model, z, rng, micro, k) for z in z_cal])
+    names = model.select("*_tip_*_top")[:8]
+    uv = project(model.feature_points[model.feature_index(names)], np.eye(3), np.zeros(3), micro)
+    clicks = Clicks(names=names, uv=uv)
+    est = LocalDepthEstimator(side_cue=cue)
+    est.calibrate(CalibrationRun(frames, z_cal, micro, model, clicks))
+    z0 = -5.6 / k                                       # the top face in focus
+    s = z0 - 3.0 + 3.0 * np.sin(np.linspace(0, np.pi, 25))   # up to focus and back
+    est.reset(InitialGuess(micro, model, clicks, stage_z=float(s[0])))
+    wrong = total = 0
+    for z in s:
+        e = est.estimate(_odd_frame(model, z, rng, micro, k))
+        d = e.feature_depth[est.idx]
+        true = (model.feature_points[est.idx, 2] + k * z) - (model.feature_points[est.idx, 2] + k * z0)
+        far = np.isfinite(d) & (np.abs(true) > 1.0)
+        wrong += int(np.sum(np.sign(d[far]) != np.sign(true[far])))
+        total += int(far.sum())
+    assert total > 50
+    assert (wrong <= 0.05 * total) == ok, (wrong, total)
+
+
+def test_phase_branch_hint_for_the_global_method():
+    stage = np.linspace(-10, 10, 41)
+    cal = calibrate_phase_side(stage, np.where(stage < 1.25, 1, -1), np.full(41, 20.0))
+    assert cal.branch_hint(-3.0, 6.0, 1, 20.0) == 1       # below the flip: the lower candidate
+    assert cal.branch_hint(-3.0, 6.0, -1, 20.0) == 2
+    assert cal.branch_hint(3.0, 6.0, -1, 20.0) is None     # both beyond the flip
+    assert cal.branch_hint(-3.0, 6.0, 1, 1.0) is None      # sign not trusted
+
+
+def test_depth_near_peak_inverts_the_window_curve():
+    rng = np.random.default_rng(7)
+    b = np.zeros(3)
+    zk = np.r_[np.linspace(-6, 6, 61), np.linspace(6, -6, 61)]
+    means = odd_curve(zk[:, None] - b) + rng.normal(0, 0.001, (zk.size, 3))
+    cue = calibrate_window_side(means, zk, b)
+    d_true = np.array([-0.8, 0.3, 1.1])
+    got = cue.depth_near_peak(odd_curve(d_true), half_width=1.5)
+    assert np.allclose(got, d_true, atol=0.1)
+    # outside the search range, or a mean the curve never takes: NaN
+    got = cue.depth_near_peak(np.array([odd_curve(3.0), 0.5, np.nan]), half_width=1.5)
+    assert np.all(np.isnan(got))

@@ -29,6 +29,7 @@ from estimators.pose.silhouette import SilhouetteRenderer
 from estimators.protocol import (CalibrationRun, Clicks, Estimate, Estimator, InitialGuess,
                                  load_estimator)
 from estimators.tracker import PaperTracker, TrackerState, depth_calibration_from_stage
+from scenes.errors import ConfigError
 
 MIC = Microscope()
 GEAR = build_gear(GearSpec(height=5.0))   # a thin gear: the top face makes the outline
@@ -39,6 +40,10 @@ TZ0 = -HALF                       # top face in focus at stage 0 (flat pose)
 S0, BETA = 0.6, 1.2               # defocus blur law, px and px/um
 LEVELS = np.array([0.6, 1.0, 1.5, 2.2, 3.2, 4.6, 6.6, 9.5, 13.5])
 BG = 1000.0
+# these frames model an absorbing rim (DoG + 3 % attenuation), for which the zero
+# crossing is the edge; the tracker's default, the phase boundary, is for pure phase
+# objects (rendered frames) and is tested on TIE frames in test_pose_phase.py
+DOG = {"contour_params": {"threshold": "otsu", "boundary": "zero_crossing"}}
 
 
 def world_t(t_xy, s):
@@ -128,7 +133,7 @@ def calibrated():
                        for i, s in enumerate(S_CAL)])
     run = CalibrationRun(frames=frames, stage_z=S_CAL, microscope=MIC, model=GEAR,
                          clicks=clicks_for(R_CAL, world_t(T_CAL_XY, 0.0), seed=1))
-    tr = PaperTracker()
+    tr = PaperTracker(**DOG)
     info = tr.calibrate(run)
     return tr, info
 
@@ -288,7 +293,7 @@ def test_whole_frame_global_measure(calibrated):
     _, info = calibrated
     frames = np.stack([render(R_CAL, world_t(T_CAL_XY, s), s, seed=100 + i)
                        for i, s in enumerate(S_CAL)])
-    tr = PaperTracker(global_region="frame")
+    tr = PaperTracker(global_region="frame", **DOG)
     info_f = tr.calibrate(CalibrationRun(frames=frames, stage_z=S_CAL, microscope=MIC, model=GEAR,
                                          clicks=clicks_for(R_CAL, world_t(T_CAL_XY, 0.0), seed=1)))
     assert info_f["region"] == [0, MIC.camera.height, 0, MIC.camera.width]
@@ -306,7 +311,7 @@ def test_calibration_mirror_twin_settled_by_focus():
     fitted in-focus stage positions b_i can (feature heights are -k b_i + const)."""
     frames = np.stack([render(R_CAL, world_t(T_CAL_XY, s), s, seed=100 + i)
                        for i, s in enumerate(S_CAL)])
-    tr = PaperTracker()
+    tr = PaperTracker(**DOG)
     info = tr.calibrate(CalibrationRun(frames=frames, stage_z=S_CAL, microscope=MIC, model=GEAR,
                                        clicks=clicks_for(R_CAL, world_t(T_CAL_XY, 0.0), seed=1,
                                                          faces=("top",))))
@@ -368,3 +373,23 @@ def test_swollen_mask_keeps_the_predicted_orientation(calibrated):
     e = tr.estimate(render(*poses[7], s[7], seed=707))
     assert e.extra["template_accepted"]
     assert symmetric_geodesic_deg(e.R, poses[7][0], GEAR.symmetries) < 1.0
+
+
+def test_side_cues_are_calibrated_or_say_why(calibrated):
+    """The window-mean cue is built at calibration; the phase-sign cue of the global
+    branch needs a sign that flips over the scan: these DoG frames are even in
+    depth (no Becke-line flip), so the calibration says so and the rules are kept."""
+    tr, info = calibrated
+    assert tr.window_cue is not None and len(tr.window_cue.x) == len(tr._local_names)
+    frames = np.stack([render(R_CAL, world_t(T_CAL_XY, s), s, seed=100 + i)
+                       for i, s in enumerate(S_CAL)])
+    tp = PaperTracker(global_side_cue="phase", **DOG)
+    info_p = tp.calibrate(CalibrationRun(frames=frames, stage_z=S_CAL, microscope=MIC, model=GEAR,
+                                         clicks=clicks_for(R_CAL, world_t(T_CAL_XY, 0.0), seed=1)))
+    ph = info_p["phase_side"]
+    assert len(ph["sign"]) == len(S_CAL)
+    assert tp.phase_calibration is None and "flips" in ph["error"]   # absorbing: always +1
+    with pytest.raises(ConfigError, match="global_side_cue"):
+        PaperTracker(global_side_cue="sharpness")
+    with pytest.raises(ConfigError, match="side_cue"):
+        PaperTracker(side_cue="phase")
