@@ -104,40 +104,6 @@ class WindowSideCue:
                 out[i] = np.interp(d[i], xi, mi)
         return out
 
-    def depth_near_peak(self, measured, half_width) -> np.ndarray:
-        """Depth from the window mean where the sharpness cannot give it: near the peak.
-
-        At a feature's focus the sharpness is flat (eq. 7 clips to the peak,
-        ``d = 0``) while the window mean is steep. This inverts the curve
-        within ``[-half_width_i, +half_width_i]``: the depth whose curve value
-        is nearest the measured mean (linear interpolation between the
-        calibration samples), NaN where the curve does not cover the range
-        or the best match is more than 3 noise units off.
-
-        Parameters
-        ----------
-        measured : (F,) array
-            The window means of this frame.
-        half_width : (F,) array or float
-            Search half-range per feature (units of ``x``), e.g. the
-            Gaussian's width.
-        """
-        m_obs = np.asarray(measured, float)
-        hw = np.broadcast_to(np.asarray(half_width, float), m_obs.shape)
-        out = np.full(m_obs.shape, np.nan)
-        for i, (xi, mi) in enumerate(zip(self.x, self.m)):
-            if xi.size < 2 or not (np.isfinite(m_obs[i]) and np.isfinite(hw[i]) and hw[i] > 0):
-                continue
-            lo, hi = max(-hw[i], xi[0]), min(hw[i], xi[-1])
-            if not hi > lo:
-                continue
-            grid = np.linspace(lo, hi, 81)
-            r = np.abs(np.interp(grid, xi, mi) - m_obs[i])
-            j = int(np.argmin(r))
-            if r[j] <= 3.0 * self.noise[i]:
-                out[i] = grid[j]
-        return out
-
     def side_hint(self, d, measured) -> tuple[int | None, np.ndarray]:
         """The rigid body's side (+1 beyond focus, -1 nearer) from the window means.
 

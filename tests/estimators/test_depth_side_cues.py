@@ -175,16 +175,3 @@ def test_phase_branch_hint_for_the_global_method():
     assert cal.branch_hint(3.0, 6.0, -1, 20.0) is None     # both beyond the flip
     assert cal.branch_hint(-3.0, 6.0, 1, 1.0) is None      # sign not trusted
 
-
-def test_depth_near_peak_inverts_the_window_curve():
-    rng = np.random.default_rng(7)
-    b = np.zeros(3)
-    zk = np.r_[np.linspace(-6, 6, 61), np.linspace(6, -6, 61)]
-    means = odd_curve(zk[:, None] - b) + rng.normal(0, 0.001, (zk.size, 3))
-    cue = calibrate_window_side(means, zk, b)
-    d_true = np.array([-0.8, 0.3, 1.1])
-    got = cue.depth_near_peak(odd_curve(d_true), half_width=1.5)
-    assert np.allclose(got, d_true, atol=0.1)
-    # outside the search range, or a mean the curve never takes: NaN
-    got = cue.depth_near_peak(np.array([odd_curve(3.0), 0.5, np.nan]), half_width=1.5)
-    assert np.all(np.isnan(got))
