@@ -134,7 +134,7 @@ class LocalDepthEstimator:
         Ours, beyond the paper: one side of focus for all features of the
         rigid body (:class:`estimators.depth.RigidSide`). Off: every feature
         decides alone (the paper).
-    side_cue : {"window", "phase", None}
+    side_cue : {"window", "phase", "prediction"}
         Ours, with ``rigid``: a measured side of focus instead of the rigid
         rule's prediction, calibrated on the same scan. ``"window"``: each
         window's mean grey level, odd in defocus where the sharpness is even
@@ -145,16 +145,20 @@ class LocalDepthEstimator:
         Where the cue does not decide, the prediction is the fallback. If the
         scan does not support the phase cue, the estimator runs without it
         and its calibration info says why (``phase_side_error``).
+    side_hint_min_depth : float
+        The measured side is taken only where the features' median ``|d|``
+        is at least this (um; :class:`estimators.depth.RigidSide`); 0: always.
     """
 
     def __init__(self, features: str = "*_tip_*_top", window: int = 15, focus: str = "GLVN",
                  branch_rule: str = "zone", fit_half_range: float | None = None, rigid: bool = True,
-                 side_cue: str | None = "window"):
+                 side_cue: str | None = "window", side_hint_min_depth: float = 0.0):
         self.pattern, self.window, self.focus, self.branch_rule = features, int(window), focus, branch_rule
         self.rigid = bool(rigid)
-        if side_cue not in ("window", "phase", None):
-            raise ConfigError("side_cue", side_cue, "expected 'window', 'phase' or None")
-        self.side_cue = side_cue
+        if side_cue not in ("window", "phase", "prediction", None):
+            raise ConfigError("side_cue", side_cue, "expected 'window', 'phase' or 'prediction'")
+        self.side_cue = None if side_cue == "prediction" else side_cue
+        self.side_hint_min_depth = float(side_hint_min_depth)
         self.phase_calibration = self.window_cue = None
         self.fit_half_range = fit_half_range
         self.calibration = None
@@ -244,7 +248,8 @@ class LocalDepthEstimator:
         self.F = len(guess.model.feature_names)
         ok = self.calibration.success
         d0 = np.broadcast_to(np.asarray(z0, float), self.calibration.b.shape) - self.calibration.b
-        self._side = RigidSide(float(np.median(d0[ok])) if ok.any() else 0.0)
+        self._side = RigidSide(float(np.median(d0[ok])) if ok.any() else 0.0,
+                               hint_min_depth=self.side_hint_min_depth)
         self._mask = None
         self._uv = project(self.model.feature_points[self.idx], self.R, self.t, self.micro)
         if self.side_cue == "phase" and self.phase_calibration is not None:
@@ -265,7 +270,8 @@ class LocalDepthEstimator:
         sgn, q = 0, float("nan")
         if self.rigid:
             if self.side_cue == "window" and self.window_cue is not None:
-                hint, _ = self.window_cue.side_hint(d, window_mean_deviation(a, self._uv, self.window))
+                means = window_mean_deviation(a, self._uv, self.window)
+                hint, _ = self.window_cue.side_hint(d, means)
             elif self._mask is not None:
                 sgn, q = phase_side(a, self._mask)
                 hint = self.phase_calibration.side_hint(d, self._flip, sgn, q)

@@ -175,17 +175,22 @@ def run_ablation(spec_path, out="results/ablations", cache="cache", workers: int
         md.append("| " + " | ".join("" if r[c] is None else (f"{r[c]:.3f}" if isinstance(r[c], float) else str(r[c]))
                                     for c in cols[:-1]) + " |")
     path = outdir / "ablation.md"
-    grid_axes = (est_axes + sc_axes)[:2]
-    if len(grid_axes) == 2:
+    all_axes = est_axes + sc_axes
+    if len(all_axes) >= 2:
+        # rows: every combination of all axes but the last; columns: the last axis
         from .plots import heatmap_figure
-        ra, ca = grid_axes
-        rv, cv = axes[ra], axes[ca]
+        row_axes, ca = all_axes[:-1], all_axes[-1]
+        rv = list(itertools.product(*[axes[a] for a in row_axes]))
+        cv = axes[ca]
         V = np.full((len(rv), len(cv)), np.nan)
         for r in rows:
             if r[spec["metric"]] is not None:
-                V[rv.index(r[ra]), cv.index(r[ca])] = r[spec["metric"]]
-        fig = heatmap_figure(outdir / "ablation_heatmap.png", V, rv, cv,
-                             f"{spec['name']}: {spec['metric']}", spec["metric"])
-        md[4:4] = [f"![heat map]({fig.name})", ""]
+                V[rv.index(tuple(r[a] for a in row_axes)), cv.index(r[ca])] = r[spec["metric"]]
+        labels = [" / ".join(str(x) for x in key) for key in rv]
+        fig = heatmap_figure(outdir / "ablation_heatmap.png", V, labels, cv,
+                             spec["name"], spec["metric"].split(".")[-1])
+        md[4:4] = [f"![heat map]({fig.name})", "",
+                   f"Heat map rows: {' / '.join(a.split('.', 1)[-1] for a in row_axes)}; "
+                   f"columns: {ca.split('.', 1)[-1]}.", ""]
     path.write_text("\n".join(md) + "\n")
     return path

@@ -939,9 +939,12 @@ class RigidSide:
         the stage position at the start.
     """
 
-    def __init__(self, d0: float = 0.0):
+    def __init__(self, d0: float = 0.0, hint_min_depth: float = 0.0):
         self.D = float(d0)
         self.v = 0.0
+        if not (np.isfinite(hint_min_depth) and hint_min_depth >= 0):
+            raise ConfigError("hint_min_depth", hint_min_depth, "must be a finite depth >= 0 um")
+        self.hint_min_depth = float(hint_min_depth)
         self.peak = None      # (side at entry, entered approaching focus, frames, depth at entry)
 
     def apply(self, d: np.ndarray, tracker: "LocalDepthTracker", hint: int | None = None):
@@ -951,9 +954,11 @@ class RigidSide:
         fresh, 0 where clipped at the peak). The per-feature ``tracker``'s
         state (``z``, ``branch``) is moved to the chosen side so that its
         next frame starts there; ``side`` is +1, -1 or None (at the peak).
-        ``hint`` (+1 / -1), a measured side such as the phase sign's
-        (:meth:`estimators.depth.PhaseSideCalibration.side_hint`), overrides
-        the prediction when given.
+        ``hint`` (+1 / -1), a measured side such as the window means'
+        (:meth:`estimators.depth.WindowSideCue.side_hint`), overrides the
+        rule where the features' median ``|d|`` is at least
+        ``hint_min_depth`` (nearer the peak a measured side may be unreliable:
+        the two solutions look alike there).
         """
         d = np.array(d, dtype=float, copy=True)
         b = tracker.calibration.b
@@ -964,7 +969,8 @@ class RigidSide:
         if fresh.any() and not at_peak:
             mag = np.abs(d[fresh])
             m = float(np.median(mag))
-            if hint is not None:
+            pred = self.D + self.v
+            if hint is not None and m >= self.hint_min_depth:
                 S = 1.0 if hint > 0 else -1.0
                 D = S * m
                 n_in = self.peak[2] + 1 if self.peak is not None else 1
@@ -978,7 +984,6 @@ class RigidSide:
                 D = S * m
                 self.v = (D - D_in) / (n + 1)
             else:
-                pred = self.D + self.v
                 S = 1.0 if abs(m - pred) <= abs(-m - pred) else -1.0
                 D = S * m
                 self.v = 0.5 * self.v + 0.5 * (D - self.D)

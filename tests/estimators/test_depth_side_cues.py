@@ -69,6 +69,15 @@ def test_rigid_side_follows_the_hint_over_its_prediction():
     assert s == -1 and np.all(d == -2.0)
     d, s = side.apply(np.full(3, 2.0), tr, hint=1)     # a measured side wins
     assert s == 1 and np.all(d == 2.0) and np.all(tr.branch == 1)
+    # ... except nearer the peak than hint_min_depth
+    near = RigidSide(d0=-3.0, hint_min_depth=2.5)
+    near.v = -0.5
+    d, s = near.apply(np.full(3, 2.0), tr, hint=1)
+    assert s == -1 and np.all(d == -2.0)
+    d, s = near.apply(np.full(3, 3.0), tr, hint=1)
+    assert s == 1
+    with pytest.raises(ConfigError, match="hint_min_depth"):
+        RigidSide(hint_min_depth=-1.0)
 
 
 def test_phase_side_calibration_finds_the_flip():
