@@ -148,11 +148,15 @@ class LocalDepthEstimator:
     side_hint_min_depth : float
         The measured side is taken only where the features' median ``|d|``
         is at least this (um; :class:`estimators.depth.RigidSide`); 0: always.
+        Nearer the peak the two solutions' window means differ less than a
+        pose or placement error moves them; with 1 um the paper's GLVN at
+        15 px keeps the prediction's 0.37 um on the local experiment, where
+        0 gives 0.51 um (``results/ablations/local-side-cue``).
     """
 
     def __init__(self, features: str = "*_tip_*_top", window: int = 15, focus: str = "GLVN",
                  branch_rule: str = "zone", fit_half_range: float | None = None, rigid: bool = True,
-                 side_cue: str | None = "window", side_hint_min_depth: float = 0.0):
+                 side_cue: str | None = "window", side_hint_min_depth: float = 1.0):
         self.pattern, self.window, self.focus, self.branch_rule = features, int(window), focus, branch_rule
         self.rigid = bool(rigid)
         if side_cue not in ("window", "phase", "prediction", None):

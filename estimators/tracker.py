@@ -318,6 +318,9 @@ class PaperTracker:
         (odd in defocus; :mod:`estimators.depth.window_side`), calibrated on
         the scan at the calibration pose, instead of the rigid rule's
         prediction where it decides; None: the prediction only.
+    side_hint_min_depth : float
+        The cue is taken only where the features' median ``|d|`` is at
+        least this (um; see :class:`estimators.paper.LocalDepthEstimator`).
     r_centroid : float
         Measurement noise (um, std) of the contour centroid, the position the
         filter measures when the template result is rejected; a defocused
@@ -349,6 +352,7 @@ class PaperTracker:
                  mirror_chi2: float = 9.0, shift_search_um: float = 1.5,
                  click_sigma_px: float | None = None, rigid: bool = True,
                  r_centroid: float = 0.3, side_cue: str | None = "window",
+                 side_hint_min_depth: float = 1.0,
                  global_side_cue: str | None = None):
         focus_get(global_focus)
         focus_get(local_focus)
@@ -379,6 +383,7 @@ class PaperTracker:
         if side_cue not in ("window", None):
             raise ConfigError("side_cue", side_cue, "expected 'window' or None")
         self.side_cue = side_cue
+        self.side_hint_min_depth = float(side_hint_min_depth)
         self.window_cue = None
         if global_side_cue not in ("phase", None):
             raise ConfigError("global_side_cue", global_side_cue, "expected 'phase' or None")
@@ -960,7 +965,8 @@ class PaperTracker:
         if self.rigid:
             d0 = np.asarray(z0, float) - self.local_calibration.b
             ok = np.isfinite(d0) & self.local_calibration.success
-            self._side = RigidSide(float(np.median(d0[ok])) if ok.any() else 0.0)
+            self._side = RigidSide(float(np.median(d0[ok])) if ok.any() else 0.0,
+                                   hint_min_depth=self.side_hint_min_depth)
         sil = self._orient.renderer.render(R, np.zeros(3), self.microscope,
                                            shape=self.microscope.camera.shape, fill_holes=True)
         self._expected_area = float(np.count_nonzero(sil))

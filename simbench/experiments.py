@@ -29,6 +29,13 @@ import numpy as np
 from scenes.errors import ConfigError
 from scenes.scenario import Scenario, load_scenario, scenario_from_dict
 
+# the paper calibrates the static gear where it lies, then tracks it: the local
+# and orientation experiments calibrate on the gear tilted as in eq. (9), the
+# pose of their sequence (a flat calibration's window sharpness peaks ~30 %
+# lower than the tilted gear's: eq. 7 then clips a quarter of the estimates)
+_TILTED_CALIBRATION = {"preset": "calibration",
+                       "sample": {"orientation_deg": [-2.2081, 2.1893, -0.6422]}}
+
 __all__ = ["EXPERIMENTS", "Experiment", "run_experiment", "cached_dataset", "list_experiments",
            "report_run"]
 
@@ -96,7 +103,7 @@ EXPERIMENTS: dict[str, Experiment] = {
                     "projected tooth-tip corners of the top face, one Gaussian per feature, eq. (7) per "
                     "frame, on a sine stage trajectory of the gear tilted as in eq. (9).",
         estimator="estimators.paper:LocalDepthEstimator",
-        calibration={"preset": "calibration"},
+        calibration=_TILTED_CALIBRATION,
         sequence={"preset": "local-sine-tilted"},
         floors={"feature_depth_rmse_um": 0.5}, relative_feature_depth=True),
     "orientation": Experiment(
@@ -105,7 +112,7 @@ EXPERIMENTS: dict[str, Experiment] = {
                     "simulated clicks, online model-based templates matched to the filled contour, Kalman "
                     "filter, on the tilted gear of the local experiment (the paper's tracker, all parts).",
         estimator="estimators.tracker:PaperTracker",
-        calibration={"preset": "calibration"},
+        calibration=_TILTED_CALIBRATION,
         sequence={"preset": "local-sine-tilted"},
         placement="estimators.paper:LocalDepthEstimator",
         floors={"rotation_deg": 1.0, "xy_px": 0.5}, relative_feature_depth=True),

@@ -141,8 +141,12 @@ def _odd_frame(model, stage_z, rng, micro, k):
     return img * 1000 + rng.normal(0, 10.0, img.shape)
 
 
-@pytest.mark.parametrize("cue,ok", [("window", True), (None, False)])
-def test_window_cue_survives_a_turn_around_at_the_peak(cue, ok):
+@pytest.mark.parametrize("cue,min_depth,lo,hi", [
+    ("window", 0.0, 0.0, 0.05),       # the cue decides from the first frame after the stay
+    ("window", 1.0, 0.0, 0.12),       # the default: from |d| >= 1 um on, a frame or two late
+    ("prediction", 0.0, 0.3, 1.0),    # the rule alone: the wrong side after the stay
+])
+def test_window_cue_survives_a_turn_around_at_the_peak(cue, min_depth, lo, hi):
     """The top face comes up to its focus and goes back the way it came. The rigid
     rule alone reads a stay at the peak entered while approaching as a passage
     (wrong side after it); the window means see the side."""
@@ -159,7 +163,7 @@ def test_window_cue_survives_a_turn_around_at_the_peak(cue, ok):
     names = model.select("*_tip_*_top")[:8]
     uv = project(model.feature_points[model.feature_index(names)], np.eye(3), np.zeros(3), micro)
     clicks = Clicks(names=names, uv=uv)
-    est = LocalDepthEstimator(side_cue=cue)
+    est = LocalDepthEstimator(side_cue=cue, side_hint_min_depth=min_depth)
     est.calibrate(CalibrationRun(frames, z_cal, micro, model, clicks))
     z0 = -5.6 / k                                       # the top face in focus
     s = z0 - 3.0 + 3.0 * np.sin(np.linspace(0, np.pi, 25))   # up to focus and back
@@ -173,7 +177,7 @@ def test_window_cue_survives_a_turn_around_at_the_peak(cue, ok):
         wrong += int(np.sum(np.sign(d[far]) != np.sign(true[far])))
         total += int(far.sum())
     assert total > 50
-    assert (wrong <= 0.05 * total) == ok, (wrong, total)
+    assert lo * total <= wrong <= hi * total, (wrong, total)
 
 
 def test_phase_branch_hint_for_the_global_method():
