@@ -104,6 +104,17 @@ def main(argv=None):
     img16 = np.clip(img, 0, 4095).astype(np.uint16)
     b, m = timeit(lambda: extract_contour(img16), args.budget)
     row("contour extraction, 640x480 uint16 frame", b, m)
+    # the phase boundary (the tracker's default) on a frame that obeys the TIE
+    # (a pure phase object: I = I0 (1 + c laplacian(G * footprint)))
+    cov = REND.render(R_EQ9, T0, MIC, shape=MIC.camera.shape, mode="coverage", supersample=2)
+    lap = cv2.Laplacian(cv2.GaussianBlur(cov.astype(np.float64), (0, 0), 2.0), cv2.CV_64F, ksize=1)
+    tie = 1000.0 * (1.0 + 3.0 * lap) + np.random.default_rng(3).normal(0, 10.0, lap.shape)
+    cp = extract_contour(tie, boundary="phase")
+    cerr = float(np.hypot(cp.centroid[0] - cc.mean(), cp.centroid[1] - rr.mean()))
+    iou = float((cp.mask & truth).sum() / (cp.mask | truth).sum())
+    b, m = timeit(lambda: extract_contour(tie, boundary="phase"), args.budget)
+    row("contour extraction, phase boundary, 640x480 TIE frame", b, m,
+        f"centroid error {cerr:.3f} px, mask IoU {iou:.4f}, phase sign {cp.phase_sign:+d}")
 
     # ------------------------------------------------------------- silhouette
     b, m = timeit(lambda: REND.render(R_EQ9, T0, MIC, shape=MIC.camera.shape), args.budget)

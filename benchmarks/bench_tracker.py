@@ -214,7 +214,13 @@ def main(argv=None):
                "is dominated by GDER, which the fixed-size box around the object cuts several-"
                "fold. The Kalman line is the predict + update + chart recentring of the 12-state "
                "pose model. The machine's load average (other jobs on its cores) inflates the "
-               "medians; the best-of column is the figure to compare."]
+               "medians; the best-of column is the figure to compare.", "",
+               "These frames model an absorbing rim (difference of Gaussians), so the tracker "
+               "runs here with the zero-crossing contour. Its default on transparent objects, "
+               "the phase boundary, adds the TIE phase of the crop: about 12 ms on the 340 px "
+               "crop of a rendered frame (`results/benchmarks/pose.md` times it on a whole "
+               "frame); on the rendered `rotate-translate` frames the whole tracker takes "
+               "about 46-54 ms per frame (18-22 frames/s), under the 30 frames/s target."]
     print("\n".join(verdict))
     lines += verdict
     out = Path(args.out)
