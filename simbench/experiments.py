@@ -190,16 +190,32 @@ def run_experiment(name: str, out: str | Path = "results", cache: str | Path = "
                            feature_depth_relative=ex.relative_feature_depth)
     (outdir / "calibration.json").write_text(json.dumps(cal_info, indent=1, default=float))
     figs = _figures(ex, est, cal_ds, cal_info, seq_ds, result, outdir, plots)
-    diag = _diagnostics(result, seq_ds)
+    diag = _diagnostics(result, seq_ds, cal_ds)
     report = _report(ex, cal_sc, seq_sc, cal_ds, seq_ds, scores, figs, outdir,
                      time.perf_counter() - t0, diag)
     return report
 
 
-def _diagnostics(result, seq_ds) -> dict:
+def _diagnostics(result, seq_ds, cal_ds=None) -> dict:
     """Numbers the assessment quotes: how often local depths sit on the wrong
-    side of focus (eq. 7 has a solution either side of b)."""
+    side of focus (eq. 7 has a solution either side of b); where the global
+    model peaks against the sequence's stage range; how far the sequence's
+    pose is from the calibration's."""
     out = {}
+    g_cal = (result.calibration or {}).get("global") if isinstance(result.calibration, dict) else None
+    if isinstance(g_cal, dict) and g_cal.get("z_s") is not None:
+        out["global_z_s"] = float(g_cal["z_s"])
+        fit = g_cal.get("global_fit") or {}
+        if fit.get("b"):
+            out["global_centres"] = [float(b) for b in fit["b"]]
+    sz = seq_ds.ground_truth.stage_z
+    out["seq_stage_range"] = (float(np.min(sz)), float(np.max(sz)))
+    if cal_ds is not None:
+        from estimators.pose import symmetric_geodesic_deg
+        R0 = cal_ds.frame_truth(0).R
+        sym = seq_ds.model.symmetries
+        out["pose_change_deg"] = float(max(symmetric_geodesic_deg(R, R0, sym)
+                                           for R in seq_ds.ground_truth.R))
     fd = result.feature_depth
     if np.isfinite(fd).any():
         gt = seq_ds.ground_truth.feature_depth
@@ -434,9 +450,21 @@ def _assessment(ex, scores, noise, pooled=None, diag=None) -> list[str]:
                    "behaviour (sharpness in a Gaussian's flat tail, the depth is held and not reported).")
     d = scores.get("depth", {})
     if ex.name not in ("global", "smoke") and d and d.get("rmse") is not None and d["rmse"] >= 0.5:
-        out.append(f"- The estimator's stage z (its global depth) misses 0.5 um: RMSE {d['rmse']:.2f} um, "
-                   f"bias {d['bias']:.2f} um (Fig. 6). The global model was calibrated on the untilted "
-                   "gear; a tilt changes the frame's sharpness at every stage position.")
+        msg = (f"- The estimator's stage z (its global depth) misses 0.5 um: RMSE {d['rmse']:.2f} um, "
+               f"bias {d['bias']:.2f} um (Fig. 6).")
+        if "global_z_s" in diag:
+            lo, hi = diag["seq_stage_range"]
+            msg += (f" Its global model peaks at z_s = {diag['global_z_s']:.2f} um; the sequence's stage "
+                    f"spans {lo:.2f} to {hi:.2f} um.")
+            if diag.get("global_centres"):
+                msg += (" The model is a sum of " f"{len(diag['global_centres'])} Gaussians centred at "
+                        + ", ".join(f"{b:.1f}" for b in sorted(diag["global_centres"])) + " um: "
+                        "away from z_s its one-sided inverse meets the other peaks.")
+        pc = diag.get("pose_change_deg")
+        if pc is not None and pc > 1.0:
+            msg += (f" The sequence's pose differs from the calibration's by up to {pc:.1f} deg; a tilt "
+                    "changes the frame's sharpness at every stage position.")
+        out.append(msg)
     if ex.name in ("global", "smoke") and d:
         rmse = d.get("rmse")
         frac = d.get("invalid_fraction") or 0.0
