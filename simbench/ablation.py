@@ -86,12 +86,17 @@ def _dig(d, path):
 
 
 def _with(spec_dict: dict, dotted: str, value) -> dict:
+    """A copy of ``spec_dict`` with the value at the dotted path set (tables made as needed),
+    e.g. ``render.integrator_options.split_min_r``."""
     out = json.loads(json.dumps(spec_dict))
-    table, key = dotted.split(".", 1) if "." in dotted else (dotted, None)
-    if key is None:
-        out[table] = value
-    else:
-        out.setdefault(table, {})[key] = value
+    *tables, key = dotted.split(".")
+    node = out
+    for i, t in enumerate(tables):
+        nxt = node.setdefault(t, {})
+        if not isinstance(nxt, dict):
+            raise ConfigError("grid", dotted, f"{'.'.join(tables[:i + 1])} is a value, not a table")
+        node = nxt
+    node[key] = value
     return out
 
 

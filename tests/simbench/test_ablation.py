@@ -50,3 +50,19 @@ def test_tiny_grid_end_to_end(tmp_path):
     assert good and all(float(r["depth.rmse"]) >= 0 for r in good)
     assert (md.parent / "ablation_heatmap.png").is_file()
     assert "heat map" in md.read_text()
+
+
+def test_nested_scenario_axis_sets_a_nested_key():
+    """A scenario axis reaches tables inside tables (integrator options, say),
+    and a path through a value is a clear error."""
+    from simbench.ablation import _with
+    base = {"preset": "smoke", "render": {"spp": 16}}
+    out = _with(base, "render.integrator_options.split_min_r", 0.3)
+    assert out["render"] == {"spp": 16, "integrator_options": {"split_min_r": 0.3}}
+    assert base == {"preset": "smoke", "render": {"spp": 16}}            # a copy
+    assert _with(base, "frames", 7)["frames"] == 7
+    with pytest.raises(ConfigError, match="render.spp"):
+        _with(base, "render.spp.x", 1)
+    # the scenario accepts what the axis made
+    sc = E._scenario(_with({"preset": "calibration"}, "render.integrator_options.split_min_r", 0.3))
+    assert sc.to_dict()["render"]["integrator_options"]["split_min_r"] == 0.3
