@@ -93,3 +93,27 @@ def test_phase_boundary_bad_input():
     bad[2, 2] = np.nan
     with pytest.raises(ValueError, match="NaN"):
         tie_phase(bad)
+
+
+@pytest.mark.parametrize("c,sign", [(3.0, 1), (-3.0, -1)])
+def test_phase_side_reads_the_side_inside_a_given_silhouette(c, sign):
+    from estimators.pose.phase import phase_side
+    R, t = euler_zyx_to_matrix(5.0, 3.0, 0.0), np.array([0.4, 0.2, 0.0])
+    cov = gear_cov(R, t)
+    img = tie_frame(cov, c=c, seed=4)
+    s, snr = phase_side(img, cov > 0.5)
+    assert s == sign and snr > 5
+    # no object in the mask: no sign
+    s0, q0 = phase_side(img, np.zeros(img.shape, bool))
+    assert s0 == 0 and np.isnan(q0)
+
+
+def test_phase_side_bad_input():
+    from estimators.pose.phase import phase_side
+    img = tie_frame(gear_cov(np.eye(3), np.zeros(3)))
+    with pytest.raises(ValueError, match="mask"):
+        phase_side(img, np.ones((10, 10), bool))
+    with pytest.raises(ValueError, match="margin_px"):
+        phase_side(img, img > 1000, margin_px=0)
+    with pytest.raises(ValueError, match="background"):
+        phase_side(img, img > 1000, background=float("nan"))
