@@ -181,7 +181,7 @@ def main(argv=None):
              "gear (8 teeth, 5 um thick) with depth-dependent blur; calibration on an 82-frame "
              "up-and-down scan; a 60-frame sequence (stage triangle below focus, 2-4 deg tilt, "
              "0.3 deg/frame spin, x-y drift). PaperTracker defaults (contour on a crop around the "
-             "last contour, Otsu threshold; 32 top-face windows of 15 px, GLVN; GDER sigma 1 px; "
+             "last contour, zero-crossing boundary for these DoG frames, Otsu threshold; 32 top-face windows of 15 px, GLVN; GDER sigma 2.5 px; window-mean side cue; "
              "templates 0.5 -> 0.1 deg on the 2x grid). The first frame of a sequence "
              "(template refinement of the clicked pose, mirror test) is timed apart. "
              "Target: 30 frames per second (33.3 ms per frame).", "",

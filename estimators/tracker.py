@@ -200,7 +200,8 @@ class PaperTracker:
     global_focus : str
         Focus measure of the global method (GDER, eq. 3).
     global_focus_params : dict, optional
-        Its parameters (``sigma`` for GDER).
+        Its parameters (default for GDER: ``{"sigma": 2.5}`` px, as the global
+        method; the ablation `results/ablations/tracker-gder` measured it).
     global_region : {"object", "frame"}
         ``"object"`` (default): the global measure is taken on a box of fixed
         size around the object (its projected extent at calibration plus
@@ -367,7 +368,10 @@ class PaperTracker:
         if not (np.isfinite(mirror_chi2) and mirror_chi2 > 0):
             raise ConfigError("mirror_chi2", mirror_chi2, "must be a finite number > 0")
         self.global_focus = global_focus
-        self.global_focus_params = dict(global_focus_params or {})
+        # GDER's width: 2.5 px, as the global method's (results/ablations/tracker-gder:
+        # rotate-translate stage z 3.16 -> 2.23 um against the measure's 1 px default)
+        self.global_focus_params = dict(global_focus_params if global_focus_params is not None
+                                        else ({"sigma": 2.5} if global_focus.upper() == "GDER" else {}))
         self.global_region = global_region
         self.region_margin_px = int(region_margin_px)
         self.n_max = int(n_max)

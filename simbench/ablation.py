@@ -146,7 +146,10 @@ def run_ablation(spec_path, out="results/ablations", cache="cache", workers: int
             cal_spec = _with(cal_spec, a[len("scenario."):], v)
             seq_spec = _with(seq_spec, a[len("scenario."):], v)
         cal_ds = cached_dataset(_scenario(cal_spec), Path(cache), None, progress)
-        base = load_estimator(ex.estimator, **ex.estimator_options)
+        # the sequence is placed as the experiment places it: by its placement
+        # estimator if it names one, else by its own estimator at default settings
+        base = load_estimator(ex.placement or ex.estimator,
+                              **({} if ex.placement else ex.estimator_options))
         try:
             base.calibrate(harness.calibration_run(cal_ds, harness.simulate_clicks(cal_ds, 0, seed=1)))
         except ConfigError:
