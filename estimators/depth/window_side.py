@@ -61,13 +61,18 @@ def window_mean_deviation(frame, centers_uv, size: int = 15, background=None) ->
     bg = float(np.median(f[::4, ::4])) if background is None else float(background)
     if not (np.isfinite(bg) and bg > 0):
         raise ConfigError("background", bg, "must be a finite grey level > 0")
-    S = cv2.integral(np.ascontiguousarray(f, dtype=np.float64))
     ok = np.all(np.isfinite(c), axis=1)
     cc = np.where(ok[:, None], c, 0.0)
     c0 = np.rint(cc[:, 0]).astype(np.int64) - size // 2
     r0 = np.rint(cc[:, 1]).astype(np.int64) - size // 2
     ok &= (c0 >= 0) & (r0 >= 0) & (c0 + size <= W) & (r0 + size <= H)
-    c0, r0 = np.where(ok, c0, 0), np.where(ok, r0, 0)
+    if not ok.any():
+        return np.full(len(c), np.nan)
+    # the integral image of the windows' bounding box only
+    ra, ca = int(r0[ok].min()), int(c0[ok].min())
+    rb, cb = int(r0[ok].max()) + size, int(c0[ok].max()) + size
+    S = cv2.integral(np.ascontiguousarray(f[ra:rb, ca:cb], dtype=np.float64))
+    c0, r0 = np.where(ok, c0 - ca, 0), np.where(ok, r0 - ra, 0)
     tot = S[r0 + size, c0 + size] - S[r0, c0 + size] - S[r0 + size, c0] + S[r0, c0]
     return np.where(ok, tot / (size * size) / bg - 1.0, np.nan)
 
