@@ -162,6 +162,8 @@ class LocalDepthEstimator:
         if side_cue not in ("window", "phase", "prediction", None):
             raise ConfigError("side_cue", side_cue, "expected 'window', 'phase' or 'prediction'")
         self.side_cue = None if side_cue == "prediction" else side_cue
+        if not (np.isfinite(side_hint_min_depth) and side_hint_min_depth >= 0):
+            raise ConfigError("side_hint_min_depth", side_hint_min_depth, "must be a finite depth >= 0 um")
         self.side_hint_min_depth = float(side_hint_min_depth)
         self.phase_calibration = self.window_cue = None
         self.fit_half_range = fit_half_range

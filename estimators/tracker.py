@@ -314,11 +314,12 @@ class PaperTracker:
         the flip fitted on the calibration scan
         (:func:`estimators.depth.calibrate_phase_side`); where the sign does
         not decide, the switching rules do. None: the rules only (the paper).
-    side_cue : {"window", None}
+    side_cue : {"window", "prediction"}
         With ``rigid``: the side measured from each window's mean grey level
         (odd in defocus; :mod:`estimators.depth.window_side`), calibrated on
         the scan at the calibration pose, instead of the rigid rule's
-        prediction where it decides; None: the prediction only.
+        prediction where it decides; ``"prediction"`` (or None): the
+        prediction only.
     side_hint_min_depth : float
         The cue is taken only where the features' median ``|d|`` is at
         least this (um; see :class:`estimators.paper.LocalDepthEstimator`).
@@ -384,9 +385,11 @@ class PaperTracker:
         self.hold_fraction = float(hold_fraction)
         self.dt = float(dt)
         self.rigid = bool(rigid)
-        if side_cue not in ("window", None):
-            raise ConfigError("side_cue", side_cue, "expected 'window' or None")
-        self.side_cue = side_cue
+        if side_cue not in ("window", "prediction", None):
+            raise ConfigError("side_cue", side_cue, "expected 'window' or 'prediction'")
+        self.side_cue = None if side_cue == "prediction" else side_cue
+        if not (np.isfinite(side_hint_min_depth) and side_hint_min_depth >= 0):
+            raise ConfigError("side_hint_min_depth", side_hint_min_depth, "must be a finite depth >= 0 um")
         self.side_hint_min_depth = float(side_hint_min_depth)
         self.window_cue = None
         if global_side_cue not in ("phase", None):
@@ -1098,10 +1101,10 @@ class PaperTracker:
         fd = np.full(len(self.model.feature_names), np.nan)
         st = np.full(len(self.model.feature_names), -1, dtype=np.int8)
         fresh = (loc.status == OK) | (loc.status == PEAK)
+        hint = None
         if self._side is not None:     # one side of focus for the rigid body
             b = self.local_calibration.b
             d_f = np.where(fresh, loc.z - b, np.nan)
-            hint = None
             if self.window_cue is not None:
                 hint, _ = self.window_cue.side_hint(
                     d_f, window_mean_deviation(frame, self._feature_uv(R, t), self.window_size))
@@ -1153,6 +1156,7 @@ class PaperTracker:
                                "global_reason": g.reason, "region": region,
                                "template_score": float(ori.score),
                                "phase_sign": int(sgn), "global_branch_measured": branch,
+                               "side_hint": hint,
                                "template_accepted": bool(accepted),
                                "ambiguous": self._ambiguous, "contour_uv": contour.centroid,
                                "timings": dict(timings)})

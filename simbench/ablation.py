@@ -13,8 +13,8 @@ A spec is a TOML file::
 
 For every scenario variant the experiment's calibration and sequence
 datasets are rendered (or reused from the cache); the sequence is placed as
-the experiment places it (its placement estimator, or its own estimator at
-default settings), so every estimator setting is scored on
+the experiment places it (its placement estimator, or its own estimator with
+the experiment's options), so every estimator setting is scored on
 the very same frames (where the default cannot calibrate on a variant's
 frames, the preset's own placement is kept). Estimator settings then run in parallel processes.
 Output in ``<out>/<name>/``: ``ablation.csv``, ``ablation.md`` and a heat map

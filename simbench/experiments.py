@@ -71,17 +71,19 @@ class Experiment:
     placement: str | None = None             # estimator whose working range places the sequence
 
 
+def _merge(base: dict, over: dict) -> dict:
+    """``over`` on ``base``, tables merged at every depth (values replace)."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
 def _scenario(spec: dict) -> Scenario:
     spec = dict(spec)
     if "preset" in spec:
         sc = load_scenario(spec.pop("preset"))
-        src = {**sc.source}
-        for k, v in spec.items():
-            if isinstance(v, dict) and isinstance(src.get(k), dict):
-                src[k] = {**src[k], **v}
-            else:
-                src[k] = v
-        return scenario_from_dict(src, base_dir=sc.base_dir)
+        return scenario_from_dict(_merge(sc.source, spec), base_dir=sc.base_dir)
     return scenario_from_dict(spec)
 
 

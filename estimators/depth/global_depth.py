@@ -513,8 +513,10 @@ class GlobalDepthTracker:
 
         ``branch`` (1 or 2), a branch measured by other means (e.g. the
         phase sign, :meth:`estimators.depth.PhaseSideCalibration.branch_hint`),
-        overrides the switching rules for this frame; the rules' state
-        (velocity, peak zone) is kept up to date.
+        overrides the switching rules for this frame. Inside the peak zone it
+        also retires the zone's own guess for the rest of the stay (no
+        entry-motion prediction, no passage assumed on leaving); a switch it
+        causes does not enter the velocity.
         """
         if branch is not None and branch not in (1, 2):
             raise ConfigError("branch", branch, "must be 1, 2 or None")
@@ -556,9 +558,14 @@ class GlobalDepthTracker:
                     note = "jumped over the peak"
         if not self.in_zone and phi < self.zone_rearm:
             self._armed = True
-        if branch is not None and branch != k:
+        measured_switch = branch is not None and branch != k
+        if measured_switch:
             k, switched = branch, True
             note = "measured branch"
+        if branch is not None and self.in_zone:
+            # a measured side inside the peak zone: the zone's own guess (entry
+            # motion, passage on leaving) no longer applies to this stay
+            self._entry = "measured"
         k_report = k
         approaching = self.in_zone and self._entry == "approach" and branch is None
         if approaching:
@@ -579,7 +586,8 @@ class GlobalDepthTracker:
         else:
             valid, reason = True, ("in the peak zone" if self.in_zone else "ok")
         dz = 0.0 if self.z is None else z - self.z
-        if not approaching:
+        if not approaching and not measured_switch:
+            # (a jump across z_s by a measured branch is no motion: the velocity is kept)
             self.v = (1.0 - self.beta) * self.v + self.beta * dz
         self.z, self.phi, self.branch = z, phi, k
         return GlobalDepthEstimate(z, k_report, valid, reason, phi, dphi, dz, switched)

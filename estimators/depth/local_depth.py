@@ -937,6 +937,9 @@ class RigidSide:
     d0 : float
         Initial common depth (um, relative to the features' focus), e.g. from
         the stage position at the start.
+    hint_min_depth : float
+        A measured side (``hint`` of :meth:`apply`) is taken only where the
+        features' median ``|d|`` is at least this (um, >= 0).
     """
 
     def __init__(self, d0: float = 0.0, hint_min_depth: float = 0.0):
@@ -976,7 +979,8 @@ class RigidSide:
                 n_in = self.peak[2] + 1 if self.peak is not None else 1
                 D_prev = self.peak[3] if self.peak is not None else self.D
                 self.peak = None
-                self.v = 0.5 * self.v + 0.5 * (D - D_prev) / n_in
+                # the motion of |d| on the chosen side (a side flip is not a velocity)
+                self.v = 0.5 * self.v + 0.5 * (D - S * abs(D_prev)) / n_in
             elif self.peak is not None:
                 sgn, approach, n, D_in = self.peak
                 S = -sgn if approach else sgn

@@ -5,8 +5,10 @@ focus: each frame has a solution either side, ``d = +-|d|``. The window's
 *mean* grey level is not even: for a phase object the deviation from the
 background is odd in defocus to first order (transport of intensity,
 ``I - I0 ~ -dz laplacian(phi)``), and on the bench's gear the mean of a
-15 px tooth-corner window falls monotonically through the top face's
-sharpness peak (``docs/estimators.md``). So a second curve per feature,
+15 px tooth-corner window is asymmetric about the top face's sharpness peak:
+it falls through the peak and on some windows turns back 1-3 um beyond it
+(``docs/estimators.md``); where the two solutions' values are too close,
+the feature abstains. So a second curve per feature,
 calibrated on the same stage scan as its Gaussian, tells the two solutions
 apart:
 
@@ -47,20 +49,30 @@ def window_mean_deviation(frame, centers_uv, size: int = 15, background=None) ->
         Window centres (u, v) = (col, row), px, rounded to the nearest pixel
         (as the sharpness windows are).
     size : int
-        Window side (px), odd >= 3.
+        Window side (px), >= 2; placed as the sharpness windows are (the
+        centre rounded, ``size // 2`` to its left and top).
     background : float, optional
-        Background grey level (default: the frame's median).
+        Background grey level (default: the frame's median, ignoring NaN;
+        a frame without a positive median gives NaN for every window).
+        A window holding a NaN pixel is NaN.
     """
     f = np.asarray(frame)
     if f.ndim != 2:
         raise ConfigError("frame", f.shape, "must be a 2-D grey-level image")
-    if not (isinstance(size, (int, np.integer)) and size >= 3 and size % 2 == 1):
-        raise ConfigError("size", size, "window side must be an odd integer >= 3 px")
+    if not (isinstance(size, (int, np.integer)) and size >= 2):
+        raise ConfigError("size", size, "window side must be an integer >= 2 px")
     c = np.asarray(centers_uv, dtype=float).reshape(-1, 2)
     H, W = f.shape
-    bg = float(np.median(f[::4, ::4])) if background is None else float(background)
-    if not (np.isfinite(bg) and bg > 0):
-        raise ConfigError("background", bg, "must be a finite grey level > 0")
+    if background is None:
+        sub = np.asarray(f[::4, ::4], dtype=float)
+        fin = sub[np.isfinite(sub)]
+        bg = float(np.median(fin)) if fin.size else float("nan")
+        if not (np.isfinite(bg) and bg > 0):          # a blank or broken frame: no means
+            return np.full(len(c), np.nan)
+    else:
+        bg = float(background)
+        if not (np.isfinite(bg) and bg > 0):
+            raise ConfigError("background", bg, "must be a finite grey level > 0")
     ok = np.all(np.isfinite(c), axis=1)
     cc = np.where(ok[:, None], c, 0.0)
     c0 = np.rint(cc[:, 0]).astype(np.int64) - size // 2

@@ -104,8 +104,9 @@ class ContourResult:
     boundary_shift_px : float
         How far the mask was shrunk from the threshold boundary (px, mean).
     boundary : str
-        The boundary rule actually applied (``"zero_crossing"`` may fall
-        back to ``"half_level"``).
+        The boundary rule actually applied (``"phase"`` falls back to
+        ``"zero_crossing"`` when its map has no plateau, and
+        ``"zero_crossing"`` to ``"half_level"``).
     energy : (M, N) float32 ndarray
         The deviation-energy map f (noise units).
     phase_sign : int

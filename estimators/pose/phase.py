@@ -57,7 +57,10 @@ def tie_phase(deviation, reg_px: float = 400.0, pad_px: int = 32) -> np.ndarray:
         ``1 / reg_px`` are damped. Larger keeps the plateau of large objects
         flatter and lets more low-frequency background through.
     pad_px : int
-        Zero padding on each side before the FFT (px), >= 0.
+        Zero padding on each side before the FFT (px), >= 0: it keeps the
+        opposite borders from touching; the inverse Laplacian is long-ranged,
+        so the crop should hold background all round (the callers keep a
+        margin).
 
     Returns
     -------
@@ -171,7 +174,8 @@ def object_phase(deviation, region, reg_px: float = 800.0, ring_px: int = 4):
     psi = tie_phase(d - np.float32(np.median(d[rr, cc])), reg_px=reg_px)
     v = psi[rr, cc].astype(np.float64)
     A = np.stack([np.ones(rr.size), cc - cc.mean(), rr - rr.mean()], axis=1)
-    coef = np.linalg.solve(A.T @ A, A.T @ v)
+    # least squares (a ring along one border only is collinear: lstsq, not solve)
+    coef = np.linalg.lstsq(A, v, rcond=None)[0]
     plane_x = (coef[1] * (np.arange(psi.shape[1]) - cc.mean())).astype(np.float32)
     plane_y = (coef[0] + coef[2] * (np.arange(psi.shape[0]) - rr.mean())).astype(np.float32)
     psi -= plane_y[:, None]
@@ -202,8 +206,9 @@ def phase_side(frame, mask, background=None, margin_px: int = 64, ring_px: int =
         Background kept around the mask's bounding box (px), >= 1.
     ring_px : int
         Gap between the mask and the background the map is levelled on (px):
-        wide enough to clear the defocus halo (32 px: the halo of a gear
-        10 um out of focus under the default condenser reaches about 36 px).
+        most of the defocus halo should lie inside it (the halo of a gear 10
+        um out of focus under the default condenser reaches about 36 px; 32
+        px keeps enough background in the default margin).
     reg_px : float
         See :func:`tie_phase`.
 

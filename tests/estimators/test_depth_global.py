@@ -248,3 +248,19 @@ def test_a_measured_branch_overrides_the_rules(cal):
     assert tr.update(phi).branch == 2        # and the state follows
     with pytest.raises(ConfigError, match="branch"):
         tr.update(phi, branch=3)
+
+
+def test_a_measured_branch_inside_the_peak_zone_is_not_undone(cal):
+    """Up through z_s; one correct measured branch just past the peak, then the rules
+    alone: the zone's passage-on-leaving must not switch back (a review found it did)."""
+    z_true = np.linspace(cal.z_s - 4.0, cal.z_s + 4.0, 81)
+    phi = gaussian_sum(z_true, A, B, C)
+    plain = track_global(cal, phi, z0=float(z_true[0]))
+    tr = GlobalDepthTracker(cal, z0=float(z_true[0]))
+    i_meas = int(np.argmax(z_true > cal.z_s + 0.3))
+    out = [tr.update(p, branch=2 if i == i_meas else None) for i, p in enumerate(phi)]
+    z = np.array([e.value for e in out])
+    far = np.abs(z_true - cal.z_s) > 1.0
+    np.testing.assert_allclose(z[far], z_true[far], atol=0.1)
+    np.testing.assert_allclose(plain.z[far], z_true[far], atol=0.1)
+    assert out[-1].branch == 2

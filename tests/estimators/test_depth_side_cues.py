@@ -24,7 +24,16 @@ def test_window_mean_deviation_is_the_window_mean():
     # gain-invariant with the frame's own background
     assert np.allclose(window_mean_deviation(3.0 * f, uv[:2], 15), window_mean_deviation(f, uv[:2], 15))
     with pytest.raises(ConfigError, match="size"):
-        window_mean_deviation(f, uv, size=14)
+        window_mean_deviation(f, uv, size=1)
+    # an even window is placed as the sharpness windows are: size // 2 left and up
+    assert window_mean_deviation(f, uv[:1], size=14, background=1000.0)[0] == pytest.approx(
+        f[20:34, 30:44].mean() / 1000.0 - 1.0)
+    # a NaN pixel spoils its window only; a frame of NaN gives NaN, no error
+    g = f.copy()
+    g[27, 37] = np.nan
+    m = window_mean_deviation(g, uv[:2], 15)
+    assert np.isnan(m[0]) and np.isfinite(m[1])
+    assert np.all(np.isnan(window_mean_deviation(np.full((60, 80), np.nan), uv[:2], 15)))
 
 
 def test_window_cue_tells_the_two_solutions_apart():
