@@ -25,23 +25,19 @@ from __future__ import annotations
 
 import os
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
-             "VECLIB_MAXIMUM_THREADS", "BLIS_NUM_THREADS"):
-    os.environ[_var] = "1"
+from _single_thread import write_report  # first: one thread for BLAS, OpenMP, OpenCV
 
 import argparse  # noqa: E402
 import datetime  # noqa: E402
 import platform  # noqa: E402
 import statistics  # noqa: E402
 import time  # noqa: E402
-from pathlib import Path  # noqa: E402
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
 from scipy import ndimage  # noqa: E402
 
-cv2.setNumThreads(1)
 
 from scenes.camera import Microscope  # noqa: E402
 from scenes.gear import build_gear  # noqa: E402
@@ -239,10 +235,7 @@ def main(argv=None):
         "more."]
     print("\n".join(verdict))
     lines += verdict
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "depth.md").write_text("\n".join(lines) + "\n")
-    print(f"\nwrote {out / 'depth.md'}")
+    write_report(args.out, "depth.md", lines)
 
 
 if __name__ == "__main__":

@@ -20,9 +20,7 @@ from __future__ import annotations
 
 import os
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
-             "VECLIB_MAXIMUM_THREADS", "BLIS_NUM_THREADS"):
-    os.environ[_var] = "1"
+from _single_thread import write_report  # first: one thread for BLAS, OpenMP, OpenCV
 
 import argparse  # noqa: E402
 import csv  # noqa: E402
@@ -37,7 +35,6 @@ import numpy as np  # noqa: E402
 import scipy  # noqa: E402
 from scipy import ndimage  # noqa: E402
 
-cv2.setNumThreads(1)
 try:                                     # optional: pins BLAS pools already loaded
     from threadpoolctl import threadpool_limits
     _POOLS = threadpool_limits(limits=1)
@@ -213,7 +210,7 @@ def write(rows, out: Path, info: dict, budget: float, gder_rows=()):
         lines += [""]
     lines += ["## Machine", ""]
     lines += [f"- {k}: {v}" for k, v in info.items()]
-    (out / "focus_measures.md").write_text("\n".join(lines) + "\n")
+    write_report(out, "focus_measures.md", lines)
 
 
 def main(argv=None):

@@ -331,7 +331,7 @@ def main() -> None:
     for name, t, o, b in abl:
         lines.append(f"| {name} | {t:.2f} | {o:.4f} | {b:.5f} |")
     lines += ["",
-              f"## Bias check", "",
+              "## Bias check", "",
               f"A 48x48 crop at 0.074 um/px centred 8 um off axis (a tooth: walls, tip, halo), gear on its "
               f"slide, focus at z = 0; {bias_seeds} seeds each; reference: `path` at {bias_spp_path} spp. "
               "Crop mean: relative difference of the means over the crop, +- its standard error; blocks: "

@@ -27,21 +27,17 @@ from __future__ import annotations
 
 import os
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
-             "VECLIB_MAXIMUM_THREADS", "BLIS_NUM_THREADS"):
-    os.environ[_var] = "1"
+from _single_thread import write_report  # first: one thread for BLAS, OpenMP, OpenCV
 
 import argparse  # noqa: E402
 import datetime  # noqa: E402
 import platform  # noqa: E402
 import time  # noqa: E402
-from pathlib import Path  # noqa: E402
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
 
-cv2.setNumThreads(1)
 
 from scenes import Microscope, build_gear, euler_zyx_to_matrix  # noqa: E402
 from scenes.geometry import axis_angle_to_matrix  # noqa: E402
@@ -201,8 +197,6 @@ def main(argv=None):
     row("Kalman predict + update, 12-state pose model", b, m)
 
     # ----------------------------------------------------------------- report
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     lines = [
         "# Pose stages: speed (single core)",
         "",
@@ -226,8 +220,7 @@ def main(argv=None):
     for name, bb, mm, note in rows:
         lines.append(f"| {name} | {bb:.3f} | {mm:.3f} | {note} |")
     lines.append("")
-    (out / "pose.md").write_text("\n".join(lines))
-    print(f"\nwrote {out / 'pose.md'}")
+    write_report(args.out, "pose.md", lines)
 
 
 if __name__ == "__main__":

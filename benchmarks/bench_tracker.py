@@ -3,8 +3,8 @@
 Frames: 640 x 480 px, the default microscope (0.074 um/px), synthetic
 brightfield frames of a 5 um thick 8-tooth gear (signed difference-of-
 Gaussians rim whose blur grows with the depth of the top face under each
-pixel, 3 % interior attenuation, Gaussian noise 0.5 %), as in
-``tests/estimators/test_tracker.py``. Calibration on an 82-frame up-and-down
+pixel, 3 % interior attenuation, Gaussian noise 0.5 %), from
+:mod:`estimators.synthetic`, as in ``tests/estimators/test_tracker.py``. Calibration on an 82-frame up-and-down
 scan; tracking a 60-frame sequence (stage triangle, 2-4 deg tilt about a
 turning axis, 0.3 deg/frame spin, x-y drift).
 
@@ -24,102 +24,30 @@ from __future__ import annotations
 
 import os
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
-             "VECLIB_MAXIMUM_THREADS", "BLIS_NUM_THREADS"):
-    os.environ[_var] = "1"
+from _single_thread import write_report  # first: one thread for BLAS, OpenMP, OpenCV
 
 import argparse  # noqa: E402
 import datetime  # noqa: E402
-import math  # noqa: E402
 import platform  # noqa: E402
 import time  # noqa: E402
-from pathlib import Path  # noqa: E402
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
 
-cv2.setNumThreads(1)
-
-from scenes import GearSpec, Microscope, build_gear, euler_zyx_to_matrix  # noqa: E402
 from scenes.camera import project  # noqa: E402
-from scenes.geometry import axis_angle_to_matrix  # noqa: E402
+from estimators import synthetic  # noqa: E402
 from estimators.pose.orientation import symmetric_geodesic_deg  # noqa: E402
-from estimators.pose.registration import simulate_clicks  # noqa: E402
-from estimators.pose.silhouette import SilhouetteRenderer  # noqa: E402
-from estimators.protocol import CalibrationRun, Clicks, InitialGuess  # noqa: E402
+from estimators.protocol import CalibrationRun, InitialGuess  # noqa: E402
+from estimators.synthetic import (GEAR, MIC, R_CAL, S_CAL, T_CAL_XY, clicks_for, render,  # noqa: E402
+                                  world_t)
 from estimators.tracker import PaperTracker  # noqa: E402
 
-MIC = Microscope()
-GEAR = build_gear(GearSpec(height=5.0))
-REND = SilhouetteRenderer(GEAR)
-HALF = GEAR.info["height"] / 2.0
-TZ0 = -HALF
-S0, BETA, BG = 0.6, 1.2, 1000.0
-LEVELS = np.array([0.6, 1.0, 1.5, 2.2, 3.2, 4.6, 6.6, 9.5, 13.5])
 PARTS = ("contour", "orientation", "kalman", "local_depth", "global_depth")
 
 
-def world_t(t_xy, s):
-    return np.array([t_xy[0], t_xy[1], TZ0 + s])
-
-
-def render(R, t, s, seed=0, noise=5.0, rim=0.8):
-    """Synthetic brightfield frame (uint16) of the gear at (R, t), stage s."""
-    H, W = MIC.camera.shape
-    uvv = project(REND.vertices, R, t, MIC)
-    c0, r0 = (np.floor(uvv.min(0)) - 60).astype(int)
-    c1, r1 = (np.ceil(uvv.max(0)) + 60).astype(int)
-    c0, r0, c1, r1 = max(c0, 0), max(r0, 0), min(c1, W), min(r1, H)
-    cov = REND.render(R, t, MIC, window=(r0, c0, r1 - r0, c1 - c0), mode="coverage",
-                      supersample=2).astype(np.float32)
-    gv, gu = np.mgrid[r0:r1, c0:c1]
-    xy = np.stack([(gu - MIC.camera.center[0]) * MIC.um_per_px - t[0],
-                   (gv - MIC.camera.center[1]) * MIC.um_per_px - t[1]], -1)
-    m = (xy - HALF * R[:2, 2]) @ np.linalg.inv(R[:2, :2]).T
-    depth = m @ R[2, :2] + HALF * R[2, 2] + t[2] - MIC.focal_plane_z(s)
-    sig = np.clip(S0 + BETA * np.abs(depth), LEVELS[0], LEVELS[-1]).astype(np.float32)
-    j = np.clip(np.searchsorted(LEVELS, sig) - 1, 0, len(LEVELS) - 2)
-    w = (sig - LEVELS[j]) / (LEVELS[j + 1] - LEVELS[j])
-    lo, hi = np.zeros_like(cov), np.zeros_like(cov)
-    used = np.unique(j)
-    for q in np.union1d(used, used + 1):
-        sa = math.hypot(1.0, LEVELS[q])
-        ga = cv2.GaussianBlur(cov, (0, 0), sa)
-        gb = cv2.GaussianBlur(cov, (0, 0), 2.5 * sa)
-        img_q = BG * (1.0 - 0.03 * gb + rim / sa * (ga - gb))
-        lo = np.where(j == q, img_q, lo)
-        hi = np.where(j + 1 == q, img_q, hi)
-    img = np.full((H, W), BG)
-    img[r0:r1, c0:c1] = (1 - w) * lo + w * hi
-    img += np.random.default_rng(seed).normal(0.0, noise, img.shape)
-    return np.clip(np.rint(img), 0, 4095).astype(np.uint16)
-
-
-def clicks_for(R, t, seed):
-    names = []
-    for face, off in (("top", 0), ("bot", 2)):
-        sel = GEAR.select(f"*_tip_*_{face}")
-        names += [sel[(off + i * len(sel) // 4) % len(sel)] for i in range(4)]
-    P = GEAR.feature_points[GEAR.feature_index(names)]
-    return Clicks(names=names, uv=simulate_clicks(P, R, t, MIC, sigma_px=1.0, seed=seed))
-
-
-R_CAL = euler_zyx_to_matrix(12.0, 2.5, -1.5)
-T_CAL_XY = np.array([0.6, -0.4])
-S_CAL = np.r_[np.linspace(-8.0, 8.0, 41), np.linspace(8.0, -8.0, 41)]
-
-
 def sequence(T=60):
-    k = np.arange(T)
-    s = np.interp(k, [0, 20, 40, T - 1], [-0.9, -0.2, -0.7, -0.4])
-    poses = []
-    for i in k:
-        axis = np.array([math.cos(0.05 * i), math.sin(0.05 * i), 0.0])
-        R = axis_angle_to_matrix(axis * math.radians(3.0 + math.sin(0.1 * i))) \
-            @ euler_zyx_to_matrix(12.0 + 0.3 * i, 0.0, 0.0)
-        poses.append((R, world_t(T_CAL_XY + np.array([0.01 * i, 0.006 * i]), s[i])))
-    return s, poses
+    return synthetic.sequence(T, turns=(20, 40))
 
 
 def run_case(global_region: str, cal_frames, seq, repeats: int) -> dict:
@@ -223,10 +151,7 @@ def main(argv=None):
                "about 46-54 ms per frame (18-22 frames/s), under the 30 frames/s target."]
     print("\n".join(verdict))
     lines += verdict
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "tracker.md").write_text("\n".join(lines) + "\n")
-    print(f"\nwrote {out / 'tracker.md'}")
+    write_report(args.out, "tracker.md", lines)
 
 
 if __name__ == "__main__":

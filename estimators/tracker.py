@@ -55,6 +55,7 @@ import numpy as np
 
 from scenes.camera import Microscope, project
 from scenes.errors import ConfigError
+from scenes.jsonable import jsonable
 from scenes.model import ObjectModel
 
 from .depth import (HELD, INVALID, OK, PEAK, UNCALIBRATED, GlobalDepthTracker,
@@ -76,23 +77,6 @@ _MEAS_IDX = [0, 1, 3, 4, 5]          # of pose_to_measurement's (x, y, z, rx, ry
 
 
 # ---------------------------------------------------------------- helpers
-
-def _jsonable(v):
-    """numpy / NaN -> plain JSON values (NaN and inf -> None)."""
-    if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return _jsonable(v.tolist())
-    if isinstance(v, (np.bool_, bool)):
-        return bool(v)
-    if isinstance(v, (np.integer,)):
-        return int(v)
-    if isinstance(v, (float, np.floating)):
-        return float(v) if math.isfinite(float(v)) else None
-    return v
-
 
 def depth_calibration_from_stage(cal: LocalDepthCalibration, k: float) -> LocalDepthCalibration:
     """Local Gaussians fitted against stage z, re-expressed in feature depth.
@@ -814,7 +798,7 @@ class PaperTracker:
             "n_local_calibrated": int(ok.sum()), "local_fit": fit_info,
             "seconds": time.perf_counter() - t_start,
         })
-        return _jsonable(info)
+        return jsonable(info)
 
     def _mirror_pick(self, c0: float, c1: float, n: int):
         """0 or 1: the candidate focus prefers; None where it cannot tell."""
@@ -1106,8 +1090,9 @@ class PaperTracker:
             b = self.local_calibration.b
             d_f = np.where(fresh, loc.z - b, np.nan)
             if self.window_cue is not None:
+                # the windows the local tracker has just measured (loc.uv)
                 hint, _ = self.window_cue.side_hint(
-                    d_f, window_mean_deviation(frame, self._feature_uv(R, t), self.window_size))
+                    d_f, window_mean_deviation(frame, loc.uv, self.window_size))
             d, _ = self._side.apply(d_f, self._local, hint=hint)
             loc.z[fresh] = b[fresh] + d[fresh]
         fd[self._local_idx] = np.where(fresh, loc.z, np.nan)

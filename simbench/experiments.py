@@ -298,7 +298,7 @@ def _figures(ex, est, cal_ds, cal_info, seq_ds, result, outdir, plots) -> list[t
         from scenes.geometry import matrix_to_euler_zyx
         i0 = int(np.flatnonzero(np.isfinite(result.R).all(axis=(1, 2)))[0])
         frame = seq_ds.frame(i0)
-        c = extract_contour(frame)
+        c = extract_contour(frame, **getattr(est, "contour_params", {}))   # the tracker's own rule
         t_xy = np.array([result.t[i0, 0], result.t[i0, 1], 0.0])
         mask = render_silhouette(seq_ds.model, result.R[i0], t_xy, seq_ds.microscope)
         rz, ry, rx = matrix_to_euler_zyx(result.R[i0])
@@ -379,23 +379,18 @@ def _report(ex, cal_sc, seq_sc, cal_ds, seq_ds, scores, figs, outdir, seconds, d
                   f"{_fmt(noise.get('camera_shot_noise_background'), '', 4)}; the floor is set by the "
                   f"{noise.get('noise_floor_set_by')}.", ""]
     lines += ["## Against the paper and the floors", ""]
+    measured = {   # floor key: (value, label, unit)
+        "depth_rmse_um": (d.get("rmse"), "Global depth RMSE", " um"),
+        "feature_depth_rmse_um": (pooled.get("rmse"),
+                                  "Per-feature depth RMSE within the calibrated range", " um"),
+        "rotation_deg": (rot.get("mean"), "Mean orientation error (symmetry-aware geodesic)", " deg"),
+        "xy_px": (xy.get("rmse"), "2-D position RMSE", " px"),
+    }
     for key, floor in ex.floors.items():
-        if key == "depth_rmse_um":
-            v = d.get("rmse")
-            label = "Global depth RMSE"
-        elif key == "feature_depth_rmse_um":
-            v = pooled.get("rmse")
-            label = "Per-feature depth RMSE within the calibrated range"
-        elif key == "rotation_deg":
-            v = rot.get("mean")
-            label = "Mean orientation error (symmetry-aware geodesic)"
-        elif key == "xy_px":
-            v = xy.get("rmse")
-            label = "2-D position RMSE"
-        else:
+        if key not in measured:
             continue
+        v, label, unit = measured[key]
         ok = v is not None and v < floor
-        unit = {"rotation_deg": " deg", "xy_px": " px"}.get(key, " um")
         lines.append(f"- {label} {_fmt(v, unit)} against the floor {floor}{unit}: "
                      f"**{'met' if ok else 'not met'}**.")
     lines += [""] + _assessment(ex, scores, noise, pooled, diag or {}) + ["", "## Figures", ""]

@@ -48,6 +48,7 @@ import numpy as np
 from scipy import spatial
 
 from scenes.camera import Microscope, project_points
+from scenes.jsonable import jsonable
 from scenes.errors import ConfigError
 
 __all__ = [
@@ -979,24 +980,6 @@ TRAJECTORY_FIELDS = {
 }
 
 
-def _jsonable(x):
-    """Plain Python types, NaN/inf as None (strict JSON has no NaN)."""
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return [_jsonable(v) for v in x.tolist()]
-    if isinstance(x, (bool, np.bool_)):
-        return bool(x)
-    if isinstance(x, (int, np.integer)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        v = float(x)
-        return v if math.isfinite(v) else None
-    return x
-
-
 def _recall_block(errors, thresholds, unit: str, rel=None) -> dict:
     r = recall(errors, thresholds)
     d = {"thresholds": thresholds, "unit": unit, "recall": r,
@@ -1178,4 +1161,4 @@ def score_trajectory(est: Mapping, gt: Mapping, model, microscope: Microscope, *
 
     if per_frame:
         out["per_frame"] = series
-    return _jsonable(out)
+    return jsonable(out)

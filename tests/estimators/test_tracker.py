@@ -1,130 +1,30 @@
 """PaperTracker: calibration, reset, tracking and bad frames on synthetic brightfield frames.
 
-The frames are made here (estimators import neither simbench nor Mitsuba):
-the gear's silhouette (coverage) gets a brightfield rim, a signed difference
-of Gaussians (dark rim, bright halo) plus a 3 % interior attenuation, blurred
-by a defocus that grows with the depth of the gear's **top face** under each
-pixel, ``sigma = S0 + BETA |depth|`` px (spatially varying: a tilted gear is
-sharper on one side), plus Gaussian noise. The gear rides the stage: its top
-face is at the focal plane at stage 0 (flat pose); the focal plane moves k
-(about 0.88) um per um of stage. The local features are the top-face
-corners, whose depth the frames encode; the gear is thin (2 um), so that its
-outline is the top face's (a full-height gear's silhouette is the envelope
-of its top and bottom faces, whose corners are then not on the outline).
+The frames come from :mod:`estimators.synthetic` (shared with
+``benchmarks/bench_tracker.py``): a thin gear's silhouette with a
+difference-of-Gaussians rim whose blur grows with the depth of its top face,
+riding the stage (top face in focus at stage 0).
 """
 import json
-import math
 
 import cv2
 import numpy as np
 import pytest
 
-from scenes import GearSpec, Microscope, build_gear, euler_zyx_to_matrix
 from scenes.camera import project
-from scenes.geometry import axis_angle_to_matrix
+from scenes.errors import ConfigError
 from estimators.depth import LocalDepthCalibration, OK, PEAK
 from estimators.pose.orientation import symmetric_geodesic_deg
-from estimators.pose.registration import simulate_clicks
-from estimators.pose.silhouette import SilhouetteRenderer
-from estimators.protocol import (CalibrationRun, Clicks, Estimate, Estimator, InitialGuess,
+from estimators.protocol import (CalibrationRun, Estimate, Estimator, InitialGuess,
                                  load_estimator)
+from estimators.synthetic import (GEAR, K_AX, MIC, R_CAL, REND, S_CAL, T_CAL_XY, TZ0,
+                                  clicks_for, render, sequence, true_depths, world_t)
 from estimators.tracker import PaperTracker, TrackerState, depth_calibration_from_stage
-from scenes.errors import ConfigError
 
-MIC = Microscope()
-GEAR = build_gear(GearSpec(height=5.0))   # a thin gear: the top face makes the outline
-REND = SilhouetteRenderer(GEAR)
-K_AX = MIC.optics.axial_scale
-HALF = GEAR.info["height"] / 2.0
-TZ0 = -HALF                       # top face in focus at stage 0 (flat pose)
-S0, BETA = 0.6, 1.2               # defocus blur law, px and px/um
-LEVELS = np.array([0.6, 1.0, 1.5, 2.2, 3.2, 4.6, 6.6, 9.5, 13.5])
-BG = 1000.0
 # these frames model an absorbing rim (DoG + 3 % attenuation), for which the zero
 # crossing is the edge; the tracker's default, the phase boundary, is for pure phase
 # objects (rendered frames) and is tested on TIE frames in test_pose_phase.py
 DOG = {"contour_params": {"threshold": "otsu", "boundary": "zero_crossing"}}
-
-
-def world_t(t_xy, s):
-    return np.array([t_xy[0], t_xy[1], TZ0 + s])
-
-
-def true_depths(R, t, s):
-    """Depth of every model feature relative to the focal plane (um)."""
-    zw = GEAR.feature_points @ R[2] + t[2]
-    return zw - MIC.focal_plane_z(s)
-
-
-def render(R, t, s, seed=0, noise=5.0, rim=0.8):
-    """A synthetic brightfield frame of the gear at pose (R, t) and stage s."""
-    H, W = MIC.camera.shape
-    uvv = project(REND.vertices, R, t, MIC)
-    c0, r0 = (np.floor(uvv.min(0)) - 60).astype(int)
-    c1, r1 = (np.ceil(uvv.max(0)) + 60).astype(int)
-    c0, r0, c1, r1 = max(c0, 0), max(r0, 0), min(c1, W), min(r1, H)
-    win = (r0, c0, r1 - r0, c1 - c0)
-    cov = REND.render(R, t, MIC, window=win, mode="coverage", supersample=2).astype(np.float32)
-    # depth of the top-face plane under each pixel
-    gv, gu = np.mgrid[r0:r1, c0:c1]
-    xy = np.stack([(gu - MIC.camera.center[0]) * MIC.um_per_px - t[0],
-                   (gv - MIC.camera.center[1]) * MIC.um_per_px - t[1]], -1)
-    A = R[:2, :2]
-    rhs = xy - HALF * R[:2, 2]
-    m = rhs @ np.linalg.inv(A).T                      # model (x, y) on the top plane
-    depth = m @ R[2, :2] + HALF * R[2, 2] + t[2] - MIC.focal_plane_z(s)
-    sig = np.clip(S0 + BETA * np.abs(depth), LEVELS[0], LEVELS[-1]).astype(np.float32)
-    j = np.clip(np.searchsorted(LEVELS, sig) - 1, 0, len(LEVELS) - 2)
-    w = (sig - LEVELS[j]) / (LEVELS[j + 1] - LEVELS[j])
-    lo = np.zeros_like(cov)
-    hi = np.zeros_like(cov)
-    used = np.unique(j)
-    for q in np.union1d(used, used + 1):
-        sd = LEVELS[q]
-        sa = math.hypot(1.0, sd)
-        ga = cv2.GaussianBlur(cov, (0, 0), sa)
-        gb = cv2.GaussianBlur(cov, (0, 0), 2.5 * sa)
-        img_q = BG * (1.0 - 0.03 * gb + rim / sa * (ga - gb))
-        lo = np.where(j == q, img_q, lo)
-        hi = np.where(j + 1 == q, img_q, hi)
-    img = np.full((H, W), BG, np.float64)
-    img[r0:r1, c0:c1] = (1 - w) * lo + w * hi
-    img += np.random.default_rng(seed).normal(0.0, noise, img.shape)
-    return np.clip(np.rint(img), 0, 4095).astype(np.uint16)
-
-
-def clicks_for(R, t, seed, faces=("top", "bot")):
-    """8 clicked tooth-tip corners, 1 px noise: 4 on the top face and 4 on the bottom
-    (non-coplanar: the registration rules out the mirror twin), or 8 on the top face."""
-    names = []
-    for face in faces:
-        sel = GEAR.select(f"*_tip_*_{face}")
-        n = 8 // len(faces)
-        off = 0 if face == "top" else 2
-        names += [sel[(off + i * len(sel) // n) % len(sel)] for i in range(n)]
-    P = GEAR.feature_points[GEAR.feature_index(names)]
-    return Clicks(names=names, uv=simulate_clicks(P, R, t, MIC, sigma_px=1.0, seed=seed))
-
-
-# the calibration scene: static, tilted 3 deg; an up-and-down stage scan
-R_CAL = euler_zyx_to_matrix(12.0, 2.5, -1.5)
-T_CAL_XY = np.array([0.6, -0.4])
-S_CAL = np.r_[np.linspace(-8.0, 8.0, 41), np.linspace(8.0, -8.0, 41)]
-
-
-def sequence(T=40):
-    """Stage triangle below focus (the contour's best range on these frames), a slow
-    3-D rotation (tilt 2-4 deg about a turning axis, spin 0.3 deg/frame), x-y drift."""
-    k = np.arange(T)
-    s = np.interp(k, [0, 15, 30, T - 1], [-0.9, -0.2, -0.7, -0.4])
-    poses = []
-    for i in k:
-        axis = np.array([math.cos(0.05 * i), math.sin(0.05 * i), 0.0])
-        tilt = math.radians(3.0 + 1.0 * math.sin(0.1 * i))
-        R = axis_angle_to_matrix(axis * tilt) @ euler_zyx_to_matrix(12.0 + 0.3 * i, 0.0, 0.0)
-        t = world_t(T_CAL_XY + np.array([0.01 * i, 0.006 * i]), s[i])
-        poses.append((R, t))
-    return s, poses
 
 
 @pytest.fixture(scope="module")
@@ -381,6 +281,10 @@ def test_side_cues_are_calibrated_or_say_why(calibrated):
     depth (no Becke-line flip), so the calibration says so and the rules are kept."""
     tr, info = calibrated
     assert tr.window_cue is not None and len(tr.window_cue.x) == len(tr._local_names)
+    # every calibrated feature has a curve over the scan and a finite noise
+    cal = np.flatnonzero(tr.local_calibration_stage.calibrated)
+    assert cal.size and all(tr.window_cue.x[i].size >= 0.5 * len(S_CAL) / 2 for i in cal)
+    assert np.all(np.isfinite(tr.window_cue.noise[cal]) & (tr.window_cue.noise[cal] > 0))
     frames = np.stack([render(R_CAL, world_t(T_CAL_XY, s), s, seed=100 + i)
                        for i, s in enumerate(S_CAL)])
     tp = PaperTracker(global_side_cue="phase", **DOG)
