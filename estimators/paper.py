@@ -198,25 +198,25 @@ class LocalDepthEstimator:
         self.calibration = calibrate_local(np.where(near, phi, np.nan), zk, self.names,
                                            focus_code=self.focus, window_size=self.window)
         self.k, self.C = k, C
-        phase_info = {}
-        if self.side_cue == "window":
+        cue_info = {}
+        if self.rigid and self.side_cue == "window":
             means = np.stack([window_mean_deviation(f, uv, self.window) for f in run.frames])
             self.window_cue = calibrate_window_side(means, zk, self.calibration.b)
-            phase_info["window_mean"] = np.where(np.isfinite(means), means, None).tolist()
-        if self.side_cue == "phase":
+            cue_info["window_mean"] = np.where(np.isfinite(means), means, None).tolist()
+        if self.rigid and self.side_cue == "phase":
             mask = render_silhouette(model, R, t, micro, shape=micro.camera.shape, fill_holes=True)
             sides = np.array([phase_side(f, mask) for f in run.frames], dtype=float)
-            phase_info = {"phase_sign": sides[:, 0].astype(int).tolist(),
+            cue_info = {"phase_sign": sides[:, 0].astype(int).tolist(),
                           "phase_snr": np.where(np.isfinite(sides[:, 1]), sides[:, 1], None).tolist()}
             try:
                 self.phase_calibration = calibrate_phase_side(run.stage_z, sides[:, 0], sides[:, 1])
                 pc = self.phase_calibration
-                phase_info.update(phase_flip_stage=pc.flip_stage, phase_polarity=pc.polarity,
+                cue_info.update(phase_flip_stage=pc.flip_stage, phase_polarity=pc.polarity,
                                   phase_frames_used=pc.n_used, phase_frames_wrong=pc.n_wrong)
             except ConfigError as exc:
                 self.phase_calibration = None
-                phase_info["phase_side_error"] = str(exc)
-        return {"method": "local", "focus": self.focus, "window": self.window, **phase_info,
+                cue_info["phase_side_error"] = str(exc)
+        return {"method": "local", "focus": self.focus, "window": self.window, **cue_info,
                 "features": self.names, "stage_z": np.asarray(run.stage_z, float).tolist(),
                 "phi": np.where(np.isfinite(phi), phi, None).tolist(),
                 "a": self.calibration.a.tolist(), "b_depth": self.calibration.b.tolist(),
@@ -257,7 +257,6 @@ class LocalDepthEstimator:
         self._side = RigidSide(float(np.median(d0[ok])) if ok.any() else 0.0,
                                hint_min_depth=self.side_hint_min_depth)
         self._mask = None
-        self._uv = project(self.model.feature_points[self.idx], self.R, self.t, self.micro)
         if self.side_cue == "phase" and self.phase_calibration is not None:
             self._mask = render_silhouette(self.model, self.R, self.t, self.micro,
                                            shape=self.micro.camera.shape, fill_holes=True)
@@ -276,7 +275,7 @@ class LocalDepthEstimator:
         sgn, q = 0, float("nan")
         if self.rigid:
             if self.side_cue == "window" and self.window_cue is not None:
-                means = window_mean_deviation(a, self._uv, self.window)
+                means = window_mean_deviation(a, est.uv, self.window)   # the windows just measured
                 hint, _ = self.window_cue.side_hint(d, means)
             elif self._mask is not None:
                 sgn, q = phase_side(a, self._mask)

@@ -767,7 +767,7 @@ class PaperTracker:
         self._local_table = (zt, pt)
         self.local_calibration_stage = cal_s
         self.local_calibration = depth_calibration_from_stage(cal_s, k)
-        if self.side_cue == "window":
+        if self.rigid and self.side_cue == "window":      # (the cue serves the rigid rule)
             means = np.stack([window_mean_deviation(f, uv_l, self.window_size) for f in frames])
             self.window_cue = calibrate_window_side(means, k * s, k * cal_s.b)
         ok = cal_s.calibrated
@@ -958,9 +958,7 @@ class PaperTracker:
             ok = np.isfinite(d0) & self.local_calibration.success
             self._side = RigidSide(float(np.median(d0[ok])) if ok.any() else 0.0,
                                    hint_min_depth=self.side_hint_min_depth)
-        sil = self._orient.renderer.render(R, np.zeros(3), self.microscope,
-                                           shape=self.microscope.camera.shape, fill_holes=True)
-        self._expected_area = float(np.count_nonzero(sil))
+        self._expected_area = float(np.count_nonzero(self._silhouette(R, np.zeros(3))))
         self._pending = False
 
     # ------------------------------------------------------------ per frame
