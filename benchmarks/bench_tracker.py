@@ -145,10 +145,10 @@ def main(argv=None):
                "medians; the best-of column is the figure to compare.", "",
                "These frames model an absorbing rim (difference of Gaussians), so the tracker "
                "runs here with the zero-crossing contour. Its default on transparent objects, "
-               "the phase boundary, takes 12.6 ms against 9.4 ms for the zero crossing on the 340 px "
-               "crop of a rendered frame (`results/benchmarks/pose.md` times it on a whole "
-               "frame); on the rendered `rotate-translate` frames the whole tracker takes "
-               "about 46-54 ms per frame (18-22 frames/s), under the 30 frames/s target."]
+               "the phase boundary, costs more per contour (`results/benchmarks/pose.md` times "
+               "both rules on a whole frame); the tracker's speed on rendered frames, with its "
+               "defaults, is in the `orientation` and `rotate-translate` reports (slower than the "
+               "30 frames/s target there: about 45 ms per frame)."]
     print("\n".join(verdict))
     lines += verdict
     write_report(args.out, "tracker.md", lines)
