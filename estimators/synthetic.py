@@ -56,8 +56,15 @@ def true_depths(R, t, s):
     return zw - MIC.focal_plane_z(s)
 
 
-def render(R, t, s, seed=0, noise=5.0, rim=0.8):
-    """A synthetic brightfield frame of the gear at pose (R, t) and stage s."""
+def render(R, t, s, seed=0, noise=5.0, rim=0.8, absorb=0.03):
+    """A synthetic brightfield frame of the gear at pose (R, t) and stage s.
+
+    ``absorb``: the interior attenuation (0.03). With ``absorb=0`` the frame
+    is a pure phase object's: the difference of Gaussians is a band-passed
+    Laplacian of the footprint, as the transport-of-intensity equation gives
+    for a slab (its inverse Laplacian is a filled plateau), which is what the
+    tracker's default contour, the phase boundary, expects.
+    """
     H, W = MIC.camera.shape
     uvv = project(REND.vertices, R, t, MIC)
     c0, r0 = (np.floor(uvv.min(0)) - 60).astype(int)
@@ -84,7 +91,7 @@ def render(R, t, s, seed=0, noise=5.0, rim=0.8):
         sa = math.hypot(1.0, sd)
         ga = cv2.GaussianBlur(cov, (0, 0), sa)
         gb = cv2.GaussianBlur(cov, (0, 0), 2.5 * sa)
-        img_q = BG * (1.0 - 0.03 * gb + rim / sa * (ga - gb))
+        img_q = BG * (1.0 - absorb * gb + rim / sa * (ga - gb))
         lo = np.where(j == q, img_q, lo)
         hi = np.where(j + 1 == q, img_q, hi)
     img = np.full((H, W), BG, np.float64)

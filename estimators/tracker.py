@@ -262,10 +262,21 @@ class PaperTracker:
         than ``max_init_move_deg`` from the registration, is dropped and the
         clicked orientation kept.
     max_template_step_deg, max_init_move_deg : float
-        See ``min_template_score`` (deg).
+        See ``min_template_score`` (deg). The per-frame search is confined
+        to ``max_template_step_deg`` of the prediction (a trust region: a
+        result beyond it would be rejected).
+    template_search_margin : float or None
+        The per-frame search is skipped when the template at the prediction
+        scores below ``min_template_score - template_search_margin`` (0.05):
+        on masks that far from any silhouette (the phase mask of a gear well
+        out of focus, IoU 0.7-0.85 on the rendered sequences) a search inside
+        the trust region does not reach the accepted score, and would cost
+        the budget of templates for nothing. The result is then rejected as
+        any low score is (``reason`` says "not searched"). None: always search.
     contour_region : {"object", "frame"}
         ``"object"`` (default): the contour is extracted on a crop of the
-        last valid contour's box (a defocus halo included) plus
+        last valid contour's detected region (its rims and halos, before the
+        boundary moves inwards: ``ContourResult.region_bbox``) plus
         ``contour_margin_px`` (40 px), with the whole frame's background
         level; if the crop holds no valid object the whole frame is searched
         (so a bad frame is judged on the whole frame). About half the cost
@@ -334,6 +345,7 @@ class PaperTracker:
                  contour_params: dict | None = None, local_min_r2: float = 0.5,
                  local_fit_half_range="auto", min_template_score: float = 0.9,
                  max_template_step_deg: float = 3.0, max_init_move_deg: float = 10.0,
+                 template_search_margin: float | None = 0.05,
                  contour_region: str = "object", contour_margin_px: int = 40,
                  mirror_chi2: float = 9.0, shift_search_um: float = 1.5,
                  click_sigma_px: float | None = None, rigid: bool = True,
@@ -406,6 +418,11 @@ class PaperTracker:
         self.contour_region = contour_region
         self.contour_margin_px = int(contour_margin_px)
         self.max_template_step_deg = float(max_template_step_deg)
+        if not (template_search_margin is None or (np.isfinite(template_search_margin)
+                                                    and 0 <= template_search_margin < 1)):
+            raise ConfigError("template_search_margin", template_search_margin,
+                              "must be None or a number in [0, 1)")
+        self.template_search_margin = template_search_margin
         self.max_init_move_deg = float(max_init_move_deg)
         self.click_sigma_px = click_sigma_px
 
@@ -492,8 +509,9 @@ class PaperTracker:
     def _contour(self, frame):
         """The contour, on a crop around the last pose when ``contour_region="object"``.
 
-        The crop holds the last valid contour's box (or the object's
-        projected extent at the last pose) plus ``contour_margin_px``; the background level is the whole frame's
+        The crop holds the last valid contour's detected region (or the
+        object's projected extent at the last pose) plus
+        ``contour_margin_px``; the background level is the whole frame's
         (its median, as :func:`extract_contour` takes it). If the crop finds
         no valid object (it moved out of the crop, or the frame is bad) the
         whole frame is searched, so validity is always the whole frame's.
@@ -525,7 +543,8 @@ class PaperTracker:
                                    centroid=c.centroid + off,
                                    reference_point=c.reference_point + off,
                                    points={k: v + off for k, v in c.points.items()},
-                                   bbox=c.bbox + np.r_[off, off], energy=None)
+                                   bbox=c.bbox + np.r_[off, off],
+                                   region_bbox=c.region_bbox + np.r_[off, off], energy=None)
         self._contour_crop = False
         return extract_contour(frame, **self.contour_params)
 
@@ -1003,7 +1022,9 @@ class PaperTracker:
             the carried state is left as it was.
             ``extra``: ``feature_status`` (F,) (-1 not tracked), ``phi``
             (global sharpness), ``branch``, ``global_valid``,
-            ``global_reason``, ``region``, ``template_score``, ``ambiguous``,
+            ``global_reason``, ``region``, ``template_score``,
+            ``template_accepted``, ``template_searched``, ``contour_boundary``
+            (the rule the contour applied), ``ambiguous``,
             ``contour_uv`` (centroid), ``timings`` (s per stage).
         """
         if self._kf is None:
@@ -1047,8 +1068,12 @@ class PaperTracker:
         # -- templates from the prediction
         ta = time.perf_counter()
         try:
+            floor = (None if self.template_search_margin is None
+                     else self.min_template_score - self.template_search_margin)
             ori = self._orient.update(contour.mask, R_pred, np.r_[t_pred[:2], math.nan],
-                                      centroid=contour.centroid)
+                                      centroid=contour.centroid,
+                                      min_start_score=floor if floor and floor > 0 else None,
+                                      max_move_deg=self.max_template_step_deg)
         except ValueError as exc:
             kf.x, kf.P = x_keep, P_keep
             return self._invalid(f"orientation: {exc}", t0, timings)
@@ -1111,7 +1136,7 @@ class PaperTracker:
         timings["global_depth"] = time.perf_counter() - ta
         # -- commit
         self._pose = (R, t)
-        self._last_bbox = np.asarray(contour.bbox, float)
+        self._last_bbox = np.asarray(contour.region_bbox, float)
         self._missed = 0
         self._n_valid += 1
         self._stage_z, self._phi = float(g.value), float(phi)
@@ -1127,7 +1152,8 @@ class PaperTracker:
         if self._ambiguous:
             reasons.append("mirror twin not ruled out (tilt sign)")
         if not accepted:
-            reasons.append(f"template rejected (IoU {ori.score:.3f}, move {move:.2f} deg): "
+            searched = "" if ori.n_polls else ", not searched"
+            reasons.append(f"template rejected (IoU {ori.score:.3f}, move {move:.2f} deg{searched}): "
                            "orientation predicted, position from the contour")
         self._reason = "; ".join(reasons)
         timings["total"] = time.perf_counter() - t0
@@ -1141,5 +1167,7 @@ class PaperTracker:
                                "phase_sign": int(sgn), "global_branch_measured": branch,
                                "side_hint": hint,
                                "template_accepted": bool(accepted),
+                               "template_searched": bool(ori.n_polls),
+                               "contour_boundary": contour.boundary,
                                "ambiguous": self._ambiguous, "contour_uv": contour.centroid,
                                "timings": dict(timings)})

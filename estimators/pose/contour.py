@@ -88,6 +88,10 @@ class ContourResult:
         Area of ``mask`` in px.
     bbox : (4,) ndarray
         (u_min, v_min, u_max, v_max) of ``mask`` pixels.
+    region_bbox : (4,) ndarray
+        The same for the detected deviation region before its boundary is
+        moved (rims and halos included): the extent a crop around the object
+        must hold for the object not to touch the crop's border.
     valid : bool
         True if an object was found wholly inside the frame.
     reason : str
@@ -128,6 +132,7 @@ class ContourResult:
     points: dict = field(default_factory=dict)
     area: float = 0.0
     bbox: np.ndarray = field(default_factory=lambda: np.full(4, np.nan))
+    region_bbox: np.ndarray = field(default_factory=lambda: np.full(4, np.nan))
     valid: bool = False
     reason: str = ""
     touches_border: bool = False
@@ -275,19 +280,41 @@ def _zero_crossing_mask(mask_c, dist, g, f, depth):
     return new, float(mask_c.sum() - new.sum()) / per
 
 
-def _phase_mask(d, region, closing_radius, reg_px, min_area):
+def _phase_mask(d, region, closing_radius, reg_px, min_area, scale=2):
     """Object mask from the TIE phase of ``d`` inside the filled ``region`` (both crops).
 
-    Returns (mask uint8 or None, sign, snr).
+    With ``scale=2`` the phase is solved on the crop area-averaged 2x2 (a
+    quarter of the pixels; the inverse Laplacian is a 1/f^2 low-pass, so
+    the map loses nothing the mask needs) and brought back to full
+    resolution by bilinear interpolation before it is thresholded, so the
+    boundary keeps its sub-pixel place. Returns (mask uint8 or None, sign, snr).
     """
     from skimage.filters import threshold_otsu
 
-    ph = object_phase(d, region, reg_px=reg_px)
+    h, w = d.shape
+    if scale == 2:
+        dp = np.zeros((h + h % 2, w + w % 2), np.float32)
+        dp[:h, :w] = d
+        rp = np.zeros(dp.shape, np.float32)
+        rp[:h, :w] = region
+        ds = cv2.resize(dp, (dp.shape[1] // 2, dp.shape[0] // 2), interpolation=cv2.INTER_AREA)
+        rs = cv2.resize(rp, (dp.shape[1] // 2, dp.shape[0] // 2), interpolation=cv2.INTER_AREA)
+        ph = object_phase(ds, rs >= 0.5, reg_px=reg_px / 2.0, ring_px=2)
+        if ph is not None:
+            vals = ph.psi[rs >= 0.5]
+            p = cv2.resize(ph.psi, (dp.shape[1], dp.shape[0]),
+                           interpolation=cv2.INTER_LINEAR)[:h, :w]
+    elif scale == 1:
+        ph = object_phase(d, region, reg_px=reg_px)
+        if ph is not None:
+            p = ph.psi
+            vals = p[region.astype(bool)]
+    else:
+        raise ValueError(f"phase_scale: must be 1 or 2, got {scale!r}")
     if ph is None:
         return None, 0, float("nan")
-    p, inside = ph.psi, region.astype(bool)
-    vals = p[inside]
-    if not np.ptp(vals) > 0:
+    inside = region.astype(bool)
+    if not vals.size or not np.ptp(vals) > 0:
         return None, 0, float("nan")
     m = ((p > float(threshold_otsu(vals))) & inside).astype(np.uint8)
     if closing_radius > 0:
@@ -307,7 +334,7 @@ def extract_contour(image, *, background="median", sigma: float = 1.5,
                     energy_sigma: float = 2.0, threshold="noise", k_noise: float = 5.0,
                     closing_radius: int = 3, min_area: float = 50.0,
                     boundary: str = "zero_crossing", reference: str = "centroid",
-                    phase_reg_px: float = 800.0) -> ContourResult:
+                    phase_reg_px: float = 800.0, phase_scale: int = 2) -> ContourResult:
     """Extract the outer contour of a transparent object and its 2-D position.
 
     Parameters
@@ -338,6 +365,13 @@ def extract_contour(image, *, background="median", sigma: float = 1.5,
     phase_reg_px : float
         Regularisation length of the phase map for ``boundary="phase"`` (px,
         > 0; see :func:`estimators.pose.phase.tie_phase`).
+    phase_scale : {2, 1}
+        Grid of the phase map for ``boundary="phase"``: 2 (default) solves it
+        on the crop averaged 2x2 and interpolates it back (5-6 ms less per
+        whole 640x480 frame; on the rendered datasets the masks differ from
+        the full-resolution ones by under 2 % of their area and are as close
+        to the truth, ``results/benchmarks/contour.md``), 1 at full
+        resolution.
 
     Returns
     -------
@@ -360,6 +394,8 @@ def extract_contour(image, *, background="median", sigma: float = 1.5,
                     ("phase_reg_px", phase_reg_px)):
         if not (np.isfinite(v) and v > 0):
             raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
+    if phase_scale not in (1, 2):
+        raise ValueError(f"phase_scale: must be 1 or 2, got {phase_scale!r}")
     if not (isinstance(closing_radius, (int, np.integer)) and closing_radius >= 0):
         raise ValueError(f"closing_radius: must be an integer >= 0 px, got {closing_radius!r}")
     if not (np.isfinite(min_area) and min_area >= 1):
@@ -467,7 +503,7 @@ def extract_contour(image, *, background="median", sigma: float = 1.5,
         region = np.zeros((rb - ra, cb - ca), np.uint8)
         region[y0 - ra:y0 - ra + bh, x0 - ca:x0 - ca + bw] = mask_c[1:-1, 1:-1]
         pm, phase_sign, phase_snr = _phase_mask(d[ra:rb, ca:cb], region, closing_radius,
-                                                phase_reg_px, min_area)
+                                                phase_reg_px, min_area, phase_scale)
         if pm is not None:
             per = max(cv2.arcLength(max(cv2.findContours(mask_c, cv2.RETR_EXTERNAL,
                                                          cv2.CHAIN_APPROX_NONE)[0], key=len),
@@ -528,7 +564,9 @@ def extract_contour(image, *, background="median", sigma: float = 1.5,
               "its centroid is biased") if touches else ""
     return ContourResult(mask=mask, contour=cont, centroid=centroid,
                          reference_point=points[reference], reference=reference, points=points,
-                         area=area, bbox=bbox, valid=not touches, reason=reason,
+                         area=area, bbox=bbox,
+                         region_bbox=np.array([x0, y0, x0 + bw - 1, y0 + bh - 1], dtype=float),
+                         valid=not touches, reason=reason,
                          touches_border=touches, background=bg, noise_sigma=sig_n,
                          threshold=thr, boundary_shift_px=shift, boundary=boundary, energy=f,
                          phase_sign=int(phase_sign), phase_snr=float(phase_snr))

@@ -324,7 +324,8 @@ class TemplateOrientationEstimator:
         return win, np.ascontiguousarray(G, dtype=np.float32), f, float(mk.sum())
 
     # ---------------------------------------------------------------- update
-    def update(self, mask, R, t, centroid=None) -> OrientationResult:
+    def update(self, mask, R, t, centroid=None, *, min_start_score: float | None = None,
+               max_move_deg: float | None = None) -> OrientationResult:
         """Refine the orientation to the filled contour mask of one frame.
 
         Parameters
@@ -337,6 +338,16 @@ class TemplateOrientationEstimator:
             Current translation, um; t_z passes through (NaN allowed).
         centroid : (2,) array-like, optional
             Observed centroid (u, v) px; computed from ``mask`` if omitted.
+        min_start_score : float, optional
+            If the template at the start pose scores a lower IoU (on the
+            search grid), no search is made: the result is the start pose,
+            scored at full resolution, with ``success=False`` (a caller that
+            will reject any template below some score saves the search where
+            it cannot get there: a mask biased by defocus halos).
+        max_move_deg : float, optional
+            Trust region: candidates farther than this from ``R`` (geodesic,
+            deg) are not taken (a caller that rejects larger moves saves the
+            walk out of it).
 
         Returns
         -------
@@ -349,6 +360,9 @@ class TemplateOrientationEstimator:
         if mask.shape != (H, W):
             raise ValueError(f"mask: shape {mask.shape} differs from the camera's {(H, W)}")
         mask = mask.astype(bool)
+        for name, v in (("min_start_score", min_start_score), ("max_move_deg", max_move_deg)):
+            if v is not None and not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{name}: must be a finite number > 0 or None, got {v!r}")
         if not mask.any():
             raise ValueError("mask: empty (no object); skip this frame (contour result invalid)")
         R0 = np.asarray(R, dtype=float)
@@ -383,11 +397,14 @@ class TemplateOrientationEstimator:
         step = self.step_deg
         # initial centroid offset of the start template
         lv = level(step <= self.fine_step_deg)
-        _, off0 = self._score(Rc[None], t0, lv)
+        iou0, off0 = self._score(Rc[None], t0, lv)
         off = off0[0]
         n_polls, n_tmp = 0, 1
+        skip = min_start_score is not None and float(iou0[0]) < min_start_score
+        cos_max = -2.0 if max_move_deg is None else np.cos(np.radians(max_move_deg))
         newton = None      # combined move proposed by the previous poll, scored in this one
-        while step >= self.min_step_deg and n_tmp + len(self.dirs) + 2 <= self.max_templates:
+        while (not skip and step >= self.min_step_deg
+               and n_tmp + len(self.dirs) + 2 <= self.max_templates):
             lv = level(step <= self.fine_step_deg)
             tc = self._t_for(off, c_obs, tz)
             h = np.radians(step)
@@ -398,6 +415,8 @@ class TemplateOrientationEstimator:
             iou, offs = self._score(Rs, tc, lv)
             n_polls += 1
             n_tmp += len(Rs)
+            if max_move_deg is not None:   # cos of the angle of Rs R0^T, from its trace
+                iou = np.where((np.einsum("kij,ij->k", Rs, R0) - 1.0) / 2.0 >= cos_max, iou, -1.0)
             k = int(np.argmax(iou))
             f0 = iou[0]
             # per-axis parabola through (-h, 0, +h): a combined move to its vertex
@@ -436,7 +455,12 @@ class TemplateOrientationEstimator:
                 symmetric_geodesic_deg(Rc, R0, self.symmetries):
             R_out, t_out, R_tw, t_tw = Rt, t_twin, Rc, t_best
             score, twin_score = twin_score, score
-        msg = "converged" if converged else f"template budget ({self.max_templates}) exhausted"
+        if skip:
+            converged = False
+            msg = (f"not searched: the start template's IoU {float(iou0[0]):.3f} is below "
+                   f"min_start_score = {min_start_score:g}")
+        else:
+            msg = "converged" if converged else f"template budget ({self.max_templates}) exhausted"
         if ambiguous:
             msg += (f"; tilt-sign ambiguity: the mirror twin ({twin_dist:.2f} deg away) scores the "
                     f"same; kept the one closest to the start")

@@ -63,6 +63,33 @@ def test_larger_tilts_converge(angles, start):
         assert e < 1.0 and res.ambiguous
 
 
+def test_trust_region_and_start_score_gate():
+    """``max_move_deg`` confines the search to a ball around the start; a start
+    template scoring below ``min_start_score`` is returned unsearched."""
+    R_true = euler_zyx_to_matrix(5.0, 10.0, 0.0)
+    R0 = euler_zyx_to_matrix(3.0, 8.0, 2.0)          # 3.3 deg from the truth
+    M = observed(R_true, T_TRUE)
+    free = EST.update(M, R0, np.zeros(3))
+    assert symmetric_geodesic_deg(free.R, R_true, GEAR.symmetries) < 1.0
+    boxed = EST.update(M, R0, np.zeros(3), max_move_deg=1.0)
+    move = symmetric_geodesic_deg(boxed.R, R0, GEAR.symmetries)
+    assert move <= 1.0 + 1e-6 and boxed.score < free.score
+    assert move > 0.5                                  # it went as far as it was let
+    start = EST.update(M, R0, np.zeros(3), max_move_deg=1e-3)
+    assert start.score < boxed.score < free.score
+    skipped = EST.update(M, R0, np.zeros(3), min_start_score=0.999)
+    assert skipped.n_polls == 0 and not skipped.success and "not searched" in skipped.message
+    np.testing.assert_allclose(skipped.R, R0)
+    assert abs(skipped.score - start.score) < 0.02      # the start, scored at full resolution
+    searched = EST.update(M, R0, np.zeros(3), min_start_score=0.5)
+    assert searched.n_polls > 0 and searched.score == free.score
+    for bad in (0.0, -1.0, np.nan):
+        with pytest.raises(ValueError, match="min_start_score"):
+            EST.update(M, R0, np.zeros(3), min_start_score=bad)
+        with pytest.raises(ValueError, match="max_move_deg"):
+            EST.update(M, R0, np.zeros(3), max_move_deg=bad)
+
+
 def test_twin_kept_when_start_is_near_it():
     R_true = euler_zyx_to_matrix(5.0, 10.0, 0.0)
     R_twin = mirror_twin(R_true)

@@ -63,6 +63,30 @@ def test_phase_boundary_fills_the_silhouette_and_reads_the_side(c, sign):
     assert zc.phase_sign == 0 and np.isnan(zc.phase_snr)
 
 
+@pytest.mark.parametrize("odd", [False, True], ids=["even-crop", "odd-crop"])
+def test_phase_on_the_half_grid_matches_the_full_grid(odd):
+    """The default phase grid (2x2-averaged, interpolated back) gives the mask of the
+    full-resolution map to a fraction of a pixel, whatever the crop's parity."""
+    R, t = euler_zyx_to_matrix(12.0, 6.0, -3.0), np.array([0.8, -0.6, 0.0])
+    cov = gear_cov(R, t)
+    img = tie_frame(cov, c=3.0, seed=3)
+    if odd:
+        img, cov = img[1:, 1:], cov[1:, 1:]
+    full = extract_contour(img, boundary="phase", phase_scale=1)
+    half = extract_contour(img, boundary="phase")
+    assert full.boundary == half.boundary == "phase"
+    assert (full.mask ^ half.mask).sum() < 0.01 * full.mask.sum()
+    assert np.hypot(*(full.centroid - half.centroid)) < 0.2
+    assert half.phase_sign == full.phase_sign == 1
+    gt = cov > 0.5
+    assert (gt & half.mask).sum() / (gt | half.mask).sum() > 0.93
+    # the detected region (rims and halos) holds the mask
+    assert np.all(half.region_bbox[:2] <= half.bbox[:2]) and np.all(half.region_bbox[2:] >= half.bbox[2:])
+    assert half.region_bbox[2] - half.region_bbox[0] > half.bbox[2] - half.bbox[0]
+    with pytest.raises(ValueError, match="phase_scale"):
+        extract_contour(img, boundary="phase", phase_scale=3)
+
+
 def test_phase_boundary_under_uneven_contrast():
     """Contrast growing fourfold across the object (uneven defocus): the plateau
     is uneven too, and Otsu's level still puts the mask on the silhouette."""

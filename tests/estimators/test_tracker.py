@@ -23,7 +23,8 @@ from estimators.tracker import PaperTracker, TrackerState, depth_calibration_fro
 
 # these frames model an absorbing rim (DoG + 3 % attenuation), for which the zero
 # crossing is the edge; the tracker's default, the phase boundary, is for pure phase
-# objects (rendered frames) and is tested on TIE frames in test_pose_phase.py
+# objects (rendered frames): test_phase_object_with_the_default_contour runs it on the
+# same scene without the attenuation (absorb=0), where the frames obey the TIE
 DOG = {"contour_params": {"threshold": "otsu", "boundary": "zero_crossing"}}
 
 
@@ -297,3 +298,77 @@ def test_side_cues_are_calibrated_or_say_why(calibrated):
         PaperTracker(global_side_cue="sharpness")
     with pytest.raises(ConfigError, match="side_cue"):
         PaperTracker(side_cue="phase")
+
+
+def test_phase_object_with_the_default_contour():
+    """The tracker's defaults (phase boundary, search gate, trust region) on frames
+    of a pure phase object: the same scene with no attenuation."""
+    frames = np.stack([render(R_CAL, world_t(T_CAL_XY, s), s, seed=100 + i, absorb=0.0)
+                       for i, s in enumerate(S_CAL)])
+    tr = PaperTracker()
+    assert tr.contour_params["boundary"] == "phase"
+    tr.calibrate(CalibrationRun(frames=frames, stage_z=S_CAL, microscope=MIC, model=GEAR,
+                                clicks=clicks_for(R_CAL, world_t(T_CAL_XY, 0.0), seed=1)))
+    s, poses = sequence(24)
+    tr.reset(InitialGuess(microscope=MIC, model=GEAR, clicks=clicks_for(*poses[0], seed=2),
+                          stage_z=float(s[0])))
+    ests = [tr.estimate(render(R, t, s[i], seed=500 + i, absorb=0.0))
+            for i, (R, t) in enumerate(poses)]
+    assert all(e.valid for e in ests), [e.reason for e in ests if not e.valid]
+    assert all(e.extra["contour_boundary"] == "phase" for e in ests)
+    assert all(e.extra["template_accepted"] and e.extra["template_searched"] for e in ests)
+    rot = np.array([symmetric_geodesic_deg(e.R, R, GEAR.symmetries) for e, (R, _) in zip(ests, poses)])
+    uv_true = np.array([project(np.zeros((1, 3)), R, t, MIC)[0] for R, t in poses])
+    duv = np.linalg.norm(np.array([e.uv for e in ests]) - uv_true, axis=1)
+    sz = np.array([e.stage_z for e in ests])
+    assert rot.max() < 1.0, rot
+    assert duv.max() < 1.2, duv
+    assert np.sqrt(np.mean((sz - s) ** 2)) < 0.3
+    # a frame whose mask no template can match: not searched, rejected, predicted
+    R, t = poses[-1]
+    img = render(R, t, s[-1], seed=900, absorb=0.0).astype(float)
+    sil = REND.render(R, t, MIC, shape=MIC.camera.shape, fill_holes=True).astype(np.uint8)
+    ring = cv2.dilate(sil, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (31, 31))) - sil
+    img -= 150.0 * cv2.GaussianBlur(ring.astype(float), (0, 0), 2.0)   # mask IoU about 0.7
+    e = tr.estimate(img)
+    assert e.valid and not e.extra["template_accepted"]
+    assert not e.extra["template_searched"] and "not searched" in e.reason
+    assert symmetric_geodesic_deg(e.R, R, GEAR.symmetries) < 1.5
+    for bad in (-0.1, 1.0, float("nan")):
+        with pytest.raises(ConfigError, match="template_search_margin"):
+            PaperTracker(template_search_margin=bad)
+    # None: always searched
+    assert PaperTracker(template_search_margin=None).template_search_margin is None
+
+
+def test_global_branch_from_a_phase_side_calibration():
+    """``global_side_cue="phase"``: with a phase-side calibration in place, each frame's
+    phase sign inside the silhouette picks the global branch the calibration says.
+    These frames (a DoG rim, even in depth) read -1 at every stage, so the test puts
+    the calibration's flip at the model's split z_s, with either polarity: -1 read as
+    "below" picks branch 1 (the truth: the sequence lies below the peak), -1 read as
+    "beyond" branch 2, and the global estimate follows the measured branch."""
+    from estimators.depth import calibrate_phase_side
+    frames = np.stack([render(R_CAL, world_t(T_CAL_XY, s), s, seed=100 + i, absorb=0.0)
+                       for i, s in enumerate(S_CAL)])
+    run = CalibrationRun(frames=frames, stage_z=S_CAL, microscope=MIC, model=GEAR,
+                         clicks=clicks_for(R_CAL, world_t(T_CAL_XY, 0.0), seed=1))
+    tr = PaperTracker(global_side_cue="phase")
+    tr.calibrate(run)
+    z_s = float(tr.global_calibration.z_s)
+    s, poses = sequence(6)
+    assert np.all(s < z_s - 0.2)
+    stage = np.linspace(-10.0, 10.0, 81) + z_s + 0.125
+    for polarity, branch in ((-1, 1), (1, 2)):
+        tr.phase_calibration = calibrate_phase_side(
+            stage, np.where(stage < z_s, polarity, -polarity), np.full(stage.size, 20.0))
+        tr.reset(InitialGuess(microscope=MIC, model=GEAR, clicks=clicks_for(*poses[0], seed=2),
+                              stage_z=float(s[0])))
+        ests = [tr.estimate(render(R, t, s[i], seed=600 + i, absorb=0.0))
+                for i, (R, t) in enumerate(poses)]
+        assert all(e.valid for e in ests)
+        assert all(e.extra["phase_sign"] == -1 for e in ests)
+        assert {e.extra["global_branch_measured"] for e in ests} == {branch}
+        assert {e.extra["branch"] for e in ests} == {branch}
+        sz = np.array([e.stage_z for e in ests])
+        assert (np.abs(sz - s).max() < 0.3) == (branch == 1), sz
