@@ -1,18 +1,23 @@
 """Benchmark of the whole tracker (:class:`estimators.tracker.PaperTracker`), single core.
 
 Frames: 640 x 480 px, the default microscope (0.074 um/px), synthetic
-brightfield frames of a 5 um thick 8-tooth gear (signed difference-of-
-Gaussians rim whose blur grows with the depth of the top face under each
-pixel, 3 % interior attenuation, Gaussian noise 0.5 %), from
-:mod:`estimators.synthetic`, as in ``tests/estimators/test_tracker.py``. Calibration on an 82-frame up-and-down
-scan; tracking a 60-frame sequence (stage triangle, 2-4 deg tilt about a
-turning axis, 0.3 deg/frame spin, x-y drift).
+brightfield frames of a 5 um thick 8-tooth gear from
+:mod:`estimators.synthetic` (as in ``tests/estimators/test_tracker.py``): a
+signed difference-of-Gaussians rim whose blur grows with the depth of the top
+face under each pixel, Gaussian noise 0.5 %. Two kinds: a **phase object**
+(no attenuation: the frames obey the transport-of-intensity equation, as a
+transparent gear's do), tracked with the tracker's defaults (phase boundary);
+and an **absorbing rim** (3 % interior attenuation), tracked with the
+zero-crossing contour. Calibration on an 82-frame up-and-down scan; tracking
+a 60-frame sequence (stage triangle, 2-4 deg tilt about a turning axis, 0.3
+deg/frame spin, x-y drift).
 
 Measured per frame (milliseconds, best and median over the frames of
 ``--repeats`` passes): the whole :meth:`PaperTracker.estimate` and its parts
 (contour, orientation, Kalman predict + update, local depth, global depth),
-with the global measure on the object box (default) and on the whole frame
-(the paper's). Target: 30 frames per second or more (33 ms per frame).
+with the global measure on the object box (default) and, for the phase
+object, on the whole frame (the paper's). Target: 30 frames per second or
+more (33 ms per frame).
 
 Usage::
 
@@ -50,16 +55,22 @@ def sequence(T=60):
     return synthetic.sequence(T, turns=(20, 40))
 
 
-def run_case(global_region: str, cal_frames, seq, repeats: int) -> dict:
-    # these frames model an absorbing rim (DoG): the zero-crossing contour, not the phase default
-    tr = PaperTracker(global_region=global_region,
-                      contour_params={"threshold": "otsu", "boundary": "zero_crossing"})
+ZERO_CROSSING = {"threshold": "otsu", "boundary": "zero_crossing"}
+# (title, frame kind, PaperTracker options)
+CASES = [("phase object, defaults", "phase", {}),
+         ("phase object, global on whole frame", "phase", {"global_region": "frame"}),
+         ("absorbing rim, zero-crossing contour", "absorbing", {"contour_params": ZERO_CROSSING})]
+ABSORB = {"phase": 0.0, "absorbing": 0.03}
+
+
+def run_case(options: dict, cal_frames, seq, repeats: int) -> dict:
+    tr = PaperTracker(**options)
     t0 = time.perf_counter()
     tr.calibrate(CalibrationRun(frames=cal_frames, stage_z=S_CAL, microscope=MIC, model=GEAR,
                                 clicks=clicks_for(R_CAL, world_t(T_CAL_XY, 0.0), seed=1)))
     t_cal = time.perf_counter() - t0
     s, poses, frames = seq
-    tot, parts, rot, duv, dz = [], {p: [] for p in PARTS}, [], [], []
+    tot, parts, rot, duv, dz, searched = [], {p: [] for p in PARTS}, [], [], [], []
     for rep in range(repeats):
         tr.reset(InitialGuess(microscope=MIC, model=GEAR, clicks=clicks_for(*poses[0], seed=2),
                               stage_z=float(s[0])))
@@ -78,10 +89,12 @@ def run_case(global_region: str, cal_frames, seq, repeats: int) -> dict:
                 rot.append(symmetric_geodesic_deg(e.R, R, GEAR.symmetries))
                 duv.append(float(np.linalg.norm(e.uv - project(np.zeros((1, 3)), R, t, MIC)[0])))
                 dz.append(e.stage_z - s[i])
+                searched.append(e.extra["template_searched"] and e.extra["template_accepted"])
     ms = lambda v: (1e3 * float(np.nanmin(v)), 1e3 * float(np.nanmedian(v)))  # noqa: E731
     return {"calibrate_s": t_cal, "first_ms": 1e3 * first, "total": ms(tot),
             "parts": {p: ms(v) for p, v in parts.items()},
-            "rot_max": max(rot), "uv_max": max(duv), "z_rmse": float(np.sqrt(np.mean(np.square(dz))))}
+            "rot_max": max(rot), "uv_max": max(duv), "z_rmse": float(np.sqrt(np.mean(np.square(dz)))),
+            "accepted": float(np.mean(searched))}
 
 
 def main(argv=None):
@@ -90,65 +103,74 @@ def main(argv=None):
     ap.add_argument("--out", default="results/benchmarks")
     args = ap.parse_args(argv)
     load = os.getloadavg()
-    cal_frames = np.stack([render(R_CAL, world_t(T_CAL_XY, z), z, seed=100 + i)
-                           for i, z in enumerate(S_CAL)])
     s, poses = sequence()
-    frames = [render(R, t, s[i], seed=500 + i) for i, (R, t) in enumerate(poses)]
-    res = {g: run_case(g, cal_frames, (s, poses, frames), args.repeats) for g in ("object", "frame")}
+    res, data = {}, {}
+    for title, kind, options in CASES:
+        if kind not in data:
+            a = ABSORB[kind]
+            data[kind] = (np.stack([render(R_CAL, world_t(T_CAL_XY, z), z, seed=100 + i, absorb=a)
+                                    for i, z in enumerate(S_CAL)]),
+                          [render(R, t, s[i], seed=500 + i, absorb=a) for i, (R, t) in enumerate(poses)])
+        cal_frames, frames = data[kind]
+        res[title] = run_case(options, cal_frames, (s, poses, frames), args.repeats)
     machine = (f"{platform.machine()}, {os.cpu_count()} logical CPUs, Python "
                f"{platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, "
                f"OpenCV {cv2.__version__}; BLAS/OpenMP/OpenCV threads pinned to 1")
+    titles = [c[0] for c in CASES]
     lines = ["# Tracker: speed per frame (single core)", "",
              f"Generated by `benchmarks/bench_tracker.py` on "
              f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC (best and median "
-             f"over {len(frames) - 1} frames x {args.repeats} passes; load average at start "
+             f"over {len(poses) - 1} frames x {args.repeats} passes; load average at start "
              f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f}: other jobs may share the cores, so "
              "medians are pessimistic).", "",
              f"Machine: {machine}.", "",
              "Frames: 640 x 480 px uint16, default microscope (0.074 um/px), synthetic brightfield "
-             "gear (8 teeth, 5 um thick) with depth-dependent blur; calibration on an 82-frame "
-             "up-and-down scan; a 60-frame sequence (stage triangle below focus, 2-4 deg tilt, "
-             "0.3 deg/frame spin, x-y drift). PaperTracker defaults (contour on a crop around the "
-             "last contour, zero-crossing boundary for these DoG frames, Otsu threshold; 32 top-face windows of 15 px, GLVN; GDER sigma 2.5 px; window-mean side cue; "
-             "templates 0.5 -> 0.1 deg on the 2x grid). The first frame of a sequence "
-             "(template refinement of the clicked pose, mirror test) is timed apart. "
-             "Target: 30 frames per second (33.3 ms per frame).", "",
-             "| stage | global on object box: best ms | median ms | global on whole frame: best ms "
-             "| median ms |", "|---|---:|---:|---:|---:|"]
+             "gear (8 teeth, 5 um thick) with depth-dependent blur (`estimators.synthetic`): a "
+             "phase object (no attenuation, the frames obey the transport-of-intensity equation) "
+             "and an absorbing rim (3 % attenuation); calibration on an 82-frame up-and-down "
+             "scan; a 60-frame sequence (stage triangle below focus, 2-4 deg tilt, 0.3 deg/frame "
+             "spin, x-y drift). PaperTracker defaults unless the column says otherwise (contour "
+             "on a crop around the last detected region, phase boundary on the 2x2 grid, Otsu "
+             "threshold; 32 top-face windows of 15 px, GLVN; GDER sigma 2.5 px on the object "
+             "box; window-mean side cue; templates 0.5 -> 0.1 deg on the 2x grid, within 3 deg "
+             "of the prediction). The first frame of a sequence (template refinement of the "
+             "clicked pose, mirror test) is timed apart. Target: 30 frames per second (33.3 ms "
+             "per frame).", "",
+             "| stage | " + " | ".join(f"{t}: best ms | median ms" for t in titles) + " |",
+             "|---|" + "---:|---:|" * len(titles)]
     print(f"machine: {machine}")
     rows = [("estimate(), whole", "total")] + [(p, p) for p in PARTS]
     for title, key in rows:
-        a = res["object"]["total"] if key == "total" else res["object"]["parts"][key]
-        b = res["frame"]["total"] if key == "total" else res["frame"]["parts"][key]
-        lines.append(f"| {title} | {a[0]:.2f} | {a[1]:.2f} | {b[0]:.2f} | {b[1]:.2f} |")
-        print(f"  {title:<22s} object box {a[0]:7.2f} / {a[1]:7.2f} ms   whole frame "
-              f"{b[0]:7.2f} / {b[1]:7.2f} ms  (best / median)")
-    o, f = res["object"], res["frame"]
-    lines += [f"| first frame of a sequence | {o['first_ms']:.1f} | | {f['first_ms']:.1f} | |",
-              f"| calibrate (82 frames), s | {o['calibrate_s']:.2f} | | {f['calibrate_s']:.2f} | |"]
-    fps_o, fps_f = 1e3 / o["total"][1], 1e3 / f["total"][1]
-    verdict = ["",
-               f"Whole tracker: {o['total'][1]:.1f} ms median per frame with the object box "
-               f"({fps_o:.0f} frames/s; {'meets' if fps_o >= 30 else 'misses'} the 30 frames/s "
-               f"target), {f['total'][1]:.1f} ms with the whole-frame GDER ({fps_f:.0f} frames/s).",
-               "",
-               f"Accuracy on this sequence (first pass, object box): rotation error max "
-               f"{o['rot_max']:.2f} deg (modulo symmetries), uv error max {o['uv_max']:.2f} px, "
-               f"stage z RMSE {o['z_rmse']:.3f} um; whole frame: {f['rot_max']:.2f} deg, "
-               f"{f['uv_max']:.2f} px, {f['z_rmse']:.3f} um.", "",
-               "The contour (its filters on a crop of the last contour's box plus 40 px) and the "
-               "template search (about 60 templates per update, budget 100) dominate; local depth "
-               "(32 windows, closed-form eq. 7) is a fraction of a millisecond; the global step "
-               "is dominated by GDER, which the fixed-size box around the object cuts several-"
-               "fold. The Kalman line is the predict + update + chart recentring of the 12-state "
-               "pose model. The machine's load average (other jobs on its cores) inflates the "
-               "medians; the best-of column is the figure to compare.", "",
-               "These frames model an absorbing rim (difference of Gaussians), so the tracker "
-               "runs here with the zero-crossing contour. Its default on transparent objects, "
-               "the phase boundary, costs more per contour (`results/benchmarks/pose.md` times "
-               "both rules on a whole frame); the tracker's speed on rendered frames, with its "
-               "defaults, is in the `orientation` and `rotate-translate` reports (slower than the "
-               "30 frames/s target there: about 45 ms per frame)."]
+        vals = [res[t]["total"] if key == "total" else res[t]["parts"][key] for t in titles]
+        lines.append(f"| {title} | " + " | ".join(f"{a:.2f} | {b:.2f}" for a, b in vals) + " |")
+        print(f"  {title:<22s} " + "   ".join(f"{a:7.2f} / {b:7.2f}" for a, b in vals)
+              + "  ms (best / median)")
+    lines += ["| first frame of a sequence | " + " | ".join(f"{res[t]['first_ms']:.1f} | "
+                                                          for t in titles) + " |",
+              "| calibrate (82 frames), s | " + " | ".join(f"{res[t]['calibrate_s']:.2f} | "
+                                                         for t in titles) + " |"]
+    verdict = [""]
+    for t in titles:
+        r = res[t]
+        fps = 1e3 / r["total"][1]
+        verdict.append(f"- {t}: {r['total'][1]:.1f} ms median per frame ({fps:.0f} frames/s; "
+                       f"{'meets' if fps >= 30 else 'misses'} the 30 frames/s target); rotation "
+                       f"error max {r['rot_max']:.2f} deg (modulo symmetries), uv error max "
+                       f"{r['uv_max']:.2f} px, stage z RMSE {r['z_rmse']:.3f} um; template "
+                       f"searched and accepted on {100 * r['accepted']:.0f} % of the frames.")
+    verdict += ["",
+                "The contour (its filters on a crop of the last detected region plus 40 px; the "
+                "phase boundary adds the inverse Laplacian on the 2x2 grid) and the template "
+                "search (about 60 templates per update, budget 100) dominate; local depth (32 "
+                "windows, closed-form eq. 7) is about a millisecond; the global step is "
+                "dominated by GDER, which the fixed-size box around the object cuts several-"
+                "fold. The Kalman line is the predict + update + chart recentring of the "
+                "12-state pose model. The machine's load average (other jobs on its cores) "
+                "inflates the medians; the best-of column is the figure to compare.", "",
+                "On rendered frames (the `orientation` and `rotate-translate` reports give the "
+                "speed of each run) the phase mask of a gear several um from focus matches no "
+                "silhouette well (IoU 0.7-0.85): the template search is skipped there "
+                "(`template_search_margin`), so those frames cost less than these."]
     print("\n".join(verdict))
     lines += verdict
     write_report(args.out, "tracker.md", lines)

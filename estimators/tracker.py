@@ -533,6 +533,7 @@ class PaperTracker:
             if c1 - c0 >= 16 and r1 - r0 >= 16 and (c1 - c0) * (r1 - r0) < 0.7 * H * W:
                 params = dict(self.contour_params)
                 params.setdefault("background", float(np.median(frame[::4, ::4])))
+                params.setdefault("otsu_pixels", H * W)   # the whole frame's Otsu threshold
                 c = extract_contour(frame[r0:r1, c0:c1], **params)
                 self._contour_crop = True
                 if c.valid and self._plausible_area(c.area):

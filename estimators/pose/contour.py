@@ -280,6 +280,25 @@ def _zero_crossing_mask(mask_c, dist, g, f, depth):
     return new, float(mask_c.sum() - new.sum()) / per
 
 
+def _otsu(f, total=None, band: int = 8, nbins: int = 256) -> float:
+    """Otsu's threshold of ``f``, as if ``f`` were a crop of a frame of ``total``
+    pixels whose pixels beyond the crop are distributed as the crop's border band."""
+    from skimage.filters import threshold_otsu
+
+    if total is None or total <= f.size:
+        return float(threshold_otsu(f, nbins=nbins))
+    lo, hi = float(f.min()), float(f.max())
+    if not hi > lo:
+        return lo
+    edges = np.linspace(lo, hi, nbins + 1)
+    counts = np.histogram(f, bins=edges)[0].astype(np.float64)
+    b = min(band, max(1, min(f.shape) // 4))
+    ring = np.concatenate([f[:b].ravel(), f[-b:].ravel(), f[b:-b, :b].ravel(), f[b:-b, -b:].ravel()])
+    rc = np.histogram(ring, bins=edges)[0].astype(np.float64)
+    counts += rc * ((total - f.size) / max(rc.sum(), 1.0))
+    return float(threshold_otsu(hist=(counts, 0.5 * (edges[1:] + edges[:-1]))))
+
+
 def _phase_mask(d, region, closing_radius, reg_px, min_area, scale=2):
     """Object mask from the TIE phase of ``d`` inside the filled ``region`` (both crops).
 
@@ -334,7 +353,8 @@ def extract_contour(image, *, background="median", sigma: float = 1.5,
                     energy_sigma: float = 2.0, threshold="noise", k_noise: float = 5.0,
                     closing_radius: int = 3, min_area: float = 50.0,
                     boundary: str = "zero_crossing", reference: str = "centroid",
-                    phase_reg_px: float = 800.0, phase_scale: int = 2) -> ContourResult:
+                    phase_reg_px: float = 800.0, phase_scale: int = 2,
+                    otsu_pixels: int | None = None) -> ContourResult:
     """Extract the outer contour of a transparent object and its 2-D position.
 
     Parameters
@@ -365,6 +385,13 @@ def extract_contour(image, *, background="median", sigma: float = 1.5,
     phase_reg_px : float
         Regularisation length of the phase map for ``boundary="phase"`` (px,
         > 0; see :func:`estimators.pose.phase.tie_phase`).
+    otsu_pixels : int, optional
+        For ``threshold="otsu"`` on a crop of a larger frame: the frame's
+        pixel count. The pixels beyond the crop are counted as background
+        like the crop's border band (8 px), so the threshold is the one the
+        whole frame would give (Otsu's threshold depends on how much
+        background the histogram holds; a crop's alone is higher, and cuts
+        the faint halo of a gear far from focus).
     phase_scale : {2, 1}
         Grid of the phase map for ``boundary="phase"``: 2 (default) solves it
         on the crop averaged 2x2 and interpolates it back (5-6 ms less per
@@ -394,6 +421,8 @@ def extract_contour(image, *, background="median", sigma: float = 1.5,
                     ("phase_reg_px", phase_reg_px)):
         if not (np.isfinite(v) and v > 0):
             raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
+    if otsu_pixels is not None and not (isinstance(otsu_pixels, (int, np.integer)) and otsu_pixels >= 1):
+        raise ValueError(f"otsu_pixels: must be None or a pixel count >= 1, got {otsu_pixels!r}")
     if phase_scale not in (1, 2):
         raise ValueError(f"phase_scale: must be 1 or 2, got {phase_scale!r}")
     if not (isinstance(closing_radius, (int, np.integer)) and closing_radius >= 0):
@@ -447,8 +476,7 @@ def extract_contour(image, *, background="median", sigma: float = 1.5,
         if threshold == "noise":
             thr = float(k_noise)
         elif threshold == "otsu":
-            from skimage.filters import threshold_otsu
-            thr = max(float(threshold_otsu(f)), float(k_noise) / 2)
+            thr = max(_otsu(f, otsu_pixels), float(k_noise) / 2)
         else:
             raise ValueError(f"threshold: expected 'noise', 'otsu' or a number, got {threshold!r}")
     else:

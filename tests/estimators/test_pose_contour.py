@@ -108,6 +108,27 @@ def test_opaque_blob_falls_back_from_zero_crossing():
     assert extract_contour(img, boundary="outer").area > 1.2 * res.area
 
 
+def test_otsu_of_a_crop_as_of_its_frame():
+    """``otsu_pixels``: a crop's Otsu threshold counts the frame's pixels beyond it as
+    background like its border, so it is the whole frame's, not the crop's own."""
+    from skimage.filters import threshold_otsu
+    from estimators.pose.contour import _otsu
+    rng = np.random.default_rng(3)
+    f = np.abs(rng.normal(0.0, 1.0, (480, 640))) + 0.5          # background energy
+    yy, xx = np.mgrid[:480, :640]
+    r = np.hypot(xx - 320.0, yy - 240.0)
+    f += 40.0 * np.exp(-((r - 90.0) / 12.0) ** 2) + 8.0 * (r < 90)   # a rim and a faint interior
+    whole = float(threshold_otsu(f))
+    crop = f[240 - 140:240 + 140, 320 - 140:320 + 140]
+    own, as_frame = float(threshold_otsu(crop)), _otsu(crop, f.size)
+    assert abs(own - whole) > 1.0                                 # the crop alone differs
+    assert abs(as_frame - whole) < 0.05 * abs(own - whole)
+    assert _otsu(crop, None) == own and _otsu(crop, crop.size) == own
+    img = gear_frame(euler_zyx_to_matrix(5, 3, 1), np.array([0.7, 0.2, 0]), seed=2)
+    with pytest.raises(ValueError, match="otsu_pixels"):
+        extract_contour(img, threshold="otsu", otsu_pixels=0)
+
+
 def test_otsu_and_flat_field_agree():
     R, t = euler_zyx_to_matrix(5, 3, 1), np.array([0.7, 0.2, 0])
     img = gear_frame(R, t, seed=2)
