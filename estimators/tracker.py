@@ -302,13 +302,28 @@ class PaperTracker:
     rigid : bool
         One side of focus for all local features of the rigid body
         (:class:`estimators.depth.RigidSide`, ours); off: each feature alone.
-    global_side_cue : {"phase", None}
+    global_side_cue : {"local", "phase", None}
         The global method's branch (eqs. 5-6: which side of the split z_s)
-        measured from the sign of the gear's TIE phase inside its silhouette
-        at the current pose (:func:`estimators.pose.phase.phase_side`), with
-        the flip fitted on the calibration scan
-        (:func:`estimators.depth.calibrate_phase_side`); where the sign does
-        not decide, the switching rules do. None: the rules only (the paper).
+        measured by other means where they decide it; elsewhere the
+        switching rules. ``"local"``: the branch whose candidate depth is
+        nearer the stage position the fresh local depths put the object at
+        (the median of ``(d_i + b_i) / k``), when the two candidates are more
+        than ``global_cue_min_gap`` apart. ``"phase"``: the sign of the
+        gear's TIE phase inside its silhouette at the current pose
+        (:func:`estimators.pose.phase.phase_side`), with the flip fitted on
+        the calibration scan (:func:`estimators.depth.calibrate_phase_side`).
+        None (or ``"none"``): the rules only (the paper).
+    global_cue_min_gap : float
+        See ``global_side_cue="local"`` (stage um, 2.0).
+    global_split : {"start", "dominant"}
+        Where the global model is split into its two branches for a
+        sequence. ``"dominant"``: at the fitted model's highest peak (the
+        paper). ``"start"`` (default, ours): at the peak reached by climbing
+        the model from the sequence's start stage position
+        (``InitialGuess.stage_z``; :func:`estimators.depth.calibrate_global`
+        ``split_near``), which is the dominant one unless the sequence starts
+        on the flank of another face's peak; ``sequence_global_calibration``
+        and ``last_reset["global_split"]`` hold what was used.
     side_cue : {"window", "prediction"}
         With ``rigid``: the side measured from each window's mean grey level
         (odd in defocus; :mod:`estimators.depth.window_side`), calibrated on
@@ -351,7 +366,8 @@ class PaperTracker:
                  click_sigma_px: float | None = None, rigid: bool = True,
                  r_centroid: float = 0.3, side_cue: str | None = "window",
                  side_hint_min_depth: float = 1.0,
-                 global_side_cue: str | None = None):
+                 global_side_cue: str | None = None, global_cue_min_gap: float = 2.0,
+                 global_split: str = "start"):
         focus_get(global_focus)
         focus_get(local_focus)
         if global_region not in ("object", "frame"):
@@ -388,9 +404,19 @@ class PaperTracker:
             raise ConfigError("side_hint_min_depth", side_hint_min_depth, "must be a finite depth >= 0 um")
         self.side_hint_min_depth = float(side_hint_min_depth)
         self.window_cue = None
-        if global_side_cue not in ("phase", None):
-            raise ConfigError("global_side_cue", global_side_cue, "expected 'phase' or None")
+        if isinstance(global_side_cue, str) and global_side_cue.lower() == "none":
+            global_side_cue = None          # (as a TOML ablation spells it)
+        if global_side_cue not in ("local", "phase", None):
+            raise ConfigError("global_side_cue", global_side_cue,
+                              "expected 'local', 'phase' or None")
         self.global_side_cue = global_side_cue
+        if not (np.isfinite(global_cue_min_gap) and global_cue_min_gap >= 0):
+            raise ConfigError("global_cue_min_gap", global_cue_min_gap, "must be a distance >= 0 um")
+        self.global_cue_min_gap = float(global_cue_min_gap)
+        if global_split not in ("start", "dominant"):
+            raise ConfigError("global_split", global_split, "expected 'start' or 'dominant'")
+        self.global_split = global_split
+        self.sequence_global_calibration = None
         self.phase_calibration = None
         self._side = None
         if not (r_centroid > 0):
@@ -714,6 +740,7 @@ class PaperTracker:
         self.global_calibration = calibrate_global(s, phi_g, focus_code=self.global_focus,
                                                    focus_params=self.global_focus_params,
                                                    n_max=self.n_max)
+        self._global_samples = (s.copy(), np.asarray(phi_g, float).copy())
 
         # 3. local models, 4. the mirror twin settled by the in-focus positions
         def local_fit(Rc, tc):
@@ -891,7 +918,9 @@ class PaperTracker:
         if z0 is None or not np.isfinite(z0):
             z0 = float(self.global_calibration.z_s)
         self._stage0 = float(z0)
-        self._global = GlobalDepthTracker(self.global_calibration, z0=self._stage0)
+        gcal, split_note = self._sequence_split(guess.stage_z)
+        self.sequence_global_calibration = gcal
+        self._global = GlobalDepthTracker(gcal, z0=self._stage0)
         self._pose = (R, np.r_[t[:2], math.nan])
         self._init_filter(R, t)
         F = len(self.model.feature_names)
@@ -906,12 +935,38 @@ class PaperTracker:
         self._phi = math.nan
         self._reason = ""
         self.last_reset = {"registration_rms_px": reg.rms_px, "ambiguous": reg.ambiguous,
-                           "message": reg.message}
+                           "message": reg.message, "global_split": float(gcal.z_s),
+                           "global_split_note": split_note}
         if frame is not None:
             why = self._check_frame(frame, self.microscope.camera.shape)
             if why:
                 raise ConfigError("frame", getattr(frame, "shape", None), why)
             self._first_frame(frame)
+
+    def _local_stage(self, z, fresh) -> float:
+        """The stage position the fresh local depths put the object at (median of
+        ``z_i / k + b_i``, b_i the features' in-focus stage positions), NaN if none."""
+        if not np.any(fresh):
+            return math.nan
+        k = self.microscope.optics.axial_scale
+        return float(np.median(z[fresh] / k + self.local_calibration_stage.b[fresh]))
+
+    def _sequence_split(self, stage0):
+        """The global calibration for a sequence starting at stage ``stage0`` (see
+        ``global_split``), and a note on the choice."""
+        c = self.global_calibration
+        if self.global_split == "dominant" or stage0 is None or not np.isfinite(stage0):
+            return c, "dominant peak"
+        s, phi = self._global_samples
+        try:
+            cs = calibrate_global(s, phi, focus_code=self.global_focus,
+                                  focus_params=self.global_focus_params, n_max=self.n_max,
+                                  split_near=float(stage0))
+        except ConfigError as exc:
+            return c, f"dominant peak (the start's: {exc})"
+        if abs(cs.z_s - c.z_s) <= 1e-3 * max(np.ptp(c.z_range), 1e-9):
+            return c, "dominant peak (climbed from the start)"
+        return cs, f"the peak at {cs.z_s:.2f} climbed from the start (dominant {c.z_s:.2f})"
 
     def _init_filter(self, R, t) -> None:
         m = pose_constant_velocity_model(self.dt, self.q_pos, self.q_rot, self.r_pos, self.r_rot,
@@ -1130,6 +1185,11 @@ class PaperTracker:
         phi = focus_measure(self.global_focus, frame, region=region, **self.global_focus_params)
         branch = None
         sgn, q = 0, math.nan
+        if self.global_side_cue == "local":
+            c1, c2 = self._global.candidates(phi)
+            s_loc = self._local_stage(loc.z, fresh)
+            if np.isfinite(s_loc) and abs(c1 - c2) > self.global_cue_min_gap:
+                branch = 1 if abs(c1 - s_loc) <= abs(c2 - s_loc) else 2
         if self.phase_calibration is not None:
             sgn, q = phase_side(frame, self._silhouette(R, t))
             branch = self.phase_calibration.branch_hint(*self._global.candidates(phi), sgn, q)

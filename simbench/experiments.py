@@ -193,6 +193,10 @@ def run_experiment(name: str, out: str | Path = "results", cache: str | Path = "
     (outdir / "calibration.json").write_text(json.dumps(cal_info, indent=1, default=float))
     figs = _figures(ex, est, cal_ds, cal_info, seq_ds, result, outdir, plots)
     diag = _diagnostics(result, seq_ds, cal_ds)
+    split = (getattr(est, "last_reset", None) or {}).get("global_split")
+    if split is not None and abs(split - diag.get("global_z_s", split)) > 1e-6:
+        diag["sequence_split"] = float(split)      # the tracker split the model elsewhere
+        diag["sequence_start_stage"] = float(seq_ds.ground_truth.stage_z[0])
     report = _report(ex, cal_sc, seq_sc, cal_ds, seq_ds, scores, figs, outdir,
                      time.perf_counter() - t0, diag)
     return report
@@ -457,6 +461,16 @@ def _assessment(ex, scores, noise, pooled=None, diag=None) -> list[str]:
                 msg += (" The model is a sum of " f"{len(diag['global_centres'])} Gaussians centred at "
                         + ", ".join(f"{b:.1f}" for b in sorted(diag["global_centres"])) + " um: "
                         "away from z_s its one-sided inverse meets the other peaks.")
+            if "sequence_split" in diag:
+                zc = diag["sequence_split"]
+                msg += (f" For this sequence the estimator split the model at the peak climbed from "
+                        f"its start, {zc:.2f} um.")
+                s0 = diag["sequence_start_stage"]
+                if abs(s0 - zc) < 1.0:
+                    msg += (f" The sequence starts {abs(s0 - zc):.2f} um from that peak, where the "
+                            "sharpness cannot tell which way the stage moves: until the first "
+                            "frames below one branch's range (rule 5) or a peak passage, the "
+                            "branch is a guess.")
         pc = diag.get("pose_change_deg")
         if pc is not None and pc > 1.0:
             msg += (f" The sequence's pose differs from the calibration's by up to {pc:.1f} deg; a tilt "

@@ -83,7 +83,16 @@ def _monotone_lut(z_grid: np.ndarray, f: np.ndarray, tol: float):
 
     Returns (phi_table increasing, z_table, fraction of the side cut off).
     """
-    j = int(np.argmax(f))
+    # the side's maximum nearest z_s (the grid's end): walk outward while the curve
+    # stays within tol of the highest value so far (for a side of the dominant
+    # peak that is its argmax; beside a secondary peak, a higher peak beyond a
+    # dip belongs to another segment)
+    j = len(f) - 1
+    i = j
+    while i > 0 and f[i - 1] >= f[j] - tol:
+        i -= 1
+        if f[i] > f[j]:
+            j = i
     seg = f[:j + 1][::-1]                      # from the maximum outward
     rmin = np.minimum.accumulate(seg)
     rise = np.flatnonzero(seg - rmin > tol)
@@ -250,11 +259,39 @@ class GlobalDepthCalibration:
         return cls.from_dict(json.loads(p.read_text()))
 
 
+def _climb(grid: np.ndarray, f: np.ndarray, z0: float, significant) -> int | None:
+    """Index of the significant local maximum of ``f`` reached by climbing from
+    ``z0``: the nearest one in the uphill direction there (through bumps that are
+    not significant), else the nearest the other way; None if there is none.
+
+    ``significant(j)`` tells whether the local maximum at ``j`` counts."""
+    i = int(np.clip(np.searchsorted(grid, z0), 1, len(grid) - 2))
+    inner = np.flatnonzero((f[1:-1] >= f[:-2]) & (f[1:-1] > f[2:])) + 1
+    peaks = [int(j) for j in inner if significant(int(j))]
+    if not peaks:
+        return None
+    d = 1 if f[i + 1] >= f[i - 1] else -1
+    ahead = [j for j in peaks if (j - i) * d >= 0]
+    pool = ahead if ahead else peaks
+    return min(pool, key=lambda j: abs(j - i))
+
+
+def _prominence(f: np.ndarray, j: int) -> float:
+    """Topographic prominence of the local maximum ``f[j]`` within the grid."""
+    lows = []
+    for side in (f[:j + 1][::-1], f[j:]):
+        higher = np.flatnonzero(side > f[j])
+        stop = higher[0] if higher.size else len(side)
+        lows.append(float(side[:stop].min()))
+    return float(f[j] - max(lows))
+
+
 def calibrate_global(z, phi, *, focus_code: str = "GDER", focus_params: dict | None = None,
                      n_max: int = 4, n_side_max: int = 3, criterion: str = "bic",
                      offset: bool = False, lut_size: int = 4096, min_prominence: float = 5.0,
                      min_relative_prominence: float = 0.02,
-                     min_side_points: int = 5) -> GlobalDepthCalibration:
+                     min_side_points: int = 5,
+                     split_near: float | None = None) -> GlobalDepthCalibration:
     """Calibrate the global sharpness model from a calibration run (II-C.1).
 
     Parameters
@@ -283,6 +320,13 @@ def calibrate_global(z, phi, *, focus_code: str = "GDER", focus_params: dict | N
         ... and by at least this fraction of the peak value.
     min_side_points : int
         Samples needed on each side of z_s.
+    split_near : float, optional
+        Split at the fitted model's maximum that climbing the curve from this
+        depth reaches, instead of the dominant one (ours, not the paper's:
+        the sharpness of a tilted or thick transparent gear peaks once per
+        face, and a sequence far from the dominant peak lies on the flanks of
+        another; e.g. the stage position at the start of a sequence). That
+        peak's topographic prominence must pass the same two tests.
 
     Returns
     -------
@@ -317,6 +361,24 @@ def calibrate_global(z, phi, *, focus_code: str = "GDER", focus_params: dict | N
     grid = np.linspace(z_lo, z_hi, 4001)
     fg = gfit(grid)
     j = int(np.argmax(fg))
+    if split_near is not None:
+        if not np.isfinite(split_near):
+            raise ConfigError("split_near", split_near, "must be a finite depth or None")
+        noise = max(gfit.rmse, 0.0)
+
+        def significant(jj):
+            p_ = _prominence(fg, jj)
+            return p_ > min_prominence * noise and p_ > min_relative_prominence * abs(float(fg[jj]))
+
+        jc = _climb(grid, fg, float(split_near), significant)
+        if jc is None:
+            raise ConfigError(
+                "split_near", split_near,
+                f"the sharpness model has no peak inside the scan that rises above its "
+                f"surroundings by {min_prominence:g} residual rms ({noise:.3g}) and "
+                f"{100 * min_relative_prominence:g} % of its height")
+        j = jc
+        prom = _prominence(fg, j)
     if 0 < j < len(grid) - 1:
         r = optimize.minimize_scalar(lambda s: -float(gfit(s)), bounds=(grid[j - 1], grid[j + 1]),
                                      method="bounded", options={"xatol": 1e-9 * (z_hi - z_lo)})
@@ -327,8 +389,8 @@ def calibrate_global(z, phi, *, focus_code: str = "GDER", focus_params: dict | N
     ends = (float(fg[0]), float(fg[-1]))
     noise = max(gfit.rmse, 0.0)
     drop = min(phi_s - ends[0], phi_s - ends[1])
-    if j == 0 or j == len(grid) - 1 or drop <= min_prominence * noise \
-            or drop <= min_relative_prominence * abs(phi_s):
+    if split_near is None and (j == 0 or j == len(grid) - 1 or drop <= min_prominence * noise
+                               or drop <= min_relative_prominence * abs(phi_s)):
         where = "at the scan end" if j in (0, len(grid) - 1) else "barely above the scan ends"
         raise ConfigError(
             "calibration.phi", f"max {phi_s:.6g} at z = {z_s:.4g} in [{z_lo:.4g}, {z_hi:.4g}]",
@@ -341,7 +403,10 @@ def calibrate_global(z, phi, *, focus_code: str = "GDER", focus_params: dict | N
             raise ConfigError("calibration.z", f"{int(m.sum())} samples in {name}",
                               f"need at least {min_side_points} on each side of z_s = {z_s:.4g}")
     fz = gfit(z)
-    near = fz >= phi_s - 0.25 * (phi_s - min(ends))
+    if split_near is None:
+        near = fz >= phi_s - 0.25 * (phi_s - min(ends))
+    else:   # the split peak's own top (not a higher peak elsewhere)
+        near = (fz >= phi_s - 0.25 * prom) & (fz <= phi_s * (1 + 1e-9))
     res = phi - fz
     peak_noise = float(np.sqrt(np.mean(res[near] ** 2))) if near.sum() >= 8 else gfit.rmse
     f1 = fit_gaussian_sum(z[s1], phi[s1], n_max=n_side_max, criterion=criterion, offset=offset)
@@ -419,6 +484,15 @@ class GlobalDepthTracker:
        Outside the zone, if the velocity v points towards z_s, the
        constant-velocity prediction z_prev + v lies beyond z_s and the other
        branch's depth is closer to that prediction, switch.
+    5. Range exclusion (ours): a sharpness below the current branch's
+       calibrated range but inside the other's comes from the other side, or
+       from beyond this branch's range (past the dip where its monotone
+       range ends, or past the scan). One such frame is flagged out of range
+       (the depth clamped to the range end, as before); after
+       ``range_switch_frames`` of them in a row the tracker switches to the
+       branch that reaches them (e.g. after a wrong guess at a start inside
+       the peak zone, where the sharpness cannot tell the direction). Like a
+       measured branch, the jump does not enter the velocity.
 
     The velocity is an exponential average of the updates of eq. (6),
     ``v <- (1 - beta) v + beta Delta z``. Inside the zone (after an
@@ -447,12 +521,14 @@ class GlobalDepthTracker:
         re-arming level is kept above both branches' lowest sharpness.
     velocity_smoothing : float
         beta in (0, 1] of the velocity average.
+    range_switch_frames : int or None
+        Rule 5's count of consecutive frames (2); None: never switch by it.
     """
 
     def __init__(self, calibration: GlobalDepthCalibration, z0: float | None = None,
                  initial_branch: int = 1, noise: float | None = None,
                  zone_enter: float = 2.0, zone_exit: float = 5.0, zone_rearm: float = 8.0,
-                 velocity_smoothing: float = 0.3):
+                 velocity_smoothing: float = 0.3, range_switch_frames: int | None = 2):
         if not isinstance(calibration, GlobalDepthCalibration):
             raise ConfigError("calibration", type(calibration).__name__,
                               "must be a GlobalDepthCalibration")
@@ -465,6 +541,11 @@ class GlobalDepthTracker:
             raise ConfigError("zone_rearm", zone_rearm, f"must be >= zone_exit = {zone_exit}")
         if not (0 < velocity_smoothing <= 1):
             raise ConfigError("velocity_smoothing", velocity_smoothing, "must be in (0, 1]")
+        if not (range_switch_frames is None or (isinstance(range_switch_frames, (int, np.integer))
+                                                and range_switch_frames >= 1)):
+            raise ConfigError("range_switch_frames", range_switch_frames,
+                              "must be an integer >= 1 or None")
+        self.range_switch_frames = range_switch_frames
         c = calibration
         (p1, z1), (p2, z2) = c._lut
         self.calibration = c
@@ -499,6 +580,7 @@ class GlobalDepthTracker:
         self._entry = "unknown"   # how the peak zone was entered: approach/retreat/unknown
         self._armed = True        # a new entry into the zone counts as an approach
         self._z_entry, self._v_entry, self._n_zone = 0.0, 0.0, 0
+        self._n_below = 0         # consecutive frames below this branch's range (rule 5)
 
     def _inv(self, phi: float, k: int) -> float:
         p, zz = self._tables[k - 1]
@@ -558,8 +640,17 @@ class GlobalDepthTracker:
                     note = "jumped over the peak"
         if not self.in_zone and phi < self.zone_rearm:
             self._armed = True
-        measured_switch = branch is not None and branch != k
-        if measured_switch:
+        below = branch is None and phi < self._pmin[k - 1] and phi >= self._pmin[2 - k]
+        self._n_below = self._n_below + 1 if below else 0
+        range_switch = (self.range_switch_frames is not None
+                        and self._n_below >= self.range_switch_frames)
+        if range_switch:
+            self._n_below = 0
+            # rule 5: a sharpness only the other branch reaches decides the branch
+            k, switched = 3 - k, True
+            note = f"only branch {k} reaches this sharpness"
+        measured_switch = (branch is not None and branch != k) or range_switch
+        if measured_switch and not range_switch:
             k, switched = branch, True
             note = "measured branch"
         if branch is not None and self.in_zone:

@@ -264,3 +264,73 @@ def test_a_measured_branch_inside_the_peak_zone_is_not_undone(cal):
     np.testing.assert_allclose(z[far], z_true[far], atol=0.1)
     np.testing.assert_allclose(plain.z[far], z_true[far], atol=0.1)
     assert out[-1].branch == 2
+
+
+# two faces seen apart: a dominant peak at +3 and a separate, lower one at -6
+A2, B2, C2 = np.array([1000.0, 600.0]), np.array([3.0, -6.0]), np.array([1.6, 1.8])
+
+
+def _two_peaks(seed=0, noise=0.01):
+    rng = np.random.default_rng(seed)
+    z = np.concatenate([np.linspace(-12, 8, 161), np.linspace(8, -12, 161)])
+    return z, gaussian_sum(z, A2, B2, C2) * (1 + noise * rng.normal(size=z.size))
+
+
+def test_split_at_the_peak_climbed_from_the_start():
+    """``split_near``: a sequence on the flanks of the lower peak is tracked there;
+    split at the dominant peak it is not (its branch 1 ends at the dip)."""
+    z, phi = _two_peaks()
+    dom = calibrate_global(z, phi)
+    low = calibrate_global(z, phi, split_near=-8.5)
+    assert dom.z_s == pytest.approx(3.0, abs=0.1)
+    assert low.z_s == pytest.approx(-6.0, abs=0.1)
+    assert low.phi_s == pytest.approx(600.0, rel=0.02)
+    lo, hi = low.monotone_range
+    assert lo == pytest.approx(-12.0, abs=0.1) and -3.5 < hi < -1.0   # up to the dip
+    # climbing from the dominant peak's flank gives the dominant split
+    assert calibrate_global(z, phi, split_near=5.0).z_s == pytest.approx(dom.z_s, abs=1e-6)
+    # a triangle over the lower peak
+    traj = np.r_[np.linspace(-9.0, -3.5, 30), np.linspace(-3.5, -9.0, 30)]
+    seq = gaussian_sum(traj, A2, B2, C2) * (1 + 0.005 * np.random.default_rng(1).normal(size=60))
+    err_low = track_global(low, seq, z0=traj[0]).z - traj
+    err_dom = track_global(dom, seq, z0=traj[0]).z - traj
+    assert np.sqrt(np.mean(err_low ** 2)) < 0.3
+    assert np.sqrt(np.mean(err_dom ** 2)) > 3.0
+    with pytest.raises(ConfigError, match="split_near"):
+        calibrate_global(z, phi, split_near=float("nan"))
+
+
+def test_split_near_a_flat_tail_is_a_clear_error():
+    z = np.linspace(-10, 10, 201)
+    phi = gaussian_sum(z, np.array([1000.0]), np.array([9.0]), np.array([2.0])) + 5.0
+    # climbing from -10 reaches the only peak (the dominant one): fine
+    assert calibrate_global(z, phi, split_near=-10.0).z_s == pytest.approx(9.0, abs=0.1)
+    # a wiggle on the flat tail is no peak: the climb goes on to the real one
+    phi2 = phi + 0.3 * np.exp(-((z + 6.0) / 0.5) ** 2)
+    assert calibrate_global(z, phi2, split_near=-6.5).z_s == pytest.approx(9.0, abs=0.1)
+    # a sharpness with no inner peak at all (monotone): a clear error
+    with pytest.raises(ConfigError, match="split_near.*no peak inside the scan"):
+        calibrate_global(z, 100.0 + z, split_near=0.0)
+
+
+def test_a_sharpness_only_the_other_branch_reaches_switches():
+    """Rule 5: started on the wrong branch (branch 2 of the lower peak, which ends at
+    the dip), the sharpness of the object moving down branch 1 soon falls below all
+    branch 2 holds: one frame is flagged out of range, the second switches, and the
+    jump is no velocity."""
+    z, phi = _two_peaks()
+    low = calibrate_global(z, phi, split_near=-8.5)
+    assert low.phi_range(1)[0] < low.phi_range(2)[0]
+    zs = np.linspace(-6.5, -11.0, 16)
+    tr = GlobalDepthTracker(low, initial_branch=2)
+    ests = [tr.update(float(gaussian_sum(q, A2, B2, C2))) for q in zs]
+    k = next(i for i, e in enumerate(ests) if e.branch == 1)
+    assert ests[k].switched and "only branch 1" in ests[k].reason
+    assert not ests[k - 1].valid and ests[k - 2].valid
+    assert all(e.branch == 1 and e.valid for e in ests[k:])
+    np.testing.assert_allclose([e.value for e in ests[k:]], zs[k:], atol=0.1)
+    assert abs(tr.v) < 1.0                     # the jump did not enter the velocity
+    off = GlobalDepthTracker(low, initial_branch=2, range_switch_frames=None)
+    assert all(off.update(float(gaussian_sum(q, A2, B2, C2))).branch == 2 for q in zs)
+    with pytest.raises(ConfigError, match="range_switch_frames"):
+        GlobalDepthTracker(low, range_switch_frames=0)

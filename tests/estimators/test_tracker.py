@@ -372,3 +372,36 @@ def test_global_branch_from_a_phase_side_calibration():
         assert {e.extra["branch"] for e in ests} == {branch}
         sz = np.array([e.stage_z for e in ests])
         assert (np.abs(sz - s).max() < 0.3) == (branch == 1), sz
+
+
+def test_global_split_and_the_local_cue(calibrated):
+    """The sequence's global split (climbed from its start: here the only peak) and
+    the branch from the local depths (``global_side_cue="local"``)."""
+    tr, _ = calibrated
+    s, poses = sequence(12)
+    guess = InitialGuess(microscope=MIC, model=GEAR, clicks=clicks_for(*poses[0], seed=2),
+                         stage_z=float(s[0]))
+    tr.reset(guess)
+    assert tr.sequence_global_calibration is tr.global_calibration
+    assert "climbed from the start" in tr.last_reset["global_split_note"]
+    assert tr.last_reset["global_split"] == tr.global_calibration.z_s
+    frames = np.stack([render(R_CAL, world_t(T_CAL_XY, z), z, seed=100 + i)
+                       for i, z in enumerate(S_CAL)])
+    run = CalibrationRun(frames=frames, stage_z=S_CAL, microscope=MIC, model=GEAR,
+                         clicks=clicks_for(R_CAL, world_t(T_CAL_XY, 0.0), seed=1))
+    tl = PaperTracker(global_side_cue="local", global_cue_min_gap=0.2, **DOG)
+    tl.calibrate(run)
+    tl.reset(guess)
+    ests = [tl.estimate(render(R, t, s[i], seed=500 + i)) for i, (R, t) in enumerate(poses)]
+    measured = [e.extra["global_branch_measured"] for e in ests]
+    assert set(measured) <= {1, None} and measured.count(1) >= 6     # the sequence lies below z_s
+    sz = np.array([e.stage_z for e in ests])
+    assert np.sqrt(np.mean((sz - s) ** 2)) < 0.3
+    for bad in ({"global_split": "peak"}, {"global_side_cue": "both"},
+                {"global_cue_min_gap": -1.0}):
+        with pytest.raises(ConfigError, match=next(iter(bad))):
+            PaperTracker(**bad)
+    td = PaperTracker(global_split="dominant", **DOG)
+    td.calibrate(run)
+    td.reset(guess)
+    assert td.last_reset["global_split_note"] == "dominant peak"
