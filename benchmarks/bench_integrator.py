@@ -9,9 +9,9 @@ ramp, with :class:`simbench.render.FrameRenderer` (``render.integrator``
 "path" or "brightfield"). Per setting: seconds per frame (median of
 ``--repeats`` renders, the configurations interleaved so that both see the
 same machine load) and the Monte Carlo noise after the PSF
-(:func:`simbench.render.estimate_mc_noise`: two seeds, std of the difference
-/ sqrt 2, on the object and on the background, as fractions of the
-background). Settings above 64 spp are rendered as the mean of passes of at
+(:func:`simbench.render.estimate_mc_noise`: independent seed pairs, per pair
+the variance of the difference / 2, pooled over the pairs, on the object and
+on the background, as fractions of the background). Settings above 64 spp are rendered as the mean of passes of at
 most 64 spp (memory); their time is the sum of the passes.
 
 Then, for each integrator, a power law noise = a t^b is fitted to its
@@ -230,7 +230,7 @@ def main() -> None:
     if a.quick:
         a.path_spp, a.bf_spp, a.repeats, a.bias_seeds, a.ablation_spp = [16, 64], [16, 64], 1, 6, 8
         a.bias_spp_path, a.bias_spp_bf = 256, 64
-    from simbench.render import estimate_mc_noise
+    from simbench.render import NOISE_PAIRS, estimate_mc_noise
 
     configs = [("path", s) for s in a.path_spp] + [("brightfield", s) for s in a.bf_spp]
     rends = {}
@@ -295,7 +295,8 @@ def main() -> None:
         "one process (median of the repeats).", "",
         "Scene: 640x480, default optics and gear on its slide (the bench_render scenario, frame 2: focus "
         "at the gear's mid-height), the telecentric sensor, one scene for both. Noise: after the "
-        "diffraction PSF, std of the difference of two seeds / sqrt 2, on the object (pixels whose "
+        f"diffraction PSF, per seed pair the std of the difference / sqrt 2, pooled over {NOISE_PAIRS} "
+        "independent pairs (jackknife standard error over the pairs), on the object (pixels whose "
         "smoothed mean departs from the background by > 2 %: gear and halo) and on the background, as "
         "fractions of the background signal (`simbench.render.estimate_mc_noise`). Settings above 64 spp: "
         "mean of passes of <= 64 spp, times summed.", "",
