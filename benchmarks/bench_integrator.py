@@ -288,8 +288,8 @@ def main() -> None:
         f"the end {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f}. Produced by "
         "`python benchmarks/bench_integrator.py`.", "",
         "The machine is shared with other work, so wall times vary from run to run (the stock path "
-        "tracer's 4.25 s/frame at 64 spp in render.md, an idle machine, is about its CPU s / cores "
-        "figure here). Two time measures, both per frame: **wall** seconds, and **CPU s / cores**, the "
+        "tracer's seconds per frame at 64 spp in render.md, timed on an idle machine, are about its "
+        "CPU s / cores figure here). Two time measures, both per frame: **wall** seconds, and **CPU s / cores**, the "
         "CPU seconds of the rendering process (all Dr.Jit threads) over the number of cores: what the "
         "frame takes on this machine when nothing else runs. Both integrators were timed interleaved in "
         "one process (median of the repeats).", "",

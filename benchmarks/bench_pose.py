@@ -41,6 +41,7 @@ import scipy  # noqa: E402
 
 from scenes import Microscope, build_gear, euler_zyx_to_matrix  # noqa: E402
 from scenes.geometry import axis_angle_to_matrix  # noqa: E402
+from estimators.synthetic import dog_frame, tie_frame  # noqa: E402
 from estimators.pose import (SilhouetteRenderer, TemplateOrientationEstimator, extract_contour,  # noqa: E402
                              register_orthographic, simulate_clicks, symmetric_geodesic_deg,
                              geodesic_deg, predict, update, pose_constant_velocity_model)
@@ -55,10 +56,7 @@ T0 = np.array([1.37, -0.83, 0.0])
 def brightfield(R, t, seed=0, noise=10.0):
     """Synthetic brightfield frame (float64, background 1000) of the gear at (R, t)."""
     cov = REND.render(R, t, MIC, shape=MIC.camera.shape, mode="coverage", supersample=4)
-    cov = cov.astype(np.float64)
-    ga, gb = cv2.GaussianBlur(cov, (0, 0), 1.2), cv2.GaussianBlur(cov, (0, 0), 3.0)
-    img = 1000.0 * (1 - 0.02 * gb + 0.8 * (ga - gb))
-    return img + np.random.default_rng(seed).normal(0.0, noise, img.shape)
+    return dog_frame(cov, seed=seed, noise=noise)
 
 
 def timeit(fn, budget: float, min_runs: int = 5):
@@ -103,8 +101,7 @@ def main(argv=None):
     # the phase boundary (the tracker's default) on a frame that obeys the TIE
     # (a pure phase object: I = I0 (1 + c laplacian(G * footprint)))
     cov = REND.render(R_EQ9, T0, MIC, shape=MIC.camera.shape, mode="coverage", supersample=2)
-    lap = cv2.Laplacian(cv2.GaussianBlur(cov.astype(np.float64), (0, 0), 2.0), cv2.CV_64F, ksize=1)
-    tie = 1000.0 * (1.0 + 3.0 * lap) + np.random.default_rng(3).normal(0, 10.0, lap.shape)
+    tie = tie_frame(cov, c=3.0, blur=2.0, noise=10.0, seed=3)
     cp = extract_contour(tie, boundary="phase")
     cerr = float(np.hypot(cp.centroid[0] - cc.mean(), cp.centroid[1] - rr.mean()))
     iou = float((cp.mask & truth).sum() / (cp.mask | truth).sum())

@@ -1,4 +1,8 @@
-"""A synthetic brightfield scene for the tracker's tests and benchmark (no renderer).
+"""Synthetic brightfield frames for the estimators' tests and benchmarks (no renderer).
+
+:func:`dog_frame` and :func:`tie_frame` make one frame from a coverage map (an
+absorbing-rim look with one blur, and a pure phase object obeying the
+transport-of-intensity equation). The rest is the tracker's scene:
 
 The gear's silhouette (coverage) gets a brightfield rim, a signed difference
 of Gaussians (dark rim, bright halo) plus a 3 % interior attenuation, blurred
@@ -44,6 +48,36 @@ BG = 1000.0
 R_CAL = euler_zyx_to_matrix(12.0, 2.5, -1.5)
 T_CAL_XY = np.array([0.6, -0.4])
 S_CAL = np.r_[np.linspace(-8.0, 8.0, 41), np.linspace(8.0, -8.0, 41)]
+
+
+def dog_frame(coverage, seed=0, noise=10.0, bg=1000.0, rim=0.8, sig_a=1.2, sig_b=3.0,
+              interior=0.02, flip=False):
+    """Brightfield-like frame (float64) of an object from its coverage map, one blur.
+
+    The edge gets a signed difference of Gaussians of the silhouette (a dark
+    rim on one side, a bright halo on the other; ``flip`` swaps them, as
+    defocus through focus does), the interior an attenuation ``interior``
+    (2 %), plus seeded Gaussian noise of std ``noise``.
+    """
+    cov = np.asarray(coverage, np.float64)
+    ga = cv2.GaussianBlur(cov, (0, 0), sig_a)
+    gb = cv2.GaussianBlur(cov, (0, 0), sig_b)
+    s = -1.0 if flip else 1.0
+    img = bg * (1 - interior * gb + s * rim * (ga - gb))
+    return img + np.random.default_rng(seed).normal(0.0, noise, img.shape)
+
+
+def tie_frame(coverage, c=3.0, blur=2.0, bg=1000.0, noise=10.0, seed=0):
+    """A frame (float64) of a uniform slab of footprint ``coverage`` that obeys the TIE.
+
+    ``I = I0 (1 + c laplacian(G_blur * footprint))`` plus seeded Gaussian
+    noise: a pure phase object at defocus of sign ``-sign(c)``
+    (:mod:`estimators.pose.phase`).
+    """
+    thick = cv2.GaussianBlur(np.asarray(coverage, np.float64), (0, 0), blur)
+    lap = cv2.Laplacian(thick, cv2.CV_64F, ksize=1)
+    img = bg * (1.0 + c * lap)
+    return img + np.random.default_rng(seed).normal(0.0, noise, img.shape)
 
 
 def world_t(t_xy, s):

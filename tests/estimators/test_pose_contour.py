@@ -7,26 +7,13 @@ import shapely.ops as so
 from scenes import Microscope, build_gear, euler_zyx_to_matrix
 from estimators.pose.contour import extract_contour, REFERENCE_POINTS
 from estimators.pose.silhouette import SilhouetteRenderer
+from estimators.synthetic import dog_frame
 
 MIC = Microscope()
 GEAR = build_gear()
 
 
-def brightfield(coverage, seed=0, noise=10.0, bg=1000.0, rim=0.8, sig_a=1.2, sig_b=3.0,
-                interior=0.02, flip=False):
-    """Brightfield-like frame of a transparent object from its coverage map.
-
-    The edge gets a signed difference of Gaussians of the silhouette (a dark
-    rim on one side, a bright halo on the other; ``flip`` swaps them, as
-    defocus through focus does), the interior a 2 % attenuation, plus seeded
-    Gaussian noise.
-    """
-    cov = coverage.astype(np.float64)
-    ga = cv2.GaussianBlur(cov, (0, 0), sig_a)
-    gb = cv2.GaussianBlur(cov, (0, 0), sig_b)
-    s = -1.0 if flip else 1.0
-    img = bg * (1 - interior * gb + s * rim * (ga - gb))
-    return img + np.random.default_rng(seed).normal(0.0, noise, img.shape)
+brightfield = dog_frame    # the DoG brightfield look (estimators.synthetic)
 
 
 def exact_filled_silhouette(model, R, t, mic):

@@ -12,17 +12,10 @@ from scenes import Microscope, build_gear, euler_zyx_to_matrix
 from estimators.pose.contour import extract_contour
 from estimators.pose.phase import tie_phase
 from estimators.pose.silhouette import SilhouetteRenderer
+from estimators.synthetic import tie_frame
 
 MIC = Microscope()
 GEAR = build_gear()
-
-
-def tie_frame(cov, c=3.0, blur=2.0, bg=1000.0, noise=10.0, seed=0):
-    """A frame of a uniform slab of footprint ``cov`` at defocus sign -sign(c)."""
-    thick = cv2.GaussianBlur(cov.astype(np.float64), (0, 0), blur)
-    lap = cv2.Laplacian(thick, cv2.CV_64F, ksize=1)
-    img = bg * (1.0 + c * lap)
-    return img + np.random.default_rng(seed).normal(0.0, noise, img.shape)
 
 
 def gear_cov(R, t):
