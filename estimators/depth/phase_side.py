@@ -49,8 +49,12 @@ class PhaseSideCalibration:
     polarity : int
         Sign below the flip: +1 for an object denser than its medium.
     snr_min : float
-        Frames whose phase snr is below it carry no sign (calibration and
-        tracking alike).
+        Frames whose phase snr is below it carry no sign, in calibration and
+        tracking alike. On frames of pure noise the snr of
+        :func:`estimators.pose.phase.phase_side` passes 3 on about 4 % of
+        them (99th percentile 3.3-3.8, the largest 4.6 in 300, white or
+        PSF-blurred noise); their sign is a coin toss, so at the default 3
+        about 2 % of such frames decide wrongly.
     n_used : int
         Calibration frames with a usable sign.
     n_wrong : int

@@ -134,3 +134,15 @@ def test_phase_side_bad_input():
         phase_side(img, img > 1000, margin_px=0)
     with pytest.raises(ValueError, match="background"):
         phase_side(img, img > 1000, background=float("nan"))
+
+
+def test_phase_side_snr_on_pure_noise():
+    """The null distribution the snr cut (3, estimators.depth.phase_side) relies on:
+    on frames of white noise the snr rarely passes 3 and never 6."""
+    from estimators.pose.phase import phase_side
+    sil = gear_cov(euler_zyx_to_matrix(10.0, 3.0, 1.0), np.array([0.5, -0.3, 0.0])) > 0.5
+    q = np.array([phase_side(1000.0 + np.random.default_rng(s).normal(0.0, 10.0, sil.shape), sil)[1]
+                  for s in range(60)])
+    assert np.all(np.isfinite(q))
+    assert np.mean(q >= 3.0) < 0.12 and q.max() < 6.0
+    assert 0.5 < np.median(q) < 1.6
