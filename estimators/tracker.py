@@ -307,7 +307,8 @@ class PaperTracker:
         measured by other means where they decide it; elsewhere the
         switching rules. ``"local"``: the branch whose candidate depth is
         nearer the stage position the fresh local depths put the object at
-        (the median of ``(d_i + b_i) / k``), when the two candidates are more
+        (the median of ``z_i / k + b_i``: depth ``z_i = k (s - b_i)``, b_i the
+        feature's in-focus stage position), when the two candidates are more
         than ``global_cue_min_gap`` apart. ``"phase"``: the sign of the
         gear's TIE phase inside its silhouette at the current pose
         (:func:`estimators.pose.phase.phase_side`), with the flip fitted on

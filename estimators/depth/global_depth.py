@@ -276,14 +276,22 @@ def _climb(grid: np.ndarray, f: np.ndarray, z0: float, significant) -> int | Non
     return min(pool, key=lambda j: abs(j - i))
 
 
+def _basin(f: np.ndarray, j: int) -> tuple[int, int]:
+    """Indices of the lowest points either side of the local maximum ``f[j]``
+    before the curve rises above it (or the grid ends): the peak's own hill."""
+    left = f[:j + 1][::-1]
+    higher = np.flatnonzero(left > f[j])
+    lo = j - int(np.argmin(left[:higher[0] if higher.size else len(left)]))
+    right = f[j:]
+    higher = np.flatnonzero(right > f[j])
+    hi = j + int(np.argmin(right[:higher[0] if higher.size else len(right)]))
+    return lo, hi
+
+
 def _prominence(f: np.ndarray, j: int) -> float:
     """Topographic prominence of the local maximum ``f[j]`` within the grid."""
-    lows = []
-    for side in (f[:j + 1][::-1], f[j:]):
-        higher = np.flatnonzero(side > f[j])
-        stop = higher[0] if higher.size else len(side)
-        lows.append(float(side[:stop].min()))
-    return float(f[j] - max(lows))
+    lo, hi = _basin(f, j)
+    return float(f[j] - max(f[lo], f[hi]))
 
 
 def calibrate_global(z, phi, *, focus_code: str = "GDER", focus_params: dict | None = None,
@@ -405,8 +413,9 @@ def calibrate_global(z, phi, *, focus_code: str = "GDER", focus_params: dict | N
     fz = gfit(z)
     if split_near is None:
         near = fz >= phi_s - 0.25 * (phi_s - min(ends))
-    else:   # the split peak's own top (not a higher peak elsewhere)
-        near = (fz >= phi_s - 0.25 * prom) & (fz <= phi_s * (1 + 1e-9))
+    else:   # the split peak's own top, on its own hill (not a higher peak's flanks)
+        lo_i, hi_i = _basin(fg, j)
+        near = (fz >= phi_s - 0.25 * prom) & (z >= grid[lo_i]) & (z <= grid[hi_i])
     res = phi - fz
     peak_noise = float(np.sqrt(np.mean(res[near] ** 2))) if near.sum() >= 8 else gfit.rmse
     f1 = fit_gaussian_sum(z[s1], phi[s1], n_max=n_side_max, criterion=criterion, offset=offset)
@@ -484,15 +493,20 @@ class GlobalDepthTracker:
        Outside the zone, if the velocity v points towards z_s, the
        constant-velocity prediction z_prev + v lies beyond z_s and the other
        branch's depth is closer to that prediction, switch.
-    5. Range exclusion (ours): a sharpness below the current branch's
-       calibrated range but inside the other's comes from the other side, or
-       from beyond this branch's range (past the dip where its monotone
-       range ends, or past the scan). One such frame is flagged out of range
-       (the depth clamped to the range end, as before); after
-       ``range_switch_frames`` of them in a row the tracker switches to the
-       branch that reaches them (e.g. after a wrong guess at a start inside
-       the peak zone, where the sharpness cannot tell the direction). Like a
-       measured branch, the jump does not enter the velocity.
+    5. Range exclusion (ours), only while the branch is a guess (no start
+       depth, or a start inside the peak zone, where the sharpness cannot
+       tell which way the object leaves it; peak passages from a guessed
+       branch stay guesses; a measured branch or this rule end it): a
+       sharpness below the current branch's calibrated range but inside the
+       other's comes from the other side, or from beyond this branch's range
+       (past the dip where its monotone range ends, or past the scan). One
+       such frame is flagged out of range (the depth clamped to the range
+       end); after ``range_switch_frames`` of them in a row the tracker
+       switches to the branch that reaches them and mirrors its velocity
+       (measured on the mirror image). With a known start the rule is off:
+       an object leaving the calibrated range is flagged, not mirrored. Like
+       a measured branch, the jump does not enter the velocity; nor does a
+       step to a clamped range end.
 
     The velocity is an exponential average of the updates of eq. (6),
     ``v <- (1 - beta) v + beta Delta z``. Inside the zone (after an
@@ -581,6 +595,7 @@ class GlobalDepthTracker:
         self._armed = True        # a new entry into the zone counts as an approach
         self._z_entry, self._v_entry, self._n_zone = 0.0, 0.0, 0
         self._n_below = 0         # consecutive frames below this branch's range (rule 5)
+        self._guess = z0 is None  # the branch is a guess (no start depth, or a start in the zone)
 
     def _inv(self, phi: float, k: int) -> float:
         p, zz = self._tables[k - 1]
@@ -624,6 +639,7 @@ class GlobalDepthTracker:
             self.in_zone = True
             if self.z is None or self.phi is None:
                 self._entry = "unknown"
+                self._guess = True    # which way it leaves the zone is not known
             else:
                 self._entry = "approach" if self._armed else "retreat"
             self._z_entry = self.z if self.z is not None else self._z_s
@@ -640,15 +656,21 @@ class GlobalDepthTracker:
                     note = "jumped over the peak"
         if not self.in_zone and phi < self.zone_rearm:
             self._armed = True
-        below = branch is None and phi < self._pmin[k - 1] and phi >= self._pmin[2 - k]
+        below = (branch is None and self._guess and phi < self._pmin[k - 1]
+                 and phi >= self._pmin[2 - k])
         self._n_below = self._n_below + 1 if below else 0
         range_switch = (self.range_switch_frames is not None
                         and self._n_below >= self.range_switch_frames)
         if range_switch:
+            # rule 5: while the branch is a guess, a sharpness only the other branch
+            # reaches decides it; the velocity was measured on the mirror image
             self._n_below = 0
-            # rule 5: a sharpness only the other branch reaches decides the branch
+            self._guess = False
+            self.v = -self.v
             k, switched = 3 - k, True
             note = f"only branch {k} reaches this sharpness"
+        if branch is not None:
+            self._guess = False
         measured_switch = (branch is not None and branch != k) or range_switch
         if measured_switch and not range_switch:
             k, switched = branch, True
@@ -677,8 +699,9 @@ class GlobalDepthTracker:
         else:
             valid, reason = True, ("in the peak zone" if self.in_zone else "ok")
         dz = 0.0 if self.z is None else z - self.z
-        if not approaching and not measured_switch:
-            # (a jump across z_s by a measured branch is no motion: the velocity is kept)
+        if not approaching and not measured_switch and valid:
+            # (a jump across z_s by a measured branch is no motion, nor is a step to a
+            # clamped range end: the velocity is kept)
             self.v = (1.0 - self.beta) * self.v + self.beta * dz
         self.z, self.phi, self.branch = z, phi, k
         return GlobalDepthEstimate(z, k_report, valid, reason, phi, dphi, dz, switched)

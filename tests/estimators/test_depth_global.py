@@ -329,8 +329,49 @@ def test_a_sharpness_only_the_other_branch_reaches_switches():
     assert not ests[k - 1].valid and ests[k - 2].valid
     assert all(e.branch == 1 and e.valid for e in ests[k:])
     np.testing.assert_allclose([e.value for e in ests[k:]], zs[k:], atol=0.1)
-    assert abs(tr.v) < 1.0                     # the jump did not enter the velocity
+    assert -1.0 < tr.v < 0.0                   # the jump did not enter it; mirrored: moving down
     off = GlobalDepthTracker(low, initial_branch=2, range_switch_frames=None)
     assert all(off.update(float(gaussian_sum(q, A2, B2, C2))).branch == 2 for q in zs)
     with pytest.raises(ConfigError, match="range_switch_frames"):
         GlobalDepthTracker(low, range_switch_frames=0)
+
+
+def test_leaving_the_range_from_a_known_start_is_flagged_not_mirrored():
+    """With a known start the branch is no guess: an object that leaves the scanned
+    range on one branch is flagged out of range (clamped), never switched to the
+    other branch, and is tracked again when it comes back."""
+    z, phi = _calibration()
+    keep = (z >= -10.0) & (z <= 5.0)
+    c = calibrate_global(z[keep], phi[keep])
+    hi = c.monotone_range[1]
+    traj = np.r_[np.linspace(1.5, 7.0, 12), np.linspace(7.0, 2.0, 12)]
+    tr = track_global(c, gaussian_sum(traj, A, B, C), z0=1.5)
+    out = traj > hi + 0.2
+    assert out.any() and not tr.valid[out].any()
+    assert np.all(tr.branch == 2)
+    np.testing.assert_allclose(tr.z[out], hi, atol=0.05)
+    back = traj < hi - 0.2
+    np.testing.assert_allclose(tr.z[back], traj[back], atol=0.1)
+
+
+def test_climb_goes_uphill_and_prominence_is_the_higher_saddle():
+    """From a point nearer the lower peak but on the higher one's slope, the climb
+    reaches the higher peak; a shoulder on the dominant peak's flank is no peak of
+    its own (its prominence is measured to the saddle, not to the far tail)."""
+    z = np.linspace(-12, 10, 441)
+    a, b, c = np.array([600.0, 1000.0]), np.array([-6.0, 3.0]), np.array([1.0, 3.0])
+    phi = gaussian_sum(z, a, b, c)
+    # at -3.5 the narrow peak at -6 is 2.5 um away, the wide one at +3 6.5 um: uphill is +3
+    assert calibrate_global(z, phi, split_near=-3.5).z_s == pytest.approx(3.0, abs=0.1)
+    assert calibrate_global(z, phi, split_near=-6.5).z_s == pytest.approx(-6.0, abs=0.1)
+    # prominence: to the higher of the two saddles (scipy's definition)
+    from scipy.signal import peak_prominences
+    from estimators.depth.global_depth import _prominence
+    f = np.array([0.0, 5.0, 1.0, 3.0, 2.0, 10.0, 0.0])
+    assert _prominence(f, 3) == pytest.approx(1.0)          # 3 - max(1, 2), not 3 - 1
+    assert _prominence(f, 5) == pytest.approx(10.0)
+    assert _prominence(f, 1) == pytest.approx(peak_prominences(f, [1])[0][0])
+    rng = np.random.default_rng(5)
+    g = np.cumsum(rng.normal(size=300))
+    inner = [j for j in range(1, 299) if g[j] > g[j - 1] and g[j] > g[j + 1]]
+    np.testing.assert_allclose([_prominence(g, j) for j in inner], peak_prominences(g, inner)[0])

@@ -56,15 +56,37 @@ def test_phase_boundary_fills_the_silhouette_and_reads_the_side(c, sign):
     assert zc.phase_sign == 0 and np.isnan(zc.phase_snr)
 
 
-@pytest.mark.parametrize("odd", [False, True], ids=["even-crop", "odd-crop"])
-def test_phase_on_the_half_grid_matches_the_full_grid(odd):
+@pytest.mark.parametrize("shape", [(300, 310), (301, 311), (300, 311)])
+def test_phase_mask_on_the_half_grid_whatever_the_parity(shape):
+    """_phase_mask on crops of odd and even sizes: the half grid (padded to even,
+    averaged 2x2, interpolated back) gives the full grid's mask within a pixel's
+    worth of area and no shift."""
+    from estimators.pose.contour import _phase_mask
+    R, t = euler_zyx_to_matrix(12.0, 6.0, -3.0), np.array([0.8, -0.6, 0.0])
+    cov = gear_cov(R, t)
+    rows, cols = np.nonzero(cov > 0.5)
+    r0, c0 = rows.min() - 30, cols.min() - 30
+    crop = (tie_frame(cov, c=3.0, seed=3) - 1000.0)[r0:r0 + shape[0], c0:c0 + shape[1]]
+    region = cv2.dilate((cov > 0.5).astype(np.uint8), np.ones((9, 9), np.uint8))
+    region = region[r0:r0 + shape[0], c0:c0 + shape[1]]
+    assert crop.shape == shape
+    full, s1, _ = _phase_mask(crop, region, 3, 800.0, 50.0, scale=1)
+    half, s2, _ = _phase_mask(crop, region, 3, 800.0, 50.0, scale=2)
+    assert full.shape == half.shape == shape and s1 == s2 == 1
+    assert (full ^ half).sum() < 0.01 * full.sum()
+    m1, m2 = cv2.moments(full, True), cv2.moments(half, True)
+    assert abs(m1["m10"] / m1["m00"] - m2["m10"] / m2["m00"]) < 0.15
+    assert abs(m1["m01"] / m1["m00"] - m2["m01"] / m2["m00"]) < 0.15
+    with pytest.raises(ValueError, match="phase_scale"):
+        _phase_mask(crop, region, 3, 800.0, 50.0, scale=3)
+
+
+def test_phase_on_the_half_grid_matches_the_full_grid():
     """The default phase grid (2x2-averaged, interpolated back) gives the mask of the
-    full-resolution map to a fraction of a pixel, whatever the crop's parity."""
+    full-resolution map to a fraction of a pixel, through extract_contour."""
     R, t = euler_zyx_to_matrix(12.0, 6.0, -3.0), np.array([0.8, -0.6, 0.0])
     cov = gear_cov(R, t)
     img = tie_frame(cov, c=3.0, seed=3)
-    if odd:
-        img, cov = img[1:, 1:], cov[1:, 1:]
     full = extract_contour(img, boundary="phase", phase_scale=1)
     half = extract_contour(img, boundary="phase")
     assert full.boundary == half.boundary == "phase"

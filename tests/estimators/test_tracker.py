@@ -405,3 +405,65 @@ def test_global_split_and_the_local_cue(calibrated):
     td.calibrate(run)
     td.reset(guess)
     assert td.last_reset["global_split_note"] == "dominant peak"
+
+
+def test_sequence_split_and_local_stage_plumbing(calibrated):
+    """_sequence_split hands the start to calibrate_global(split_near); _local_stage
+    inverts depth = k (s - b_i); the contour crop follows the detected region."""
+    from estimators.depth import calibrate_global
+    from estimators.depth.gaussians import gaussian_sum
+    tr, _ = calibrated
+    keep = tr.global_calibration, tr._global_samples
+    try:
+        z = np.r_[np.linspace(-12, 8, 161), np.linspace(8, -12, 161)]
+        phi = gaussian_sum(z, np.array([1000.0, 600.0]), np.array([3.0, -6.0]), np.array([1.6, 1.8]))
+        tr.global_calibration = calibrate_global(z, phi)
+        tr._global_samples = (z, phi)
+        low, note = tr._sequence_split(-8.5)
+        assert low.z_s == pytest.approx(-6.0, abs=0.1) and "climbed from the start" in note
+        same, note = tr._sequence_split(5.0)
+        assert same is tr.global_calibration and "dominant" in note
+        assert tr._sequence_split(None)[0] is tr.global_calibration
+    finally:
+        tr.global_calibration, tr._global_samples = keep
+    b = tr.local_calibration_stage.b
+    k = MIC.optics.axial_scale
+    fresh = np.isfinite(b)
+    assert tr._local_stage(k * (1.7 - b), fresh) == pytest.approx(1.7)
+    assert np.isnan(tr._local_stage(k * (1.7 - b), np.zeros_like(fresh)))
+    # the crop around the last contour holds its rims and halos (region_bbox), not the mask
+    s, poses = sequence(3)
+    tr.reset(InitialGuess(microscope=MIC, model=GEAR, clicks=clicks_for(*poses[0], seed=2),
+                          stage_z=float(s[0])))
+    for i, (R, t) in enumerate(poses):
+        img = render(R, t, s[i], seed=800 + i)
+        tr.estimate(img)
+    from estimators.pose import extract_contour
+    c = extract_contour(img, **DOG["contour_params"])
+    np.testing.assert_allclose(tr._last_bbox, c.region_bbox, atol=1.0)
+    assert tr._last_bbox[2] - tr._last_bbox[0] > c.bbox[2] - c.bbox[0] + 2
+
+
+def test_the_template_search_stays_within_the_acceptance_step():
+    """max_template_step_deg is the search's trust region: a frame rotated 1.5 deg in
+    plane from the prediction moves the estimate by at most the step, accepted."""
+    frames = np.stack([render(R_CAL, world_t(T_CAL_XY, z), z, seed=100 + i)
+                       for i, z in enumerate(S_CAL)])
+    tr = PaperTracker(max_template_step_deg=0.6, **DOG)
+    tr.calibrate(CalibrationRun(frames=frames, stage_z=S_CAL, microscope=MIC, model=GEAR,
+                                clicks=clicks_for(R_CAL, world_t(T_CAL_XY, 0.0), seed=1)))
+    from estimators.synthetic import euler_zyx_to_matrix as ezyx
+    R0 = ezyx(12.0, 0.0, 0.0)
+    t0 = world_t(T_CAL_XY, -0.5)
+    tr.reset(InitialGuess(microscope=MIC, model=GEAR, clicks=clicks_for(R0, t0, seed=2),
+                          stage_z=-0.5))
+    for i in range(3):
+        e = tr.estimate(render(R0, t0, -0.5, seed=950 + i))
+    R_prev = e.R
+    R1 = ezyx(13.5, 0.0, 0.0)
+    e = tr.estimate(render(R1, t0, -0.5, seed=960))
+    move = symmetric_geodesic_deg(e.R, R_prev, GEAR.symmetries)
+    assert e.extra["template_accepted"] and e.extra["template_searched"]
+    assert 0.2 < move <= 0.6 + 0.05
+    assert symmetric_geodesic_deg(e.R, R1, GEAR.symmetries) < \
+        symmetric_geodesic_deg(R_prev, R1, GEAR.symmetries)
