@@ -18,6 +18,7 @@ import numpy as np
 from scenes.camera import project
 from scenes.errors import ConfigError
 from .depth import (GlobalDepthTracker, LocalDepthTracker, RigidSide, calibrate_global,
+                    split_for_start,
                     calibrate_local, calibrate_phase_side, calibrate_window_side,
                     focus_offset_matched_filter, global_sharpness, local_sharpness_series,
                     window_mean_deviation)
@@ -44,9 +45,21 @@ class GlobalDepthEstimator:
         sigma = 1 px reads as sharpness and flattens the calibration peak.
     n_max : int
         Largest number of Gaussians tried in the calibration fit.
+    split : {"dominant", "start"}
+        ``"dominant"`` (default, the paper): the two branches split at the
+        calibration curve's highest peak. ``"start"`` (ours): each sequence
+        splits at the peak climbed from its start stage position
+        (:func:`estimators.depth.split_for_start`), for a sequence on the
+        flanks of another face's peak; ``split_note`` says what was used.
     """
 
-    def __init__(self, focus: str = "GDER", focus_params: dict | None = None, n_max: int = 4):
+    def __init__(self, focus: str = "GDER", focus_params: dict | None = None, n_max: int = 4,
+                 split: str = "dominant"):
+        if split not in ("dominant", "start"):
+            raise ConfigError("split", split, "expected 'dominant' or 'start'")
+        self.split = split
+        self.split_note = ""
+        self.sequence_calibration = None
         self.focus = focus
         self.focus_params = dict({"sigma": 2.5} if focus_params is None and focus.upper() == "GDER"
                                  else (focus_params or {}))
@@ -58,6 +71,7 @@ class GlobalDepthEstimator:
         phi = global_sharpness(run.frames, self.focus, **self.focus_params)
         self.calibration = calibrate_global(run.stage_z, phi, focus_code=self.focus,
                                             focus_params=self.focus_params, n_max=self.n_max)
+        self._samples = (np.asarray(run.stage_z, float).copy(), phi)
         return {"method": "global", "focus": self.focus, "phi": phi.tolist(),
                 "stage_z": np.asarray(run.stage_z, float).tolist(),
                 "calibration": self.calibration.to_dict()}
@@ -71,7 +85,12 @@ class GlobalDepthEstimator:
     def reset(self, guess: InitialGuess) -> None:
         if self.calibration is None:
             raise RuntimeError("GlobalDepthEstimator.reset: calibrate() first")
-        self.tracker = GlobalDepthTracker(self.calibration, z0=guess.stage_z)
+        cal, self.split_note = self.calibration, "dominant peak"
+        if self.split == "start":
+            cal, self.split_note = split_for_start(self.calibration, *self._samples, guess.stage_z,
+                                                   n_max=self.n_max)
+        self.sequence_calibration = cal
+        self.tracker = GlobalDepthTracker(cal, z0=guess.stage_z)
 
     def estimate(self, frame: np.ndarray) -> Estimate:
         if self.tracker is None:

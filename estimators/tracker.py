@@ -60,6 +60,7 @@ from scenes.model import ObjectModel
 
 from .depth import (HELD, INVALID, OK, PEAK, UNCALIBRATED, GlobalDepthTracker,
                     LocalDepthCalibration, LocalDepthTracker, calibrate_global, calibrate_local,
+                    split_for_start,
                     focus_offset_matched_filter, RigidSide, calibrate_phase_side,
                     calibrate_window_side,
                     local_sharpness, local_sharpness_series, window_mean_deviation)
@@ -955,19 +956,10 @@ class PaperTracker:
     def _sequence_split(self, stage0):
         """The global calibration for a sequence starting at stage ``stage0`` (see
         ``global_split``), and a note on the choice."""
-        c = self.global_calibration
-        if self.global_split == "dominant" or stage0 is None or not np.isfinite(stage0):
-            return c, "dominant peak"
+        if self.global_split == "dominant":
+            return self.global_calibration, "dominant peak"
         s, phi = self._global_samples
-        try:
-            cs = calibrate_global(s, phi, focus_code=self.global_focus,
-                                  focus_params=self.global_focus_params, n_max=self.n_max,
-                                  split_near=float(stage0))
-        except ConfigError as exc:
-            return c, f"dominant peak (the start's: {exc})"
-        if abs(cs.z_s - c.z_s) <= 1e-3 * max(np.ptp(c.z_range), 1e-9):
-            return c, "dominant peak (climbed from the start)"
-        return cs, f"the peak at {cs.z_s:.2f} climbed from the start (dominant {c.z_s:.2f})"
+        return split_for_start(self.global_calibration, s, phi, stage0, n_max=self.n_max)
 
     def _init_filter(self, R, t) -> None:
         m = pose_constant_velocity_model(self.dt, self.q_pos, self.q_rot, self.r_pos, self.r_rot,

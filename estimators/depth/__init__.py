@@ -15,7 +15,8 @@
 from .gaussians import (GaussianSumFit, fit_gaussian_sum, gaussian_sum, gaussian_sum_derivative,
                         information_criteria)
 from .global_depth import (GlobalDepthCalibration, GlobalDepthEstimate, GlobalDepthTracker,
-                           GlobalTrack, calibrate_global, global_sharpness, track_global)
+                           GlobalTrack, calibrate_global, global_sharpness, split_for_start,
+                           track_global)
 from .local_depth import (HELD, INVALID, OK, PEAK, STATUS_NAMES, UNCALIBRATED,
                           LocalDepthCalibration, LocalDepthEstimate, LocalDepthTracker,
                           WindowShiftResult, calibrate_local, calibrate_local_from_frames,
@@ -28,7 +29,7 @@ from .window_side import WindowSideCue, calibrate_window_side, window_mean_devia
 __all__ = ["GaussianSumFit", "fit_gaussian_sum", "gaussian_sum", "gaussian_sum_derivative",
            "information_criteria", "GlobalDepthCalibration", "GlobalDepthEstimate",
            "GlobalDepthTracker", "GlobalTrack", "calibrate_global", "global_sharpness",
-           "track_global", "OK", "HELD", "PEAK", "INVALID", "UNCALIBRATED", "STATUS_NAMES",
+           "track_global", "split_for_start", "OK", "HELD", "PEAK", "INVALID", "UNCALIBRATED", "STATUS_NAMES",
            "LocalDepthCalibration", "LocalDepthEstimate", "LocalDepthTracker",
            "WindowShiftResult", "calibrate_local", "calibrate_local_from_frames",
            "feature_depths", "local_sharpness", "local_sharpness_series", "solve_local_depth",

@@ -39,7 +39,8 @@ from estimators.focus import measure as _focus_measure, get as _focus_get
 from .gaussians import GaussianSumFit, fit_gaussian_sum
 
 __all__ = ["global_sharpness", "GlobalDepthCalibration", "calibrate_global",
-           "GlobalDepthEstimate", "GlobalDepthTracker", "GlobalTrack", "track_global"]
+           "GlobalDepthEstimate", "GlobalDepthTracker", "GlobalTrack", "track_global",
+           "split_for_start"]
 
 
 def global_sharpness(frames, code: str = "GDER", region=None, **params) -> np.ndarray:
@@ -425,6 +426,29 @@ def calibrate_global(z, phi, *, focus_code: str = "GDER", focus_params: dict | N
                                   focus_params=dict(focus_params or {}), n_frames=int(len(z)),
                                   n_dropped=n_dropped, lut_size=int(lut_size),
                                   peak_noise=peak_noise)
+
+
+def split_for_start(calibration: GlobalDepthCalibration, z, phi, start, **calibrate_kw):
+    """The calibration to track a sequence starting at depth ``start`` with.
+
+    ``calibration`` is the dominant split of the samples (``z``, ``phi``);
+    the result is the split at the peak climbed from ``start``
+    (``calibrate_global(z, phi, split_near=start, **calibrate_kw)``), or
+    ``calibration`` itself when that is the dominant peak, the start is
+    unknown (None or not finite) or no significant peak is reached. Returns
+    (calibration, note): the note says which, for a report.
+    """
+    if start is None or not np.isfinite(start):
+        return calibration, "dominant peak (no start depth)"
+    kw = {"focus_code": calibration.focus_code, "focus_params": calibration.focus_params,
+          "lut_size": calibration.lut_size, **calibrate_kw}
+    try:
+        cs = calibrate_global(z, phi, split_near=float(start), **kw)
+    except ConfigError as exc:
+        return calibration, f"dominant peak (the start's: {exc})"
+    if abs(cs.z_s - calibration.z_s) <= 1e-3 * max(np.ptp(calibration.z_range), 1e-9):
+        return calibration, "dominant peak (climbed from the start)"
+    return cs, f"the peak at {cs.z_s:.2f} climbed from the start (dominant {calibration.z_s:.2f})"
 
 
 # ---------------------------------------------------------------- tracking

@@ -375,3 +375,16 @@ def test_climb_goes_uphill_and_prominence_is_the_higher_saddle():
     g = np.cumsum(rng.normal(size=300))
     inner = [j for j in range(1, 299) if g[j] > g[j - 1] and g[j] > g[j + 1]]
     np.testing.assert_allclose([_prominence(g, j) for j in inner], peak_prominences(g, inner)[0])
+
+
+def test_split_for_start():
+    from estimators.depth import split_for_start
+    z, phi = _two_peaks()
+    dom = calibrate_global(z, phi)
+    low, note = split_for_start(dom, z, phi, -8.5)
+    assert low.z_s == pytest.approx(-6.0, abs=0.1) and "climbed from the start" in note
+    assert low.focus_code == dom.focus_code
+    same, note = split_for_start(dom, z, phi, 5.0)
+    assert same is dom and note.startswith("dominant peak (climbed")
+    for start in (None, float("nan")):
+        assert split_for_start(dom, z, phi, start) == (dom, "dominant peak (no start depth)")

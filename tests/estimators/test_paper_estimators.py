@@ -6,6 +6,7 @@ from scipy import ndimage
 from estimators.paper import GlobalDepthEstimator, LocalDepthEstimator
 from estimators.protocol import CalibrationRun, Clicks, Estimator, InitialGuess
 from scenes.camera import Camera, Microscope, project
+from scenes.errors import ConfigError
 from scenes.gear import build_gear
 
 MICRO = Microscope(camera=Camera(width=400, height=320))
@@ -80,6 +81,15 @@ def test_global_estimator_follows_a_stage_ramp(setup):
     zs = np.linspace(lo + 0.5, est.calibration.z_s - 0.5, 12)
     out = np.array([est.estimate(synthetic_frame(model, z, rng)).stage_z for z in zs])
     assert np.sqrt(np.mean((out - zs) ** 2)) < 0.5
+    assert est.split_note == "dominant peak" and est.sequence_calibration is est.calibration
+    # split at the start: this curve has one peak, which the climb reaches
+    st = GlobalDepthEstimator(split="start")
+    st.calibrate(CalibrationRun(frames, z_cal, MICRO, model, clicks))
+    st.reset(InitialGuess(MICRO, model, clicks, stage_z=lo + 0.5))
+    assert "climbed from the start" in st.split_note
+    assert st.sequence_calibration.z_s == pytest.approx(st.calibration.z_s)
+    with pytest.raises(ConfigError, match="split"):
+        GlobalDepthEstimator(split="middle")
 
 
 def test_bad_frames_are_flagged_not_crashing(setup):
