@@ -87,6 +87,9 @@ def test_calibration(calibrated):
     assert symmetric_geodesic_deg(R, R_CAL, GEAR.symmetries) < 1.0
     assert info["mirror"]["decided_by"].startswith("registration")
     assert np.isnan(t[2])
+    # the refinement scored above min_template_score (a sharp DoG mask): used
+    assert info["template"]["used"] and info["template"]["score"] >= tr.min_template_score
+    assert np.hypot(*(t[:2] - T_CAL_XY)) * MIC.K[0, 0] < 0.5
     # global: the top face is in focus near stage 0
     assert abs(tr.global_calibration.z_s) < 0.5
     # local: b_i is the stage position where feature i is in focus
