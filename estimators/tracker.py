@@ -303,10 +303,18 @@ class PaperTracker:
     rigid : bool
         One side of focus for all local features of the rigid body
         (:class:`estimators.depth.RigidSide`, ours); off: each feature alone.
-    global_side_cue : {"local", "phase", None}
+    global_side_cue : {"local_guess", "local", "phase", None}
         The global method's branch (eqs. 5-6: which side of the split z_s)
         measured by other means where they decide it; elsewhere the
-        switching rules. ``"local"``: the branch whose candidate depth is
+        switching rules. ``"local_guess"`` (default): as ``"local"``, but only
+        while the global branch is a guess
+        (:attr:`estimators.depth.GlobalDepthTracker.branch_is_guess`: the
+        sequence starts inside the peak zone, where the sharpness cannot tell
+        which way the stage moves) and the local side came from the
+        window-mean cue this frame (``side_cue="window"``, at least
+        ``side_hint_min_depth`` from focus); on `orientation` (which starts at a peak) the
+        stage z goes from 2.84 to 1.22 um, elsewhere nothing changes.
+        ``"local"``: on every frame, the branch whose candidate depth is
         nearer the stage position the fresh local depths put the object at
         (the median of ``z_i / k + b_i``: depth ``z_i = k (s - b_i)``, b_i the
         feature's in-focus stage position), when the two candidates are more
@@ -381,7 +389,7 @@ class PaperTracker:
                  click_sigma_px: float | None = None, rigid: bool = True,
                  r_centroid: float = 0.3, side_cue: str | None = "window",
                  side_hint_min_depth: float = 1.0,
-                 global_side_cue: str | None = None, global_cue_min_gap: float = 2.0,
+                 global_side_cue: str | None = "local_guess", global_cue_min_gap: float = 2.0,
                  global_split: str = "start", contour_bias: str | None = "reset"):
         focus_get(global_focus)
         focus_get(local_focus)
@@ -421,9 +429,9 @@ class PaperTracker:
         self.window_cue = None
         if isinstance(global_side_cue, str) and global_side_cue.lower() == "none":
             global_side_cue = None          # (as a TOML ablation spells it)
-        if global_side_cue not in ("local", "phase", None):
+        if global_side_cue not in ("local", "local_guess", "phase", None):
             raise ConfigError("global_side_cue", global_side_cue,
-                              "expected 'local', 'phase' or None")
+                              "expected 'local', 'local_guess', 'phase' or None")
         self.global_side_cue = global_side_cue
         if not (np.isfinite(global_cue_min_gap) and global_cue_min_gap >= 0):
             raise ConfigError("global_cue_min_gap", global_cue_min_gap, "must be a distance >= 0 um")
@@ -1228,7 +1236,10 @@ class PaperTracker:
         phi = focus_measure(self.global_focus, frame, region=region, **self.global_focus_params)
         branch = None
         sgn, q = 0, math.nan
-        if self.global_side_cue == "local":
+        if self.global_side_cue == "local" or (self.global_side_cue == "local_guess"
+                                                and self._global.branch_is_guess
+                                                and self._side is not None
+                                                and self._side.hint_used):
             c1, c2 = self._global.candidates(phi)
             s_loc = self._local_stage(loc.z, fresh)
             if np.isfinite(s_loc) and abs(c1 - c2) > self.global_cue_min_gap:

@@ -468,9 +468,10 @@ def _assessment(ex, scores, noise, pooled=None, diag=None) -> list[str]:
                 s0 = diag["sequence_start_stage"]
                 if abs(s0 - zc) < 1.0:
                     msg += (f" The sequence starts {abs(s0 - zc):.2f} um from that peak, where the "
-                            "sharpness cannot tell which way the stage moves: until the first "
-                            "frames below one branch's range (rule 5) or a peak passage, the "
-                            "branch is a guess.")
+                            "sharpness cannot tell which way the stage moves: the branch is a "
+                            "guess until a measured side settles it (the local depths' side "
+                            "from the window means, a phase sign, or frames below one "
+                            "branch's range).")
         pc = diag.get("pose_change_deg")
         if pc is not None and pc > 1.0:
             msg += (f" The sequence's pose differs from the calibration's by up to {pc:.1f} deg; a tilt "

@@ -621,6 +621,12 @@ class GlobalDepthTracker:
         self._n_below = 0         # consecutive frames below this branch's range (rule 5)
         self._guess = z0 is None  # the branch is a guess (no start depth, or a start in the zone)
 
+    @property
+    def branch_is_guess(self) -> bool:
+        """Whether the current branch is a guess (no start depth, or a start inside
+        the peak zone, and no measured branch or rule-5 switch since)."""
+        return bool(self._guess)
+
     def _inv(self, phi: float, k: int) -> float:
         p, zz = self._tables[k - 1]
         return float(np.interp(phi, p, zz))

@@ -949,6 +949,7 @@ class RigidSide:
             raise ConfigError("hint_min_depth", hint_min_depth, "must be a finite depth >= 0 um")
         self.hint_min_depth = float(hint_min_depth)
         self.peak = None      # (side at entry, entered approaching focus, frames, depth at entry)
+        self.hint_used = False  # whether the last apply() took its side from the hint
 
     def apply(self, d: np.ndarray, tracker: "LocalDepthTracker", hint: int | None = None):
         """Put the fresh depths ``d`` (F,) on the common side; returns (d, side).
@@ -956,7 +957,8 @@ class RigidSide:
         ``d`` holds each feature's depth relative to its focus (NaN where not
         fresh, 0 where clipped at the peak). The per-feature ``tracker``'s
         state (``z``, ``branch``) is moved to the chosen side so that its
-        next frame starts there; ``side`` is +1, -1 or None (at the peak).
+        next frame starts there; ``side`` is +1, -1 or None (at the peak);
+        ``hint_used`` says whether the side came from ``hint``.
         ``hint`` (+1 / -1), a measured side such as the window means'
         (:meth:`estimators.depth.WindowSideCue.side_hint`), overrides the
         rule where the features' median ``|d|`` is at least
@@ -964,6 +966,7 @@ class RigidSide:
         the two solutions look alike there).
         """
         d = np.array(d, dtype=float, copy=True)
+        self.hint_used = False
         b = tracker.calibration.b
         fin = np.isfinite(d)
         fresh = fin & (d != 0.0)
@@ -975,6 +978,7 @@ class RigidSide:
             pred = self.D + self.v
             if hint is not None and m >= self.hint_min_depth:
                 S = 1.0 if hint > 0 else -1.0
+                self.hint_used = True
                 D = S * m
                 n_in = self.peak[2] + 1 if self.peak is not None else 1
                 D_prev = self.peak[3] if self.peak is not None else self.D

@@ -501,3 +501,40 @@ def test_contour_bias_from_the_clicks_at_reset():
     assert np.median(err[None][3:]) > 2.0, err[None]
     with pytest.raises(ConfigError, match="contour_bias"):
         PaperTracker(contour_bias="always")
+
+
+def test_local_guess_settles_a_start_at_the_peak():
+    """``global_side_cue="local_guess"`` (default): a sequence starting inside the
+    global peak zone has a guessed branch; the first frame whose window-mean cue
+    measures the local side decides it from the local depths, once. Here the frames
+    (a DoG rim, even in depth) give no cue of their own: a stub cue that always says
+    "beyond focus" stands in for the rendered frames' window means."""
+    frames = np.stack([render(R_CAL, world_t(T_CAL_XY, z), z, seed=100 + i)
+                       for i, z in enumerate(S_CAL)])
+    run = CalibrationRun(frames=frames, stage_z=S_CAL, microscope=MIC, model=GEAR,
+                         clicks=clicks_for(R_CAL, world_t(T_CAL_XY, 0.0), seed=1))
+    out = {}
+    for cue in ("local_guess", None):
+        tr = PaperTracker(global_side_cue=cue, global_cue_min_gap=0.5, **DOG)
+        assert PaperTracker().global_side_cue == "local_guess"
+        tr.calibrate(run)
+
+        class Beyond:                      # the local side, as the cue would measure it
+            def side_hint(self, d, means):
+                return 1, None
+        tr.window_cue = Beyond()
+        z_s = tr.global_calibration.z_s
+        s = z_s + np.linspace(0.0, 3.0, 16)          # from the peak, up (branch 2)
+        tr.reset(InitialGuess(microscope=MIC, model=GEAR,
+                              clicks=clicks_for(R_CAL, world_t(T_CAL_XY, s[0]), seed=2),
+                              stage_z=float(s[0])))
+        ests = [tr.estimate(render(R_CAL, world_t(T_CAL_XY, q), q, seed=700 + i))
+                for i, q in enumerate(s)]
+        out[cue] = (np.array([e.stage_z for e in ests]) - s,
+                    [e.extra["global_branch_measured"] for e in ests])
+    err, measured = out["local_guess"]
+    assert measured.count(2) == 1 and set(measured) == {None, 2}   # once, then the rules
+    k = measured.index(2)          # the first frame the cue's side is taken (|d| >= 1 um)
+    assert k < 12 and np.sqrt(np.mean(err[k:] ** 2)) < 0.3
+    err0, measured0 = out[None]
+    assert set(measured0) == {None} and np.sqrt(np.mean(err0[k:] ** 2)) > 1.0
