@@ -333,7 +333,8 @@ class PaperTracker:
         beside the object; on the `orientation` sequence 2.4 px, and the 2-D
         error falls from 2.9 to 1.7 px); ``last_reset["contour_bias_px"]``
         holds it. Taken only where it exceeds 3 standard errors of the
-        clicked position (click residual rms / sqrt(clicks)), since an
+        clicked position (sigma sqrt(2 / clicks), sigma the registration's
+        click noise), and only for an unambiguous registration, since an
         unbiased contour locates the object better than the clicks; at
         calibration the windows then sit at the clicked position too. Valid
         while the offset stays what it was at the start (the same pose,
@@ -764,7 +765,7 @@ class PaperTracker:
             move = symmetric_geodesic_deg(ori.R, R0, self.model.symmetries)
             if ori.score < self.min_template_score or move > self.max_init_move_deg:
                 R, used = R0, False
-            se = float(reg.rms_px) / math.sqrt(max(len(reg.residuals_px), 1))
+            se = self._click_position_se(reg)
             off = (np.asarray(ori.t[:2], float) - np.asarray(t0, float)[:2]) * self.microscope.K[0, 0]
             if not used or (self.contour_bias == "reset" and float(np.hypot(*off)) > 3.0 * se):
                 t = np.r_[np.asarray(t0, float)[:2], math.nan]
@@ -962,7 +963,8 @@ class PaperTracker:
         self._stage0 = float(z0)
         gcal, split_note = self._sequence_split(guess.stage_z)
         self.sequence_global_calibration = gcal
-        self._global = GlobalDepthTracker(gcal, z0=self._stage0)
+        known = guess.stage_z is not None and np.isfinite(guess.stage_z)
+        self._global = GlobalDepthTracker(gcal, z0=self._stage0 if known else None)
         self._pose = (R, np.r_[t[:2], math.nan])
         self._init_filter(R, t)
         F = len(self.model.feature_names)
@@ -985,6 +987,19 @@ class PaperTracker:
             if why:
                 raise ConfigError("frame", getattr(frame, "shape", None), why)
             self._first_frame(frame)
+
+    @staticmethod
+    def _click_position_se(reg) -> float:
+        """Standard error (px, radial) of the position registered from clicks:
+        ``sigma sqrt(2 / N)``, sigma the click noise the registration used (given
+        or estimated with its degrees of freedom), N the clicks; inf without."""
+        if reg is None:
+            return math.inf
+        n = max(len(reg.residuals_px), 1)
+        sig = float(reg.sigma_px)
+        if not (np.isfinite(sig) and sig > 0):
+            sig = float(reg.rms_px) * math.sqrt(2 * n / max(2 * n - 5, 1)) / math.sqrt(2.0)
+        return sig * math.sqrt(2.0 / n)
 
     def _local_stage(self, z, fresh) -> float:
         """The stage position the fresh local depths put the object at (median of
@@ -1028,9 +1043,28 @@ class PaperTracker:
                           t_twin=np.r_[xy, math.nan], twin_distance_deg=symmetric_geodesic_deg(
                               R, mirror_twin(R), self.model.symmetries))
             self.last_reset["template_rejected"] = True
-        cands = [(ori.R, ori.t)]
+        # the contour's offset from where the clicks put the object (contour_bias)
+        self._contour_bias = np.zeros(2)
+        if self.contour_bias == "reset" and not self._registration.ambiguous:
+            # taken only where it exceeds 3 standard errors of the clicked position:
+            # an unbiased contour locates the object better than the clicks (and not
+            # for an ambiguous registration: the clicked translation belongs to one
+            # member of the mirror pair, the test by focus below picks the member)
+            expect = self._uv(ori.R, np.r_[t_click[:2], 0.0]) + self._centroid_offset(ori.R)
+            bias = np.asarray(contour.centroid, float) - expect
+            se = self._click_position_se(self._registration)
+            self.last_reset["contour_bias_measured_px"] = bias.tolist()
+            self.last_reset["click_position_se_px"] = se
+            if np.all(np.isfinite(bias)) and float(np.hypot(*bias)) > 3.0 * se:
+                self._contour_bias = bias
+        self.last_reset["contour_bias_px"] = self._contour_bias.tolist()
+        # a template placed on the offset contour is moved back by the offset (a
+        # rejected one already sits at the clicked position)
+        placed = not self.last_reset.get("template_rejected", False)
+        shift = np.r_[self._contour_bias / np.diag(self.microscope.K)[:2], 0.0] * placed
+        cands = [(ori.R, np.asarray(ori.t, float) - shift)]
         if ori.twin_distance_deg > self._orient.twin_min_deg and self._registration.ambiguous:
-            cands.append((ori.R_twin, ori.t_twin))
+            cands.append((ori.R_twin, np.asarray(ori.t_twin, float) - shift))
         k = self.microscope.optics.axial_scale
         delta0 = k * (self._stage0 - self._origin_focus_stage)
         fits = []
@@ -1069,21 +1103,6 @@ class PaperTracker:
             self._side = RigidSide(float(np.median(d0[ok])) if ok.any() else 0.0,
                                    hint_min_depth=self.side_hint_min_depth)
         self._expected_area = float(np.count_nonzero(self._silhouette(R, np.zeros(3))))
-        self._contour_bias = np.zeros(2)
-        if self.contour_bias == "reset":
-            # where the contour puts the object against where the clicks do, now; taken
-            # only where it exceeds 3 standard errors of the clicked position (click
-            # residual rms / sqrt(clicks)): an unbiased contour is better than the clicks
-            expect = self._uv(R, np.r_[t_click[:2], 0.0]) + self._centroid_offset(R)
-            bias = np.asarray(contour.centroid, float) - expect
-            reg = self._registration
-            n = max(len(getattr(reg, "residuals_px", [])) or 0, 1)
-            se = float(reg.rms_px) / math.sqrt(n) if reg is not None else math.inf
-            self.last_reset["contour_bias_measured_px"] = bias.tolist()
-            self.last_reset["click_position_se_px"] = se
-            if np.all(np.isfinite(bias)) and float(np.hypot(*bias)) > 3.0 * se:
-                self._contour_bias = bias
-        self.last_reset["contour_bias_px"] = self._contour_bias.tolist()
         self._pending = False
 
     # ------------------------------------------------------------ per frame

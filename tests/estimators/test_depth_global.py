@@ -388,3 +388,20 @@ def test_split_for_start():
     assert same is dom and note.startswith("dominant peak (climbed")
     for start in (None, float("nan")):
         assert split_for_start(dom, z, phi, start) == (dom, "dominant peak (no start depth)")
+
+
+def test_branch_is_guess_lifecycle(cal):
+    """A branch is a guess with no start depth or a start inside the peak zone; a
+    measured branch ends it; a known start outside the zone never is one."""
+    phi_peak = float(cal.phi_s)
+    phi_flank = float(gaussian_sum(cal.z_s - 3.0, A, B, C))
+    assert GlobalDepthTracker(cal).branch_is_guess                 # no start depth
+    known = GlobalDepthTracker(cal, z0=cal.z_s - 3.0)
+    known.update(phi_flank)
+    assert not known.branch_is_guess
+    at_peak = GlobalDepthTracker(cal, z0=cal.z_s)
+    assert not at_peak.branch_is_guess
+    at_peak.update(phi_peak)                                       # first frame in the zone
+    assert at_peak.branch_is_guess
+    at_peak.update(phi_peak, branch=2)
+    assert not at_peak.branch_is_guess

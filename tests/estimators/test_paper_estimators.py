@@ -160,3 +160,20 @@ def test_rigid_side_rule_on_magnitudes_alone():
     rule.apply(np.zeros(F), tr)
     out, _ = rule.apply(np.full(F, 1.0), tr)
     assert np.all(out > 0)
+
+
+def test_global_estimator_split_at_the_start(setup, monkeypatch):
+    """GlobalDepthEstimator(split="start") tracks with the peak climbed from the start
+    (a two-faced curve, its sharpness values standing in for the frames')."""
+    import estimators.paper as paper
+    from estimators.depth.gaussians import gaussian_sum
+    model, z_cal, frames, clicks, rng = setup
+    a, b, c = np.array([1000.0, 600.0]), np.array([3.0, -6.0]), np.array([1.6, 1.8])
+    z = np.r_[np.linspace(-12, 8, 161), np.linspace(8, -12, 161)]
+    monkeypatch.setattr(paper, "global_sharpness", lambda fr, *a_, **k: gaussian_sum(z, a, b, c))
+    for split, z_s in (("start", -6.0), ("dominant", 3.0)):
+        est = GlobalDepthEstimator(split=split)
+        est.calibrate(CalibrationRun(frames[:1].repeat(len(z), 0), z, MICRO, model, clicks))
+        est.reset(InitialGuess(MICRO, model, clicks, stage_z=-8.5))
+        assert est.tracker.calibration is est.sequence_calibration
+        assert est.sequence_calibration.z_s == pytest.approx(z_s, abs=0.1)

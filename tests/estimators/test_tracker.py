@@ -476,29 +476,36 @@ def test_contour_bias_from_the_clicks_at_reset():
     """A contour that sits beside the object by a constant offset (as the defocused
     image of a tilted gear slides along its tilt): ``contour_bias="reset"`` (the
     default) measures the offset against the clicks at the first frame and takes it
-    off every later centroid; without it the track carries the offset."""
-    frames = np.stack([render(R_CAL, world_t(T_CAL_XY, z), z, seed=100 + i, absorb=0.0)
+    off every later centroid, through the template placement and through the
+    position-only update (templates rejected); the calibration puts its windows at
+    the clicked position. Without it the track carries the offset."""
+    shift = lambda img: np.roll(img, 3, axis=1)      # every image 3 px right of the object
+    frames = np.stack([shift(render(R_CAL, world_t(T_CAL_XY, z), z, seed=100 + i, absorb=0.0))
                        for i, z in enumerate(S_CAL)])
     run = CalibrationRun(frames=frames, stage_z=S_CAL, microscope=MIC, model=GEAR,
                          clicks=clicks_for(R_CAL, world_t(T_CAL_XY, 0.0), seed=1))
     s, poses = sequence(10)
-    # every frame's image 3 px to the right of the object's true place
-    seq = [np.roll(render(R, t, s[i], seed=500 + i, absorb=0.0), 3, axis=1)
-           for i, (R, t) in enumerate(poses)]
+    seq = [shift(render(R, t, s[i], seed=500 + i, absorb=0.0)) for i, (R, t) in enumerate(poses)]
     uv_true = np.array([project(np.zeros((1, 3)), R, t, MIC)[0] for R, t in poses])
-    err = {}
+    err, cal_off = {}, {}
     for bias in ("reset", None):
-        tr = PaperTracker(contour_bias=bias)
-        tr.calibrate(run)
-        tr.reset(InitialGuess(microscope=MIC, model=GEAR, clicks=clicks_for(*poses[0], seed=2),
-                              stage_z=float(s[0])))
-        ests = [tr.estimate(f) for f in seq]
-        assert all(e.valid for e in ests)
-        err[bias] = np.linalg.norm(np.array([e.uv for e in ests]) - uv_true, axis=1)
-        if bias == "reset":
-            assert tr.last_reset["contour_bias_px"][0] == pytest.approx(3.0, abs=0.7)
-    assert err["reset"][3:].max() < 1.0, err["reset"]
-    assert np.median(err[None][3:]) > 2.0, err[None]
+        for min_score in (0.9, 1.01):        # 1.01: every template rejected, position only
+            tr = PaperTracker(contour_bias=bias, min_template_score=min_score)
+            tr.calibrate(run)
+            cal_off[bias, min_score] = np.hypot(*(tr.calibration_pose[1][:2] - T_CAL_XY)) * MIC.K[0, 0]
+            tr.reset(InitialGuess(microscope=MIC, model=GEAR,
+                                  clicks=clicks_for(*poses[0], seed=2), stage_z=float(s[0])))
+            ests = [tr.estimate(f) for f in seq]
+            assert all(e.valid for e in ests)
+            accepted = [e.extra["template_accepted"] for e in ests]
+            assert all(accepted) if min_score < 1 else not any(accepted)
+            err[bias, min_score] = np.linalg.norm(np.array([e.uv for e in ests]) - uv_true, axis=1)
+            if bias == "reset":
+                assert tr.last_reset["contour_bias_px"][0] == pytest.approx(3.0, abs=0.7)
+    for m in (0.9, 1.01):
+        assert err["reset", m][3:].max() < 1.0, (m, err["reset", m])
+        assert np.median(err[None, m][3:]) > 2.0, (m, err[None, m])
+    assert cal_off["reset", 0.9] < 0.8 and cal_off[None, 0.9] > 2.0     # the template's place
     with pytest.raises(ConfigError, match="contour_bias"):
         PaperTracker(contour_bias="always")
 
