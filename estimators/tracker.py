@@ -155,6 +155,12 @@ class TrackerState:
         The mirror twin of the pose could not be ruled out.
     reason : str
         Reason of the last frame ("" if fine).
+    global_split : float
+        The split depth z_s of the sequence's global calibration (stage um).
+    global_branch_is_guess : bool
+        The global branch is still a guess (a start inside the peak zone).
+    contour_bias_px : (2,) ndarray
+        The contour centroid's offset taken off every measurement (px).
     """
 
     frame: int
@@ -173,6 +179,9 @@ class TrackerState:
     feature_status: np.ndarray
     ambiguous: bool = False
     reason: str = ""
+    global_split: float = float("nan")
+    global_branch_is_guess: bool = False
+    contour_bias_px: np.ndarray = None
 
 
 # ---------------------------------------------------------------- the tracker
@@ -1120,7 +1129,9 @@ class PaperTracker:
                             global_branch=int(g.branch), global_phi=self._phi,
                             feature_depth=self._depth_all.copy(),
                             feature_status=self._status.copy(), ambiguous=self._ambiguous,
-                            reason=self._reason)
+                            reason=self._reason, global_split=float(g.calibration.z_s),
+                            global_branch_is_guess=g.branch_is_guess,
+                            contour_bias_px=np.asarray(self._contour_bias, float).copy())
 
     def _invalid(self, reason: str, t0: float, timings: dict) -> Estimate:
         self._missed += 1

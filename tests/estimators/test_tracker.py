@@ -140,6 +140,9 @@ def test_tracks_a_sequence(tracked):
     np.testing.assert_allclose(S.uv, ests[-1].uv)
     assert S.kalman_x.shape == (12,) and S.kalman_P.shape == (12, 12)
     assert S.stage_z == ests[-1].stage_z and S.global_branch in (1, 2)
+    assert S.global_split == tr.sequence_global_calibration.z_s
+    assert S.global_branch_is_guess is False            # a known start below the peak
+    np.testing.assert_allclose(S.contour_bias_px, tr.last_reset["contour_bias_px"])
     S.R[:] = 0.0                                # a snapshot: the tracker is unaffected
     assert np.allclose(tr.state.R, ests[-1].R)
 
