@@ -102,6 +102,23 @@ def build_parser() -> argparse.ArgumentParser:
                         "missing) and draws the figures the estimates allow.")
     rp.add_argument("run_dir", type=Path)
     rp.add_argument("--dataset", required=True, type=Path)
+    tf = sub.add_parser("track-frames", help="run an estimator over recorded frames -> estimates.csv",
+                        description="Frames from a real microscope (a .npy stack, a TIFF stack or a "
+                        "folder of images): the scenario gives the microscope and the object model "
+                        "(nothing is rendered), the operator's clicks on the first frame come as a "
+                        "CSV file name,u,v; an optional calibration run as frames, a stage log "
+                        "(CSV with a stage_z column, um) and its own clicks. Writes DIR/estimates.csv "
+                        "and DIR/calibration.json.")
+    tf.add_argument("--estimator", required=True, help="package.module:Class")
+    tf.add_argument("--options", default="{}", help="estimator options as JSON")
+    tf.add_argument("--scenario", required=True, help="TOML file or preset: microscope and model")
+    tf.add_argument("--frames", required=True, type=Path)
+    tf.add_argument("--clicks", required=True, type=Path, help="CSV name,u,v on the first frame")
+    tf.add_argument("--stage-z", type=float, help="stage position at the first frame (um)")
+    tf.add_argument("--calibration-frames", type=Path)
+    tf.add_argument("--calibration-stage", type=Path, help="CSV with a stage_z column")
+    tf.add_argument("--calibration-clicks", type=Path, help="CSV name,u,v on calibration frame 0")
+    tf.add_argument("--out", required=True, type=Path)
     ab = sub.add_parser("ablate", help="run an ablation grid from a TOML spec",
                         description="Grid over estimator settings (e.g. focus measure x window size) "
                         "and scenario settings (camera noise, spp, optics), renders cached, estimator "
@@ -197,6 +214,37 @@ def _cmd_track(args) -> int:
     return 0
 
 
+def _cmd_track_frames(args) -> int:
+    from estimators.protocol import CalibrationRun
+    from scenes.errors import ConfigError
+    from scenes.scenario import load_scenario
+    from simbench import external, harness
+    sc = load_scenario(args.scenario)
+    mic, model = sc.microscope, sc.model
+    frames = external.load_frames(args.frames)
+    clicks = external.load_clicks(args.clicks, model)
+    cal = None
+    given = [a is not None for a in (args.calibration_frames, args.calibration_stage)]
+    if any(given) and not all(given):
+        raise ConfigError("--calibration-frames/--calibration-stage",
+                          str(args.calibration_frames or args.calibration_stage),
+                          "a calibration run needs both its frames and its stage log")
+    if all(given):
+        cf = external.load_frames(args.calibration_frames)
+        cal = CalibrationRun(frames=cf, stage_z=external.load_stage_log(args.calibration_stage, len(cf)),
+                             microscope=mic, model=model,
+                             clicks=(external.load_clicks(args.calibration_clicks, model)
+                                     if args.calibration_clicks else None))
+    r = external.track_frames(args.estimator, frames, mic, model, clicks, stage_z=args.stage_z,
+                              calibration=cal, estimator_options=_options(args.options),
+                              progress=True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    p = harness.write_estimates(r, args.out / "estimates.csv")
+    (args.out / "calibration.json").write_text(json.dumps(r.calibration, indent=1, default=float))
+    print(f"estimates: {p} ({int(r.valid.sum())} of {len(r.valid)} frames valid)")
+    return 0
+
+
 def _cmd_score(args) -> int:
     from simbench import harness
     ds = _dataset(args.dataset, "--dataset")
@@ -239,6 +287,8 @@ def main(argv: list[str] | None = None) -> int:
             return _cmd_track(args)
         if args.command == "score":
             return _cmd_score(args)
+        if args.command == "track-frames":
+            return _cmd_track_frames(args)
         if args.command == "report":
             from simbench.experiments import report_run
             print(f"report: {report_run(args.run_dir, _dataset(args.dataset, '--dataset'))}")

@@ -30,7 +30,7 @@ from scenes.errors import ConfigError
 from . import metrics
 from .dataset import Dataset
 
-__all__ = ["simulate_clicks", "calibration_run", "TrackResult", "track", "write_estimates",
+__all__ = ["simulate_clicks", "calibration_run", "TrackResult", "track", "run_estimator", "write_estimates",
            "read_estimates", "ground_truth_fields", "score", "DEFAULT_CLICK_FEATURES"]
 
 #: Features an operator clicks by default: tooth-tip corners of both faces.
@@ -124,17 +124,28 @@ def track(estimator, dataset: Dataset, calibration: Dataset | None = None, *,
         cal_clicks = simulate_clicks(calibration, 0, sigma_px=click_sigma_px, seed=seed + 1)
         cal_info = estimator.calibrate(calibration_run(calibration, cal_clicks)) or {}
     clicks = simulate_clicks(dataset, 0, sigma_px=click_sigma_px, seed=seed)
-    estimator.reset(InitialGuess(microscope=dataset.microscope, model=dataset.model, clicks=clicks,
-                                 stage_z=float(dataset.stage_log.stage_z[0])))
+    guess = InitialGuess(microscope=dataset.microscope, model=dataset.model, clicks=clicks,
+                         stage_z=float(dataset.stage_log.stage_z[0]))
+    frames = (dataset.frame(i) for i in range(len(dataset)))
+    return run_estimator(estimator, guess, frames, dataset.model.feature_names, cal_info,
+                         progress=progress, total=len(dataset))
+
+
+def run_estimator(estimator, guess: InitialGuess, frames, feature_names, calibration: dict | None = None,
+                  *, progress: bool = False, total: int | None = None) -> TrackResult:
+    """Reset ``estimator`` with ``guess`` and estimate every frame of ``frames`` (an
+    iterable of (H, W) arrays), each timed; the loop of :func:`track` for any frames."""
+    estimator.reset(guess)
     ests = []
     from tqdm import tqdm
-    for i in tqdm(range(len(dataset)), desc="track", unit="frame", disable=not progress):
-        frame = dataset.frame(i)
+    if total is None and hasattr(frames, "__len__"):
+        total = len(frames)
+    for frame in tqdm(frames, desc="track", unit="frame", disable=not progress, total=total):
         t0 = time.perf_counter()
         e = estimator.estimate(frame)
         e.seconds = time.perf_counter() - t0
         ests.append(e)
-    return TrackResult.from_estimates(ests, dataset.model.feature_names, cal_info)
+    return TrackResult.from_estimates(ests, feature_names, calibration or {})
 
 
 _POSE_COLS = ["stage_z", "u", "v"] + [f"R{i}{j}" for i in range(3) for j in range(3)] + ["tx", "ty", "tz"]
