@@ -115,6 +115,9 @@ def build_parser() -> argparse.ArgumentParser:
     tf.add_argument("--frames", required=True, type=Path)
     tf.add_argument("--clicks", required=True, type=Path, help="CSV name,u,v on the first frame")
     tf.add_argument("--stage-z", type=float, help="stage position at the first frame (um)")
+    tf.add_argument("--stage-log", type=Path, help="the sequence's stage log (CSV, stage_z per "
+                    "frame): drawn beside the estimates; its first row is the start if --stage-z "
+                    "is not given")
     tf.add_argument("--calibration-frames", type=Path)
     tf.add_argument("--calibration-stage", type=Path, help="CSV with a stage_z column")
     tf.add_argument("--calibration-clicks", type=Path, help="CSV name,u,v on calibration frame 0")
@@ -235,13 +238,18 @@ def _cmd_track_frames(args) -> int:
                              microscope=mic, model=model,
                              clicks=(external.load_clicks(args.calibration_clicks, model)
                                      if args.calibration_clicks else None))
-    r = external.track_frames(args.estimator, frames, mic, model, clicks, stage_z=args.stage_z,
+    log = external.load_stage_log(args.stage_log, len(frames)) if args.stage_log else None
+    start = args.stage_z if args.stage_z is not None else (float(log[0]) if log is not None else None)
+    r = external.track_frames(args.estimator, frames, mic, model, clicks, stage_z=start,
                               calibration=cal, estimator_options=_options(args.options),
                               progress=True)
     args.out.mkdir(parents=True, exist_ok=True)
     p = harness.write_estimates(r, args.out / "estimates.csv")
     (args.out / "calibration.json").write_text(json.dumps(r.calibration, indent=1, default=float))
-    print(f"estimates: {p} ({int(r.valid.sum())} of {len(r.valid)} frames valid)")
+    from simbench.plots import estimates_figure
+    fig = estimates_figure(args.out / "estimates.png", r, title=f"{args.estimator} on {args.frames.name}",
+                           stage_z=log)
+    print(f"estimates: {p} ({int(r.valid.sum())} of {len(r.valid)} frames valid); figure: {fig}")
     return 0
 
 

@@ -15,7 +15,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 __all__ = ["calibration_run_figure", "global_model_figure", "trajectory_figure",
            "sharpness_series_figure", "frame_overlay_figure", "local_calibration_figure",
-           "local_tracks_figure", "template_overlay_figure", "heatmap_figure"]
+           "local_tracks_figure", "template_overlay_figure", "heatmap_figure", "estimates_figure"]
 
 DPI = 90
 
@@ -197,4 +197,36 @@ def heatmap_figure(path, values, row_labels, col_labels, title: str, cbar: str, 
                 ax.text(j, i, fmt.format(v[i, j]), ha="center", va="center", fontsize=6, color="w")
     fig.colorbar(im, ax=ax, label=cbar)
     ax.set_title(title, fontsize=9)
+    return _save(fig, path)
+
+
+def estimates_figure(path, result, title: str = "", stage_z=None):
+    """What a run estimated, frame by frame, with no ground truth (recorded frames):
+    stage z, image position u and v, and the rotation's angle from the first frame's;
+    frames flagged invalid marked. ``stage_z``: a stage log to draw beside (optional)."""
+    n = len(result.valid)
+    f = np.arange(n)
+    bad = ~np.asarray(result.valid, bool)
+    R = np.asarray(result.R, float)
+    ok = np.isfinite(R).all(axis=(1, 2))
+    ang = np.full(n, np.nan)
+    if ok.any():
+        R0 = R[np.flatnonzero(ok)[0]]
+        c = (np.einsum("kij,ij->k", R[ok], R0) - 1.0) / 2.0
+        ang[ok] = np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+    rows = [("stage z (um)", np.asarray(result.stage_z, float)),
+            ("u (px)", np.asarray(result.uv, float)[:, 0]), ("v (px)", np.asarray(result.uv, float)[:, 1]),
+            ("rotation from frame 0 (deg)", ang)]
+    fig, ax = plt.subplots(len(rows), 1, figsize=(9, 7.5), sharex=True)
+    for a, (label, y) in zip(ax, rows):
+        a.plot(f, y, ".-", color="tab:blue", ms=3, lw=0.8, label="estimate")
+        if label.startswith("stage") and stage_z is not None:
+            a.plot(f, np.asarray(stage_z, float), "-", color="tab:orange", lw=1.0, label="stage log")
+        if bad.any():
+            a.plot(f[bad], y[bad], "rx", ms=5, label="flagged invalid")
+        a.set_ylabel(label, fontsize=8)
+        if label.startswith("stage"):
+            a.legend(fontsize=7)
+    ax[0].set_title(title or "estimates per frame")
+    ax[-1].set_xlabel("frame")
     return _save(fig, path)

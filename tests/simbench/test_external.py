@@ -45,6 +45,8 @@ def recording(tmp_path_factory):
     tifffile.imwrite(d / "sequence.tif", np.stack([render(R, t, s[i], seed=500 + i)
                                                    for i, (R, t) in enumerate(poses)]))
     _write_clicks(d / "clicks.csv", clicks_for(*poses[0], seed=2))
+    with open(d / "sequence_stage.csv", "w", newline="") as fh:
+        fh.write("stage_z\n" + "".join(f"{v:.4f}\n" for v in s))
     return d, s, poses
 
 
@@ -69,11 +71,13 @@ def test_track_frames_cli_tracks_the_recording(recording, tmp_path):
     rc = main(["track-frames", "--estimator", "estimators.tracker:PaperTracker",
                "--options", '{"contour_params": {"threshold": "otsu", "boundary": "zero_crossing"}}',
                "--scenario", str(d / "lab.toml"), "--frames", str(d / "sequence.tif"),
-               "--clicks", str(d / "clicks.csv"), "--stage-z", f"{s[0]:.4f}",
+               "--clicks", str(d / "clicks.csv"), "--stage-log", str(d / "sequence_stage.csv"),
                "--calibration-frames", str(d / "calibration"),
                "--calibration-stage", str(d / "stage.csv"),
                "--calibration-clicks", str(d / "cal_clicks.csv"), "--out", str(out)])
     assert rc == 0 and (out / "calibration.json").is_file()
+    png = cv2.imread(str(out / "estimates.png"))
+    assert png is not None and png.shape[0] > 300 and png.std() > 5     # a drawn figure
     r = harness.read_estimates(out / "estimates.csv")
     assert r.valid.all() and len(r.valid) == len(s)
     uv_true = np.array([project(np.zeros((1, 3)), R, t, MIC)[0] for R, t in poses])
