@@ -70,7 +70,7 @@ def run_case(options: dict, cal_frames, seq, repeats: int) -> dict:
                                 clicks=clicks_for(R_CAL, world_t(T_CAL_XY, 0.0), seed=1)))
     t_cal = time.perf_counter() - t0
     s, poses, frames = seq
-    tot, parts, rot, duv, dz, searched = [], {p: [] for p in PARTS}, [], [], [], []
+    tot, parts, rot, duv, dz, accepted = [], {p: [] for p in PARTS}, [], [], [], []
     for rep in range(repeats):
         tr.reset(InitialGuess(microscope=MIC, model=GEAR, clicks=clicks_for(*poses[0], seed=2),
                               stage_z=float(s[0])))
@@ -89,12 +89,12 @@ def run_case(options: dict, cal_frames, seq, repeats: int) -> dict:
                 rot.append(symmetric_geodesic_deg(e.R, R, GEAR.symmetries))
                 duv.append(float(np.linalg.norm(e.uv - project(np.zeros((1, 3)), R, t, MIC)[0])))
                 dz.append(e.stage_z - s[i])
-                searched.append(e.extra["template_searched"] and e.extra["template_accepted"])
+                accepted.append(e.extra["template_searched"] and e.extra["template_accepted"])
     ms = lambda v: (1e3 * float(np.nanmin(v)), 1e3 * float(np.nanmedian(v)))  # noqa: E731
     return {"calibrate_s": t_cal, "first_ms": 1e3 * first, "total": ms(tot),
             "parts": {p: ms(v) for p, v in parts.items()},
             "rot_max": max(rot), "uv_max": max(duv), "z_rmse": float(np.sqrt(np.mean(np.square(dz)))),
-            "accepted": float(np.mean(searched))}
+            "accepted": float(np.mean(accepted))}
 
 
 def main(argv=None):

@@ -19,7 +19,8 @@ from scenes.camera import project
 from scenes.errors import ConfigError
 from .depth import (GlobalDepthTracker, LocalDepthTracker, RigidSide, calibrate_global,
                     split_for_start,
-                    calibrate_local, calibrate_phase_side, calibrate_window_side,
+                    calibrate_local, calibrate_phase_side_from_frames,
+                    calibrate_window_side_from_frames,
                     focus_offset_matched_filter, global_sharpness, local_sharpness_series,
                     window_mean_deviation)
 from .pose.phase import phase_side
@@ -219,22 +220,20 @@ class LocalDepthEstimator:
         self.k, self.C = k, C
         cue_info = {}
         if self.rigid and self.side_cue == "window":
-            means = np.stack([window_mean_deviation(f, uv, self.window) for f in run.frames])
-            self.window_cue = calibrate_window_side(means, zk, self.calibration.b)
+            self.window_cue, means = calibrate_window_side_from_frames(
+                run.frames, uv, self.window, zk, self.calibration.b)
             cue_info["window_mean"] = np.where(np.isfinite(means), means, None).tolist()
         if self.rigid and self.side_cue == "phase":
             mask = render_silhouette(model, R, t, micro, shape=micro.camera.shape, fill_holes=True)
-            sides = np.array([phase_side(f, mask) for f in run.frames], dtype=float)
-            cue_info = {"phase_sign": sides[:, 0].astype(int).tolist(),
-                          "phase_snr": np.where(np.isfinite(sides[:, 1]), sides[:, 1], None).tolist()}
-            try:
-                self.phase_calibration = calibrate_phase_side(run.stage_z, sides[:, 0], sides[:, 1])
-                pc = self.phase_calibration
+            pc, signs, snr, err = calibrate_phase_side_from_frames(run.frames, run.stage_z, mask)
+            self.phase_calibration = pc
+            cue_info = {"phase_sign": signs.tolist(),
+                        "phase_snr": np.where(np.isfinite(snr), snr, None).tolist()}
+            if pc is not None:
                 cue_info.update(phase_flip_stage=pc.flip_stage, phase_polarity=pc.polarity,
-                                  phase_frames_used=pc.n_used, phase_frames_wrong=pc.n_wrong)
-            except ConfigError as exc:
-                self.phase_calibration = None
-                cue_info["phase_side_error"] = str(exc)
+                                phase_frames_used=pc.n_used, phase_frames_wrong=pc.n_wrong)
+            else:
+                cue_info["phase_side_error"] = err
         return {"method": "local", "focus": self.focus, "window": self.window, **cue_info,
                 "features": self.names, "stage_z": np.asarray(run.stage_z, float).tolist(),
                 "phi": np.where(np.isfinite(phi), phi, None).tolist(),

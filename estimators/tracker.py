@@ -61,8 +61,8 @@ from scenes.model import ObjectModel
 from .depth import (HELD, INVALID, OK, PEAK, UNCALIBRATED, GlobalDepthTracker,
                     LocalDepthCalibration, LocalDepthTracker, calibrate_global, calibrate_local,
                     split_for_start,
-                    focus_offset_matched_filter, RigidSide, calibrate_phase_side,
-                    calibrate_window_side,
+                    focus_offset_matched_filter, RigidSide, calibrate_phase_side_from_frames,
+                    calibrate_window_side_from_frames,
                     local_sharpness, local_sharpness_series, window_mean_deviation)
 from .focus import get as focus_get, measure as focus_measure, measure_frames
 from .pose.phase import phase_side
@@ -771,12 +771,10 @@ class PaperTracker:
             # is dropped, and with contour_bias="reset" the position is the clicks'
             # (the tracker's positions are click-consistent: the windows must be too);
             # an ambiguous registration leaves the pair to the templates and the focus
-            move = symmetric_geodesic_deg(ori.R, R0, self.model.symmetries)
-            if ori.score < self.min_template_score or move > self.max_init_move_deg:
+            if not self._refinement_supported(ori, R0):
                 R, used = R0, False
-            se = self._click_position_se(reg)
             off = (np.asarray(ori.t[:2], float) - np.asarray(t0, float)[:2]) * self.microscope.K[0, 0]
-            if not used or (self.contour_bias == "reset" and float(np.hypot(*off)) > 3.0 * se):
+            if not used or (self.contour_bias == "reset" and self._beyond_clicks(off, reg)):
                 t = np.r_[np.asarray(t0, float)[:2], math.nan]
         info["template"] = {"frame": j, "score": ori.score, "ambiguous": ori.ambiguous,
                             "twin_score": ori.twin_score,
@@ -867,8 +865,8 @@ class PaperTracker:
         self.local_calibration_stage = cal_s
         self.local_calibration = depth_calibration_from_stage(cal_s, k)
         if self.rigid and self.side_cue == "window":      # (the cue serves the rigid rule)
-            means = np.stack([window_mean_deviation(f, uv_l, self.window_size) for f in frames])
-            self.window_cue = calibrate_window_side(means, k * s, k * cal_s.b)
+            self.window_cue, _ = calibrate_window_side_from_frames(
+                frames, uv_l, self.window_size, k * s, k * cal_s.b)
         ok = cal_s.calibrated
         # origin in focus at s0: depth of the origin = k (s - s0)
         h = self._heights(R)
@@ -877,16 +875,14 @@ class PaperTracker:
 
         self.phase_calibration = None
         if self.global_side_cue == "phase":
-            sil = self._silhouette(R, t)
-            sides = np.array([phase_side(f, sil) for f in frames], dtype=float)
-            ph = {"sign": sides[:, 0].astype(int), "snr": sides[:, 1]}
-            try:
-                pc = calibrate_phase_side(s, sides[:, 0], sides[:, 1])
-                self.phase_calibration = pc
+            pc, signs, snr, err = calibrate_phase_side_from_frames(frames, s, self._silhouette(R, t))
+            self.phase_calibration = pc
+            ph = {"sign": signs, "snr": snr}
+            if pc is not None:
                 ph.update(flip_stage=pc.flip_stage, polarity=pc.polarity, n_used=pc.n_used,
                           n_wrong=pc.n_wrong)
-            except ConfigError as exc:
-                ph["error"] = str(exc)
+            else:
+                ph["error"] = err
             info["phase_side"] = ph
         info.update({
             "phi": phi_g, "region": list(region), "focus": self.global_focus,
@@ -997,6 +993,16 @@ class PaperTracker:
                 raise ConfigError("frame", getattr(frame, "shape", None), why)
             self._first_frame(frame)
 
+    def _refinement_supported(self, ori, R_click) -> bool:
+        """Does the mask support a template refinement of the clicked pose (score at
+        least ``min_template_score``, moved at most ``max_init_move_deg``)?"""
+        move = symmetric_geodesic_deg(ori.R, R_click, self.model.symmetries)
+        return not (ori.score < self.min_template_score or move > self.max_init_move_deg)
+
+    def _beyond_clicks(self, offset_px, reg) -> bool:
+        """Is a position offset (px) from the clicked one more than 3 of its standard errors?"""
+        return float(np.hypot(*offset_px)) > 3.0 * self._click_position_se(reg)
+
     @staticmethod
     def _click_position_se(reg) -> float:
         """Standard error (px, radial) of the position registered from clicks:
@@ -1042,8 +1048,8 @@ class PaperTracker:
         R, t = self._pose
         contour, ori = self._refine(frame, R, t)
         t_click = np.asarray(t, float)
-        move = symmetric_geodesic_deg(ori.R, R, self.model.symmetries)
-        if ori.score < self.min_template_score or move > self.max_init_move_deg:
+        rejected = not self._refinement_supported(ori, R)
+        if rejected:
             # the mask does not support the refinement: keep the clicked pose, its
             # position too (the clicks locate the object better than a contour
             # centroid biased by defocus halos)
@@ -1061,16 +1067,14 @@ class PaperTracker:
             # member of the mirror pair, the test by focus below picks the member)
             expect = self._uv(ori.R, np.r_[t_click[:2], 0.0]) + self._centroid_offset(ori.R)
             bias = np.asarray(contour.centroid, float) - expect
-            se = self._click_position_se(self._registration)
             self.last_reset["contour_bias_measured_px"] = bias.tolist()
-            self.last_reset["click_position_se_px"] = se
-            if np.all(np.isfinite(bias)) and float(np.hypot(*bias)) > 3.0 * se:
+            self.last_reset["click_position_se_px"] = self._click_position_se(self._registration)
+            if np.all(np.isfinite(bias)) and self._beyond_clicks(bias, self._registration):
                 self._contour_bias = bias
         self.last_reset["contour_bias_px"] = self._contour_bias.tolist()
         # a template placed on the offset contour is moved back by the offset (a
         # rejected one already sits at the clicked position)
-        placed = not self.last_reset.get("template_rejected", False)
-        shift = np.r_[self._contour_bias / np.diag(self.microscope.K)[:2], 0.0] * placed
+        shift = np.r_[self._contour_bias / np.diag(self.microscope.K)[:2], 0.0] * (not rejected)
         cands = [(ori.R, np.asarray(ori.t, float) - shift)]
         if ori.twin_distance_deg > self._orient.twin_min_deg and self._registration.ambiguous:
             cands.append((ori.R_twin, np.asarray(ori.t_twin, float) - shift))

@@ -211,17 +211,25 @@ def _cmd_track(args) -> int:
     cal = _dataset(args.calibration, "--calibration") if args.calibration else None
     r = harness.track(args.estimator, ds, cal, estimator_options=_options(args.options),
                       click_sigma_px=args.click_sigma, seed=args.seed, progress=True)
-    p = harness.write_estimates(r, args.out / "estimates.csv")
-    (args.out / "calibration.json").write_text(json.dumps(r.calibration, indent=1, default=float))
+    p = _write_run(r, args.out)
     print(f"estimates: {p} ({int(r.valid.sum())} of {len(r.valid)} frames valid)")
     return 0
+
+
+def _write_run(result, out: Path) -> Path:
+    """estimates.csv and calibration.json of a track run in ``out``; the csv's path."""
+    from simbench import harness
+    out.mkdir(parents=True, exist_ok=True)
+    p = harness.write_estimates(result, out / "estimates.csv")
+    (out / "calibration.json").write_text(json.dumps(result.calibration, indent=1, default=float))
+    return p
 
 
 def _cmd_track_frames(args) -> int:
     from estimators.protocol import CalibrationRun
     from scenes.errors import ConfigError
     from scenes.scenario import load_scenario
-    from simbench import external, harness
+    from simbench import external
     sc = load_scenario(args.scenario)
     mic, model = sc.microscope, sc.model
     frames = external.load_frames(args.frames)
@@ -243,9 +251,7 @@ def _cmd_track_frames(args) -> int:
     r = external.track_frames(args.estimator, frames, mic, model, clicks, stage_z=start,
                               calibration=cal, estimator_options=_options(args.options),
                               progress=True)
-    args.out.mkdir(parents=True, exist_ok=True)
-    p = harness.write_estimates(r, args.out / "estimates.csv")
-    (args.out / "calibration.json").write_text(json.dumps(r.calibration, indent=1, default=float))
+    p = _write_run(r, args.out)
     from simbench.plots import estimates_figure
     fig = estimates_figure(args.out / "estimates.png", r, title=f"{args.estimator} on {args.frames.name}",
                            stage_z=log)

@@ -192,21 +192,18 @@ def run_experiment(name: str, out: str | Path = "results", cache: str | Path = "
                            feature_depth_relative=ex.relative_feature_depth)
     (outdir / "calibration.json").write_text(json.dumps(cal_info, indent=1, default=float))
     figs = _figures(ex, est, cal_ds, cal_info, seq_ds, result, outdir, plots)
-    diag = _diagnostics(result, seq_ds, cal_ds)
-    split = (getattr(est, "last_reset", None) or {}).get("global_split")
-    if split is not None and abs(split - diag.get("global_z_s", split)) > 1e-6:
-        diag["sequence_split"] = float(split)      # the tracker split the model elsewhere
-        diag["sequence_start_stage"] = float(seq_ds.ground_truth.stage_z[0])
+    diag = _diagnostics(result, seq_ds, cal_ds, est)
     report = _report(ex, cal_sc, seq_sc, cal_ds, seq_ds, scores, figs, outdir,
                      time.perf_counter() - t0, diag)
     return report
 
 
-def _diagnostics(result, seq_ds, cal_ds=None) -> dict:
+def _diagnostics(result, seq_ds, cal_ds=None, est=None) -> dict:
     """Numbers the assessment quotes: how often local depths sit on the wrong
     side of focus (eq. 7 has a solution either side of b); where the global
     model peaks against the sequence's stage range; how far the sequence's
-    pose is from the calibration's."""
+    pose is from the calibration's; where the estimator ``est`` split the global
+    model for the sequence, if not at its dominant peak."""
     out = {}
     g_cal = (result.calibration or {}).get("global") if isinstance(result.calibration, dict) else None
     if isinstance(g_cal, dict) and g_cal.get("z_s") is not None:
@@ -216,6 +213,10 @@ def _diagnostics(result, seq_ds, cal_ds=None) -> dict:
             out["global_centres"] = [float(b) for b in fit["b"]]
     sz = seq_ds.ground_truth.stage_z
     out["seq_stage_range"] = (float(np.min(sz)), float(np.max(sz)))
+    split = (getattr(est, "last_reset", None) or {}).get("global_split")
+    if split is not None and abs(split - out.get("global_z_s", split)) > 1e-6:
+        out["sequence_split"] = float(split)       # the estimator split the model elsewhere
+        out["sequence_start_stage"] = float(sz[0])
     if cal_ds is not None:
         from estimators.pose import symmetric_geodesic_deg
         R0 = cal_ds.frame_truth(0).R

@@ -23,8 +23,9 @@ from .local_depth import (HELD, INVALID, OK, PEAK, STATUS_NAMES, UNCALIBRATED,
                           focus_offset_matched_filter, RigidSide,
                           feature_depths, local_sharpness, local_sharpness_series,
                           solve_local_depth, solve_window_shift, windows_inside)
-from .phase_side import PhaseSideCalibration, calibrate_phase_side
-from .window_side import WindowSideCue, calibrate_window_side, window_mean_deviation
+from .phase_side import PhaseSideCalibration, calibrate_phase_side, calibrate_phase_side_from_frames
+from .window_side import (WindowSideCue, calibrate_window_side, calibrate_window_side_from_frames,
+                          window_mean_deviation)
 
 __all__ = ["GaussianSumFit", "fit_gaussian_sum", "gaussian_sum", "gaussian_sum_derivative",
            "information_criteria", "GlobalDepthCalibration", "GlobalDepthEstimate",
@@ -34,5 +35,6 @@ __all__ = ["GaussianSumFit", "fit_gaussian_sum", "gaussian_sum", "gaussian_sum_d
            "WindowShiftResult", "calibrate_local", "calibrate_local_from_frames",
            "feature_depths", "local_sharpness", "local_sharpness_series", "solve_local_depth",
            "solve_window_shift", "windows_inside", "focus_offset_matched_filter", "RigidSide",
-           "PhaseSideCalibration", "calibrate_phase_side",
-           "WindowSideCue", "calibrate_window_side", "window_mean_deviation"]
+           "PhaseSideCalibration", "calibrate_phase_side", "calibrate_phase_side_from_frames",
+           "WindowSideCue", "calibrate_window_side", "calibrate_window_side_from_frames",
+           "window_mean_deviation"]

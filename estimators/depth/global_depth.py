@@ -370,10 +370,10 @@ def calibrate_global(z, phi, *, focus_code: str = "GDER", focus_params: dict | N
     grid = np.linspace(z_lo, z_hi, 4001)
     fg = gfit(grid)
     j = int(np.argmax(fg))
+    noise = max(gfit.rmse, 0.0)
     if split_near is not None:
         if not np.isfinite(split_near):
             raise ConfigError("split_near", split_near, "must be a finite depth or None")
-        noise = max(gfit.rmse, 0.0)
 
         def significant(jj):
             p_ = _prominence(fg, jj)
@@ -396,7 +396,6 @@ def calibrate_global(z, phi, *, focus_code: str = "GDER", focus_params: dict | N
         z_s = float(grid[j])
     phi_s = float(gfit(z_s))
     ends = (float(fg[0]), float(fg[-1]))
-    noise = max(gfit.rmse, 0.0)
     drop = min(phi_s - ends[0], phi_s - ends[1])
     if split_near is None and (j == 0 or j == len(grid) - 1 or drop <= min_prominence * noise
                                or drop <= min_relative_prominence * abs(phi_s)):
@@ -701,8 +700,8 @@ class GlobalDepthTracker:
             note = f"only branch {k} reaches this sharpness"
         if branch is not None:
             self._guess = False
-        measured_switch = (branch is not None and branch != k) or range_switch
-        if measured_switch and not range_switch:
+        measured_switch = branch is not None and branch != k    # (rule 5 needs branch None)
+        if measured_switch:
             k, switched = branch, True
             note = "measured branch"
         if branch is not None and self.in_zone:
@@ -729,7 +728,7 @@ class GlobalDepthTracker:
         else:
             valid, reason = True, ("in the peak zone" if self.in_zone else "ok")
         dz = 0.0 if self.z is None else z - self.z
-        if not approaching and not measured_switch and valid:
+        if not approaching and not measured_switch and not range_switch and valid:
             # (a jump across z_s by a measured branch is no motion, nor is a step to a
             # clamped range end: the velocity is kept)
             self.v = (1.0 - self.beta) * self.v + self.beta * dz

@@ -34,7 +34,7 @@ import numpy as np
 
 from scenes.errors import ConfigError
 
-__all__ = ["PhaseSideCalibration", "calibrate_phase_side"]
+__all__ = ["PhaseSideCalibration", "calibrate_phase_side", "calibrate_phase_side_from_frames"]
 
 
 @dataclass
@@ -191,3 +191,20 @@ def calibrate_phase_side(stage_z, signs, snr, snr_min: float = 3.0) -> PhaseSide
                           "the phase sign does not follow the side of focus on this scan")
     return PhaseSideCalibration(flip_stage=float(flip), polarity=int(pol), snr_min=float(snr_min),
                                 n_used=int(zs.size), n_wrong=int(n_wrong))
+
+
+def calibrate_phase_side_from_frames(frames, stage_z, mask, snr_min: float = 3.0):
+    """The phase sign of every frame of a scan inside the object's footprint ``mask``
+    (:func:`estimators.pose.phase.phase_side`) and the step fitted to it.
+
+    Returns (calibration or None, signs (K,) int, snr (K,), error): where the
+    scan does not support the cue the calibration is None and ``error`` says
+    why (the :class:`ConfigError` of :func:`calibrate_phase_side`), else "".
+    """
+    from estimators.pose.phase import phase_side
+    sides = np.array([phase_side(f, mask) for f in frames], dtype=float).reshape(-1, 2)
+    signs, snr = sides[:, 0].astype(int), sides[:, 1]
+    try:
+        return calibrate_phase_side(stage_z, signs, snr, snr_min=snr_min), signs, snr, ""
+    except ConfigError as exc:
+        return None, signs, snr, str(exc)

@@ -36,7 +36,8 @@ import numpy as np
 
 from scenes.errors import ConfigError
 
-__all__ = ["WindowSideCue", "window_mean_deviation", "calibrate_window_side"]
+__all__ = ["WindowSideCue", "window_mean_deviation", "calibrate_window_side",
+           "calibrate_window_side_from_frames"]
 
 
 def window_mean_deviation(frame, centers_uv, size: int = 15, background=None) -> np.ndarray:
@@ -209,3 +210,10 @@ def calibrate_window_side(means, depth_arg, b, min_separation: float = 2.0,
         xs.append(ux.astype(float))
         ms.append(mu_s)
     return WindowSideCue(x=xs, m=ms, noise=noise, min_separation=float(min_separation))
+
+
+def calibrate_window_side_from_frames(frames, centers_uv, size: int, depth_arg, b, **kw):
+    """:func:`calibrate_window_side` on the windows at ``centers_uv`` of every frame of a
+    scan; returns (cue, the window means (K, F))."""
+    means = np.stack([window_mean_deviation(f, centers_uv, size) for f in frames])
+    return calibrate_window_side(means, depth_arg, b, **kw), means

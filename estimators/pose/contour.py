@@ -275,9 +275,14 @@ def _zero_crossing_mask(mask_c, dist, g, f, depth):
     if n2 <= 1:
         return None, 0.0
     new = (lab2 == 1 + int(np.argmax(st2[1:, cv2.CC_STAT_AREA]))).astype(np.uint8)
-    per = max(cv2.arcLength(max(cv2.findContours(mask_c, cv2.RETR_EXTERNAL,
+    return new, _mean_inward_shift(mask_c, new)
+
+
+def _mean_inward_shift(mask, new) -> float:
+    """How far ``new`` lies inside ``mask`` on average (px): area lost over perimeter."""
+    per = max(cv2.arcLength(max(cv2.findContours(mask, cv2.RETR_EXTERNAL,
                                                  cv2.CHAIN_APPROX_NONE)[0], key=len), True), 1.0)
-    return new, float(mask_c.sum() - new.sum()) / per
+    return float(mask.sum() - new.sum()) / per
 
 
 def _otsu(f, total=None, band: int = 8, nbins: int = 256) -> float:
@@ -533,12 +538,9 @@ def extract_contour(image, *, background="median", sigma: float = 1.5,
         pm, phase_sign, phase_snr = _phase_mask(d[ra:rb, ca:cb], region, closing_radius,
                                                 phase_reg_px, min_area, phase_scale)
         if pm is not None:
-            per = max(cv2.arcLength(max(cv2.findContours(mask_c, cv2.RETR_EXTERNAL,
-                                                         cv2.CHAIN_APPROX_NONE)[0], key=len),
-                                    True), 1.0)
             new = np.zeros_like(mask_c)
             new[1:-1, 1:-1] = pm[y0 - ra:y0 - ra + bh, x0 - ca:x0 - ca + bw]
-            shift = float(mask_c.sum() - new.sum()) / per
+            shift = _mean_inward_shift(mask_c, new)
             mask_c = new
             dist = cv2.distanceTransform(mask_c, cv2.DIST_L2, 5)
         else:

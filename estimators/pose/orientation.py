@@ -455,8 +455,7 @@ class TemplateOrientationEstimator:
                 symmetric_geodesic_deg(Rc, R0, self.symmetries):
             R_out, t_out, R_tw, t_tw = Rt, t_twin, Rc, t_best
             score, twin_score = twin_score, score
-        if skip:
-            converged = False
+        if skip:   # (the step never shrank: not converged)
             msg = (f"not searched: the start template's IoU {float(iou0[0]):.3f} is below "
                    f"min_start_score = {min_start_score:g}")
         else:
