@@ -458,7 +458,7 @@ def test_the_template_search_stays_within_the_acceptance_step():
     tr = PaperTracker(max_template_step_deg=0.6, **DOG)
     tr.calibrate(CalibrationRun(frames=frames, stage_z=S_CAL, microscope=MIC, model=GEAR,
                                 clicks=clicks_for(R_CAL, world_t(T_CAL_XY, 0.0), seed=1)))
-    from estimators.synthetic import euler_zyx_to_matrix as ezyx
+    from scenes import euler_zyx_to_matrix as ezyx
     R0 = ezyx(12.0, 0.0, 0.0)
     t0 = world_t(T_CAL_XY, -0.5)
     tr.reset(InitialGuess(microscope=MIC, model=GEAR, clicks=clicks_for(R0, t0, seed=2),
