@@ -65,6 +65,7 @@ from .depth import (HELD, INVALID, OK, PEAK, UNCALIBRATED, GlobalDepthTracker,
                     calibrate_window_side_from_frames,
                     local_sharpness, local_sharpness_series, window_mean_deviation)
 from .focus import get as focus_get, measure as focus_measure, measure_frames
+from .pose.contour_offset import fit_contour_offset
 from .pose.phase import phase_side
 from .pose import (KalmanFilter, TemplateOrientationEstimator, extract_contour, mirror_twin,
                    pose_constant_velocity_model, pose_to_measurement, recentre,
@@ -160,7 +161,8 @@ class TrackerState:
     global_branch_is_guess : bool
         The global branch is still a guess (a start inside the peak zone).
     contour_bias_px : (2,) ndarray
-        The contour centroid's offset taken off every measurement (px).
+        The contour centroid's offset taken off the last frame's centroid
+        (px; see ``PaperTracker(contour_bias=...)``).
     """
 
     frame: int
@@ -334,13 +336,21 @@ class PaperTracker:
         None (or ``"none"``): the rules only (the paper).
     global_cue_min_gap : float
         See ``global_side_cue="local"`` (stage um, 2.0).
-    contour_bias : {"reset", None}
-        ``"reset"`` (default, ours): at the first frame the contour
-        centroid is compared with where the clicked pose puts the object's
-        silhouette centroid, and that offset is taken off every later
-        centroid (the defocused image of a transparent, tilted gear sits
-        beside the object; on the `orientation` sequence 2.4 px, and the 2-D
-        error falls from 2.9 to 1.7 px); ``last_reset["contour_bias_px"]``
+    contour_bias : {"calibrated", "reset", None}
+        The contour centroid's offset from the object (the defocused image
+        of a transparent, tilted gear sits beside it and slides with
+        defocus), taken off every centroid. ``"calibrated"`` (default, ours):
+        measured on every calibration frame against the clicked position
+        (:func:`estimators.pose.fit_contour_offset`: a running median over
+        +-``contour_bias_window_um`` of stage; :attr:`contour_offset_curve`,
+        ``calibrate()["contour_offset"]``), read at the last stage estimate
+        while the orientation is within ``contour_bias_max_deg`` of the
+        calibration's (the offset follows the tilt), else the first frame's
+        offset as with ``"reset"``; on the `orientation` sequence the 2-D
+        error falls from 1.7 to 1.1 px. ``"reset"``: at the first frame the
+        contour centroid is compared with where the clicked pose puts the
+        object's silhouette centroid, and that offset is taken off every
+        later centroid (2.9 -> 1.7 px); ``last_reset["contour_bias_px"]``
         holds it. Taken only where it exceeds 3 standard errors of the
         clicked position (sigma sqrt(2 / clicks), sigma the registration's
         click noise), and only for an unambiguous registration, since an
@@ -348,6 +358,14 @@ class PaperTracker:
         calibration the windows then sit at the clicked position too. Valid
         while the offset stays what it was at the start (the same pose,
         similar defocus). None: the centroid as measured.
+    contour_bias_max_deg : float
+        See ``contour_bias="calibrated"`` (5 deg, symmetry-aware geodesic).
+    contour_bias_window_um : float
+        Half width of the calibrated curve's stage window (2 um: of the
+        order of the tracker's stage error, so that a stage estimate 1-2 um
+        off does not read a steep part of the curve; on the `orientation`
+        sequence 1 um gives 1.28 px, 2 um 1.08 px, 3 um 0.96 px, and the
+        curve flattens towards a constant).
     global_split : {"start", "dominant"}
         Where the global model is split into its two branches for a
         sequence. ``"dominant"``: at the fitted model's highest peak (the
@@ -400,7 +418,8 @@ class PaperTracker:
                  r_centroid: float = 0.3, side_cue: str | None = "window",
                  side_hint_min_depth: float = 1.0,
                  global_side_cue: str | None = "local_guess", global_cue_min_gap: float = 2.0,
-                 global_split: str = "start", contour_bias: str | None = "reset"):
+                 global_split: str = "start", contour_bias: str | None = "calibrated",
+                 contour_bias_max_deg: float = 5.0, contour_bias_window_um: float = 2.0):
         focus_get(global_focus)
         focus_get(local_focus)
         if global_region not in ("object", "frame"):
@@ -451,10 +470,21 @@ class PaperTracker:
         self.global_split = global_split
         if isinstance(contour_bias, str) and contour_bias.lower() == "none":
             contour_bias = None
-        if contour_bias not in ("reset", None):
-            raise ConfigError("contour_bias", contour_bias, "expected 'reset' or None")
+        if contour_bias not in ("calibrated", "reset", None):
+            raise ConfigError("contour_bias", contour_bias, "expected 'calibrated', 'reset' or None")
         self.contour_bias = contour_bias
-        self._contour_bias = np.zeros(2)
+        if not (np.isfinite(contour_bias_max_deg) and contour_bias_max_deg >= 0):
+            raise ConfigError("contour_bias_max_deg", contour_bias_max_deg,
+                              "must be a finite angle >= 0 deg")
+        self.contour_bias_max_deg = float(contour_bias_max_deg)
+        if not (np.isfinite(contour_bias_window_um) and contour_bias_window_um > 0):
+            raise ConfigError("contour_bias_window_um", contour_bias_window_um,
+                              "must be a finite distance > 0 um")
+        self.contour_bias_window_um = float(contour_bias_window_um)
+        self.contour_offset_curve = None
+        self._contour_bias = np.zeros(2)        # the first frame's offset ("reset")
+        self._bias_used = np.zeros(2)           # the offset taken off the last centroid
+        self._bias_source = "none"
         self.sequence_global_calibration = None
         self.phase_calibration = None
         self._side = None
@@ -774,7 +804,8 @@ class PaperTracker:
             if not self._refinement_supported(ori, R0):
                 R, used = R0, False
             off = (np.asarray(ori.t[:2], float) - np.asarray(t0, float)[:2]) * self.microscope.K[0, 0]
-            if not used or (self.contour_bias == "reset" and self._beyond_clicks(off, reg)):
+            if not used or (self.contour_bias in ("reset", "calibrated")
+                            and self._beyond_clicks(off, reg)):
                 t = np.r_[np.asarray(t0, float)[:2], math.nan]
         info["template"] = {"frame": j, "score": ori.score, "ambiguous": ori.ambiguous,
                             "twin_score": ori.twin_score,
@@ -852,6 +883,14 @@ class PaperTracker:
                 mirror["decided_by"] = "undecided: kept the registration's choice"
         info["mirror"] = mirror
         self.calibration_pose = (R.copy(), t.copy())
+        self.contour_offset_curve = None
+        if self.contour_bias == "calibrated":
+            # the contour's offset at every stage position, against the clicked
+            # position (the pose's where the registration is ambiguous or absent)
+            clicked = reg is not None and not reg.ambiguous
+            ref = np.asarray(t0 if clicked else t, float)
+            info["contour_offset"] = self._calibrate_contour_offset(frames, s, R, ref)
+            info["contour_offset"]["reference"] = "clicks" if clicked else "template pose"
         # the calibration's sharpness-vs-depth samples of each feature, sorted by depth
         order = np.argsort(s, kind="stable")
         zt, pt = [], []
@@ -894,6 +933,39 @@ class PaperTracker:
             "seconds": time.perf_counter() - t_start,
         })
         return jsonable(info)
+
+    def _calibrate_contour_offset(self, frames, s, R, t) -> dict:
+        """Measure the contour's offset on every calibration frame and fit
+        :attr:`contour_offset_curve` (``contour_bias="calibrated"``)."""
+        expect = self._uv(R, t) + self._centroid_offset(R)
+        area0 = float(np.count_nonzero(self._silhouette(R, np.zeros(3))))
+        off = np.full((len(frames), 2), np.nan)
+        for i, f in enumerate(frames):
+            c = extract_contour(f, **self.contour_params)
+            if c.valid and 0.4 * area0 <= c.area <= 2.5 * area0:
+                off[i] = np.asarray(c.centroid, float) - expect
+        out = {"stage_z": s, "measured_px": off}
+        try:
+            self.contour_offset_curve = fit_contour_offset(s, off, window_um=self.contour_bias_window_um)
+            out["curve"] = self.contour_offset_curve.to_dict()
+        except ConfigError as exc:
+            out["error"] = str(exc)     # the tracker falls back to the first frame's offset
+        return out
+
+    def _bias_for(self, R) -> tuple:
+        """The offset (px) to take off the contour centroid under orientation R, and
+        where it came from: the calibrated curve at the last stage estimate (the
+        start's before one) while R is within ``contour_bias_max_deg`` of the
+        calibration's orientation, else the first frame's offset."""
+        curve = self.contour_offset_curve
+        if self.contour_bias == "calibrated" and curve is not None and self.calibration_pose is not None:
+            dist = symmetric_geodesic_deg(R, self.calibration_pose[0], self.model.symmetries)
+            stage = self._stage_z if np.isfinite(self._stage_z) else self._stage0
+            if dist <= self.contour_bias_max_deg and np.isfinite(stage):
+                return curve(stage), "calibrated"
+        if np.any(self._contour_bias != 0):
+            return self._contour_bias, "first frame"
+        return self._contour_bias, "none"
 
     def _mirror_pick(self, c0: float, c1: float, n: int):
         """0 or 1: the candidate focus prefers; None where it cannot tell."""
@@ -978,6 +1050,7 @@ class PaperTracker:
         self._local = None              # set up on the first frame (needs the pose refined)
         self._pending = True
         self._contour_bias = np.zeros(2)
+        self._bias_used, self._bias_source = np.zeros(2), "none"
         self._expected_area = None
         self._last_bbox = None
         self._count = self._n_valid = self._missed = 0
@@ -1058,9 +1131,10 @@ class PaperTracker:
                           t_twin=np.r_[xy, math.nan], twin_distance_deg=symmetric_geodesic_deg(
                               R, mirror_twin(R), self.model.symmetries))
             self.last_reset["template_rejected"] = True
-        # the contour's offset from where the clicks put the object (contour_bias)
+        # the contour's offset from where the clicks put the object (contour_bias;
+        # with "calibrated" the fallback away from the calibration's orientation)
         self._contour_bias = np.zeros(2)
-        if self.contour_bias == "reset" and not self._registration.ambiguous:
+        if self.contour_bias in ("reset", "calibrated") and not self._registration.ambiguous:
             # taken only where it exceeds 3 standard errors of the clicked position:
             # an unbiased contour locates the object better than the clicks (and not
             # for an ambiguous registration: the clicked translation belongs to one
@@ -1071,10 +1145,12 @@ class PaperTracker:
             self.last_reset["click_position_se_px"] = self._click_position_se(self._registration)
             if np.all(np.isfinite(bias)) and self._beyond_clicks(bias, self._registration):
                 self._contour_bias = bias
-        self.last_reset["contour_bias_px"] = self._contour_bias.tolist()
+        bias, source = self._bias_for(ori.R)
+        self.last_reset["contour_bias_px"] = np.asarray(bias, float).tolist()
+        self.last_reset["contour_bias_source"] = source
         # a template placed on the offset contour is moved back by the offset (a
         # rejected one already sits at the clicked position)
-        shift = np.r_[self._contour_bias / np.diag(self.microscope.K)[:2], 0.0] * (not rejected)
+        shift = np.r_[bias / np.diag(self.microscope.K)[:2], 0.0] * (not rejected)
         cands = [(ori.R, np.asarray(ori.t, float) - shift)]
         if ori.twin_distance_deg > self._orient.twin_min_deg and self._registration.ambiguous:
             cands.append((ori.R_twin, np.asarray(ori.t_twin, float) - shift))
@@ -1135,7 +1211,7 @@ class PaperTracker:
                             feature_status=self._status.copy(), ambiguous=self._ambiguous,
                             reason=self._reason, global_split=float(g.calibration.z_s),
                             global_branch_is_guess=g.branch_is_guess,
-                            contour_bias_px=np.asarray(self._contour_bias, float).copy())
+                            contour_bias_px=np.asarray(self._bias_used, float).copy())
 
     def _invalid(self, reason: str, t0: float, timings: dict) -> Estimate:
         self._missed += 1
@@ -1210,7 +1286,8 @@ class PaperTracker:
         try:
             floor = (None if self.template_search_margin is None
                      else self.min_template_score - self.template_search_margin)
-            centroid = contour.centroid - self._contour_bias
+            bias, bias_source = self._bias_for(R_pred)
+            centroid = contour.centroid - bias
             ori = self._orient.update(contour.mask, R_pred, np.r_[t_pred[:2], math.nan],
                                       centroid=centroid,
                                       min_start_score=floor if floor and floor > 0 else None,
@@ -1285,6 +1362,7 @@ class PaperTracker:
         timings["global_depth"] = time.perf_counter() - ta
         # -- commit
         self._pose = (R, t)
+        self._bias_used, self._bias_source = np.asarray(bias, float).copy(), bias_source
         self._last_bbox = np.asarray(contour.region_bbox, float)
         self._missed = 0
         self._n_valid += 1
@@ -1319,4 +1397,6 @@ class PaperTracker:
                                "template_searched": bool(ori.n_polls),
                                "contour_boundary": contour.boundary,
                                "ambiguous": self._ambiguous, "contour_uv": contour.centroid,
+                               "contour_bias_px": np.asarray(bias, float).copy(),
+                               "contour_bias_source": bias_source,
                                "timings": dict(timings)})

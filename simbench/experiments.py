@@ -313,6 +313,12 @@ def _figures(ex, est, cal_ds, cal_info, seq_ds, result, outdir, plots) -> list[t
                   f"R = Rz({rz:.2f}) Ry({ry:.2f}) Rx({rx:.2f}) deg")
         figs.append((p.name, "The extracted contour and the matched template at the estimated pose "
                              "(paper Fig. 8)."))
+        co = cal_info.get("contour_offset") or {}
+        if co.get("curve"):
+            p = _contour_offset_figure(outdir, co, seq_ds, result, plots)
+            figs.append((p.name, "The contour centroid's offset from the object's silhouette "
+                                 "centroid against the stage: calibration frames, the calibrated "
+                                 "curve, the sequence's true offsets and what the tracker took off."))
         from .metrics import rotation_error_sym_deg
         err = rotation_error_sym_deg(result.R, gt.R, seq_ds.model.symmetries)
         p = plots.trajectory_figure(outdir / "fig_rotation_error.png", np.zeros(len(err)), err,
@@ -325,6 +331,31 @@ def _figures(ex, est, cal_ds, cal_info, seq_ds, result, outdir, plots) -> list[t
                                     "stage trajectory (cf. paper Fig. 6)", valid=result.valid)
         figs.append((p.name, "Reconstructed against ground-truth trajectory, error below (paper Fig. 6)."))
     return figs
+
+
+def _contour_offset_figure(outdir, co, seq_ds, result, plots):
+    """fig_contour_offset.png: the tracker's calibrated contour offset, with the
+    sequence's true offsets (its contour centroids less the true silhouette's)."""
+    from estimators.pose import render_silhouette
+    gt = seq_ds.ground_truth
+    extra = result.extra or []
+    true_off = np.full((len(extra), 2), np.nan)
+    used = np.full((len(extra), 2), np.nan)
+    for i, e in enumerate(extra):
+        if "contour_uv" not in e or "contour_bias_px" not in e:
+            continue
+        sil = render_silhouette(seq_ds.model, gt.R[i], np.r_[gt.t[i, :2], 0.0], seq_ds.microscope,
+                                fill_holes=True)
+        v, u = np.nonzero(sil)
+        if len(u):
+            true_off[i] = np.asarray(e["contour_uv"], float) - [u.mean(), v.mean()]
+        used[i] = e["contour_bias_px"]
+    curve = co["curve"]
+    return plots.contour_offset_figure(
+        outdir / "fig_contour_offset.png", co["stage_z"], co["measured_px"], curve["stage_z"],
+        curve["offset_px"], seq_stage=gt.stage_z, seq_offset=true_off,
+        seq_used_stage=np.r_[gt.stage_z[0], result.stage_z[:-1]], seq_used=used,
+        title=f"Contour offset (calibrated curve: running median over +-{curve['window_um']:g} um)")
 
 
 def result_extra_phi(result):

@@ -15,7 +15,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 __all__ = ["calibration_run_figure", "global_model_figure", "trajectory_figure",
            "sharpness_series_figure", "frame_overlay_figure", "local_calibration_figure",
-           "local_tracks_figure", "template_overlay_figure", "heatmap_figure", "estimates_figure"]
+           "local_tracks_figure", "template_overlay_figure", "heatmap_figure", "estimates_figure",
+           "contour_offset_figure"]
 
 DPI = 90
 
@@ -181,6 +182,35 @@ def template_overlay_figure(path, frame, contour_xy, template_mask, title: str =
         ax.plot(c[:, 0], c[:, 1], "-", color="tab:orange", lw=0.9)
     ax.set_title(title)
     ax.axis("off")
+    return _save(fig, path)
+
+
+def contour_offset_figure(path, cal_stage, cal_offset, curve_stage, curve_offset, seq_stage=None,
+                          seq_offset=None, seq_used_stage=None, seq_used=None, title: str = ""):
+    """The contour centroid's offset from the silhouette centroid (du, dv px) against
+    the stage: the calibration frames' (dots) and their running median (line);
+    optionally a sequence's true offsets at its true stage (crosses) and the
+    offsets the tracker took off, at the stage it read them (blue dots)."""
+    cal_offset = np.asarray(cal_offset, float).reshape(-1, 2)
+    curve_offset = np.asarray(curve_offset, float).reshape(-1, 2)
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4), sharex=True)
+    for j, name in enumerate(("du", "dv")):
+        a = ax[j]
+        a.plot(cal_stage, cal_offset[:, j], ".", color="0.55", ms=4, label="calibration frames")
+        a.plot(curve_stage, curve_offset[:, j], "-", color="k", lw=1.4, label="calibrated curve")
+        if seq_offset is not None:
+            so = np.asarray(seq_offset, float).reshape(-1, 2)
+            a.plot(seq_stage, so[:, j], "x", color="tab:orange", ms=5, label="sequence (truth)")
+        if seq_used is not None:
+            su = np.asarray(seq_used, float).reshape(-1, 2)
+            a.plot(seq_used_stage, su[:, j], ".", color="tab:blue", ms=4,
+                   label="taken off (at the last stage estimate)")
+        a.axhline(0, color="gray", lw=0.6)
+        a.set_xlabel("stage z (um)")
+        a.set_ylabel(f"{name} (px)")
+    ax[0].legend(fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
     return _save(fig, path)
 
 

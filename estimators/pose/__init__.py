@@ -4,6 +4,8 @@ Section II-E of the paper, on plain arrays:
 
 - :mod:`.contour`: the object's filled outer contour in a brightfield frame
   and its 2-D reference point (centroid or an inside point).
+- :mod:`.contour_offset`: the contour's offset from the object against the
+  stage position, from a calibration scan.
 - :mod:`.registration`: orthographic 2-D/3-D registration from clicked
   correspondences (eq. 8), with the mirror ambiguity handled.
 - :mod:`.silhouette`: fast rasterised CAD silhouettes at a pose.
@@ -11,6 +13,7 @@ Section II-E of the paper, on plain arrays:
 - :mod:`.kalman`: linear Kalman filter (pure functions and a small class).
 """
 from .contour import ContourResult, extract_contour, REFERENCE_POINTS
+from .contour_offset import ContourOffsetCurve, fit_contour_offset
 from .registration import (PoseCandidate, RegistrationResult, register_orthographic, register_features,
                            simulate_clicks, mirror_twin, geodesic_deg)
 from .orientation import (OrientationResult, TemplateOrientationEstimator, estimate_orientation,
@@ -22,6 +25,7 @@ from .kalman import (KalmanPrediction, KalmanUpdate, predict, update, KalmanFilt
 from .silhouette import SilhouetteRenderer, render_silhouette, projected_bbox, window_around
 
 __all__ = ["ContourResult", "extract_contour", "REFERENCE_POINTS",
+           "ContourOffsetCurve", "fit_contour_offset",
            "PoseCandidate", "RegistrationResult", "register_orthographic", "register_features",
            "simulate_clicks",
            "mirror_twin", "geodesic_deg",

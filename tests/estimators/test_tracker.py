@@ -142,7 +142,7 @@ def test_tracks_a_sequence(tracked):
     assert S.stage_z == ests[-1].stage_z and S.global_branch in (1, 2)
     assert S.global_split == tr.sequence_global_calibration.z_s
     assert S.global_branch_is_guess is False            # a known start below the peak
-    np.testing.assert_allclose(S.contour_bias_px, tr.last_reset["contour_bias_px"])
+    np.testing.assert_allclose(S.contour_bias_px, ests[-1].extra["contour_bias_px"])
     S.R[:] = 0.0                                # a snapshot: the tracker is unaffected
     assert np.allclose(tr.state.R, ests[-1].R)
 
@@ -511,6 +511,54 @@ def test_contour_bias_from_the_clicks_at_reset():
     assert cal_off["reset", 0.9] < 0.8 and cal_off[None, 0.9] > 2.0     # the template's place
     with pytest.raises(ConfigError, match="contour_bias"):
         PaperTracker(contour_bias="always")
+
+
+def test_contour_bias_calibrated_follows_the_stage():
+    """A contour offset that changes with the stage position (as the halo of a
+    tilted gear does with defocus): ``contour_bias="calibrated"`` (the default)
+    measures it on every calibration frame against the clicks and takes the
+    curve's value at the tracker's stage estimate off each centroid; a constant
+    offset from the first frame ("reset") is wrong where the stage has moved.
+    Away from the calibration's orientation the first frame's offset is used (the
+    sequence turns 5-9 deg from it, its estimates up to 10: 15 deg allowed here, 5
+    by default)."""
+    dx = lambda z: int(np.clip(round(-6.0 * z), 0, 6))     # 5 px at -0.9 um, 1 px at -0.2 um
+    frames = np.stack([np.roll(render(R_CAL, world_t(T_CAL_XY, z), z, seed=100 + i, absorb=0.0),
+                               dx(z), axis=1) for i, z in enumerate(S_CAL)])
+    run = CalibrationRun(frames=frames, stage_z=S_CAL, microscope=MIC, model=GEAR,
+                         clicks=clicks_for(R_CAL, world_t(T_CAL_XY, 0.0), seed=1))
+    s, poses = sequence(30)
+    seq = [np.roll(render(R, t, s[i], seed=500 + i, absorb=0.0), dx(s[i]), axis=1)
+           for i, (R, t) in enumerate(poses)]
+    uv_true = np.array([project(np.zeros((1, 3)), R, t, MIC)[0] for R, t in poses])
+    far = np.array([abs(dx(z) - dx(s[0])) >= 3 for z in s])     # where a constant is wrong
+    assert far.sum() >= 5
+    err, src = {}, {}
+    for bias, max_deg in (("calibrated", 15.0), ("reset", 15.0), ("calibrated", 0.0)):
+        tr = PaperTracker(contour_bias=bias, contour_bias_window_um=0.45,
+                          contour_bias_max_deg=max_deg)
+        info = tr.calibrate(run)
+        if bias == "calibrated":
+            assert info["contour_offset"]["reference"] == "clicks"
+            assert tr.contour_offset_curve(-0.5) == pytest.approx([3.0, 0.0], abs=0.7)
+            assert tr.contour_offset_curve(-0.2)[0] == pytest.approx(1.0, abs=0.7)
+        tr.reset(InitialGuess(microscope=MIC, model=GEAR,
+                              clicks=clicks_for(*poses[0], seed=2), stage_z=float(s[0])))
+        ests = [tr.estimate(f) for f in seq]
+        assert all(e.valid for e in ests)
+        err[bias, max_deg] = np.linalg.norm(np.array([e.uv for e in ests]) - uv_true, axis=1)
+        src[bias, max_deg] = {e.extra["contour_bias_source"] for e in ests[1:]}
+        np.testing.assert_allclose(tr.state.contour_bias_px, ests[-1].extra["contour_bias_px"])
+    assert src["calibrated", 15.0] == {"calibrated"}
+    assert src["reset", 15.0] <= {"first frame", "none"}
+    assert src["calibrated", 0.0] <= {"first frame", "none"}       # the sequence's poses turn
+    assert np.median(err["calibrated", 15.0][far]) < 1.0, err["calibrated", 15.0]
+    assert np.median(err["reset", 15.0][far]) > 1.5, err["reset", 15.0]
+    np.testing.assert_allclose(err["calibrated", 0.0], err["reset", 15.0], atol=1e-6)
+    with pytest.raises(ConfigError, match="contour_bias_window_um"):
+        PaperTracker(contour_bias_window_um=0)
+    with pytest.raises(ConfigError, match="contour_bias_max_deg"):
+        PaperTracker(contour_bias_max_deg=-1)
 
 
 def test_local_guess_settles_a_start_at_the_peak():
