@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from scenes.errors import ConfigError
-from estimators.depth import (LocalDepthTracker, RigidSide, calibrate_phase_side,
+from estimators.depth import (RigidSide, calibrate_phase_side,
                               calibrate_window_side, window_mean_deviation)
 
 

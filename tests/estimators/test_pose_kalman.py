@@ -3,7 +3,7 @@ import pytest
 from scipy.stats import multivariate_normal
 
 from scenes import build_gear
-from scenes.geometry import axis_angle_to_matrix, rot_z
+from scenes.geometry import axis_angle_to_matrix
 from estimators.pose.kalman import (predict, update, KalmanFilter, rts_smoother,
                                     constant_velocity_model, pose_constant_velocity_model,
                                     pose_to_measurement, state_to_pose, recentre)

@@ -1,5 +1,4 @@
 """The engine end to end on tiny scenarios: determinism, resume, noise accounting, CLI."""
-import json
 
 import numpy as np
 import pytest
