@@ -54,6 +54,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from scenes.camera import Microscope, project
+from scenes.geometry import rot_z
 from scenes.errors import ConfigError
 from scenes.jsonable import jsonable
 from scenes.model import ObjectModel
@@ -66,6 +67,7 @@ from .depth import (HELD, INVALID, OK, PEAK, UNCALIBRATED, GlobalDepthTracker,
                     local_sharpness, local_sharpness_series, window_mean_deviation)
 from .focus import get as focus_get, measure as focus_measure, measure_frames
 from .pose.contour_offset import fit_contour_offset
+from .pose.spin import measure_spin, symmetry_order
 from .pose.phase import phase_side
 from .pose import (KalmanFilter, TemplateOrientationEstimator, extract_contour, mirror_twin,
                    pose_constant_velocity_model, pose_to_measurement, recentre,
@@ -384,6 +386,16 @@ class PaperTracker:
     side_hint_min_depth : float
         The cue is taken only where the features' median ``|d|`` is at
         least this (um; see :class:`estimators.paper.LocalDepthEstimator`).
+    spin_cue : bool
+        When the templates are rejected, measure the rotation about the
+        optical axis from the teeth's N-th angular harmonic
+        (:func:`estimators.pose.spin.measure_spin`; True by default, ours):
+        rotate-translate 13.8 -> 6.6 deg. The measurement is modulo 180/N
+        and enters the Kalman filter along the optical axis only.
+    spin_sigma_scale_deg, spin_min_amplitude, spin_max_step_deg : float
+        Its noise ``spin_sigma_scale_deg / |c|`` (0.15 deg), the gate on the
+        coefficient's magnitude |c| (0.02) and on the step from the
+        prediction (6 deg).
     r_centroid : float
         Measurement noise (um, std) of the contour centroid, the position the
         filter measures when the template result is rejected; a defocused
@@ -419,7 +431,9 @@ class PaperTracker:
                  side_hint_min_depth: float = 1.0,
                  global_side_cue: str | None = "local_guess", global_cue_min_gap: float = 2.0,
                  global_split: str = "start", contour_bias: str | None = "calibrated",
-                 contour_bias_max_deg: float = 5.0, contour_bias_window_um: float = 2.0):
+                 contour_bias_max_deg: float = 5.0, contour_bias_window_um: float = 2.0,
+                 spin_cue: bool = True, spin_sigma_scale_deg: float = 0.15,
+                 spin_min_amplitude: float = 0.02, spin_max_step_deg: float = 6.0):
         focus_get(global_focus)
         focus_get(local_focus)
         if global_region not in ("object", "frame"):
@@ -482,6 +496,16 @@ class PaperTracker:
                               "must be a finite distance > 0 um")
         self.contour_bias_window_um = float(contour_bias_window_um)
         self.contour_offset_curve = None
+        self.spin_cue = bool(spin_cue)
+        for name, v in (("spin_sigma_scale_deg", spin_sigma_scale_deg),
+                        ("spin_min_amplitude", spin_min_amplitude),
+                        ("spin_max_step_deg", spin_max_step_deg)):
+            if not (np.isfinite(v) and v > 0):
+                raise ConfigError(name, v, "must be a finite number > 0")
+        self.spin_sigma_scale_deg = float(spin_sigma_scale_deg)
+        self.spin_min_amplitude = float(spin_min_amplitude)
+        self.spin_max_step_deg = float(spin_max_step_deg)
+        self._spin_order = 1
         self._contour_bias = np.zeros(2)        # the first frame's offset ("reset")
         self._bias_used = np.zeros(2)           # the offset taken off the last centroid
         self._bias_source = "none"
@@ -569,6 +593,7 @@ class PaperTracker:
             raise ConfigError("local_features", self.local_features, "selects no model feature")
         self._local_names = names
         self._local_idx = model.feature_index(names)
+        self._spin_order = symmetry_order(model.symmetries)
 
     def _check_frame(self, frame, shape) -> str:
         """Why ``frame`` cannot be used ("" if it can)."""
@@ -649,8 +674,9 @@ class PaperTracker:
         a0 = self._expected_area
         return a0 is None or (0.4 * a0 <= area <= 2.5 * a0)
 
-    def _centroid_offset(self, R) -> np.ndarray:
-        """Filled-silhouette centroid minus the origin's projection under R (px)."""
+    def _origin_silhouette(self, R):
+        """The filled silhouette under R with the origin at the camera centre, on a
+        window around it: (mask, (row0, col0))."""
         V = self._orient.renderer.vertices
         uvv = project(V, R, np.zeros(3), self.microscope)
         r0, c0 = int(np.floor(uvv[:, 1].min())) - 2, int(np.floor(uvv[:, 0].min())) - 2
@@ -658,6 +684,11 @@ class PaperTracker:
         w = int(np.ceil(uvv[:, 0].max())) + 3 - c0
         sil = self._orient.renderer.render(R, np.zeros(3), self.microscope, window=(r0, c0, h, w),
                                            fill_holes=True)
+        return sil, (r0, c0)
+
+    def _centroid_offset(self, R, silhouette=None) -> np.ndarray:
+        """Filled-silhouette centroid minus the origin's projection under R (px)."""
+        sil, (r0, c0) = silhouette if silhouette is not None else self._origin_silhouette(R)
         v, u = np.nonzero(sil)
         if len(u) == 0:
             return np.zeros(2)
@@ -1300,21 +1331,45 @@ class PaperTracker:
         ta = time.perf_counter()
         move = symmetric_geodesic_deg(ori.R, R_pred, self.model.symmetries)
         accepted = ori.score >= self.min_template_score and move <= self.max_template_step_deg
+        spin = None
         if accepted:
             z = pose_to_measurement(ori.R, np.r_[ori.t[:2], 0.0], self._R_ref,
                                     self.model.symmetries, R_pred)[_MEAS_IDX]
             kf.update(z)
         else:
-            # a poor mask (defocus halo, clutter): keep the predicted orientation and
-            # measure the position only, from the contour centroid
-            xy = self._uv_to_xy(centroid - self._centroid_offset(R_pred))
-            z = np.r_[xy, kf.x[3:6]]
+            # a poor mask (defocus halo, clutter): the position from the contour
+            # centroid, the spin about the object's axis from the tooth harmonic
+            # (spin_cue), the tilt predicted
+            sil = self._origin_silhouette(R_pred)
+            xy = self._uv_to_xy(centroid - self._centroid_offset(R_pred, sil))
             big = 1e6
-            kf.update(z, R=np.diag([self.r_centroid ** 2, self.r_centroid ** 2, big, big, big]))
-            # no orientation measured: stop the rotation where it is (extrapolating a
-            # noisy angular rate over many unmeasured frames drifts without bound)
+            Rm = np.diag([self.r_centroid ** 2, self.r_centroid ** 2, big, big, big])
+            z = np.r_[xy, kf.x[3:6]]
+            a = np.array([0.0, 0.0, 1.0])          # the optical axis
+            if self.spin_cue:
+                ta = time.perf_counter()
+                spin = measure_spin(frame, sil[0], centroid, self.microscope, self._spin_order,
+                                    sigma_scale_deg=self.spin_sigma_scale_deg,
+                                    min_amplitude=self.spin_min_amplitude)
+                timings["spin"] = time.perf_counter() - ta
+                if spin.valid and abs(spin.delta_deg) <= self.spin_max_step_deg:
+                    # the image turned about the optical axis: a rotation measured along
+                    # z only (the rate and the tilt across it stay unmeasured)
+                    R_meas = rot_z(math.radians(spin.delta_deg)) @ R_pred
+                    z[2:5] = pose_to_measurement(R_meas, np.zeros(3), self._R_ref)[3:6]
+                    sig = math.radians(spin.sigma_deg)
+                    Rm[2:5, 2:5] = sig ** 2 * np.outer(a, a) + big * (np.eye(3) - np.outer(a, a))
+                else:
+                    spin = replace(spin, valid=False, reason=spin.reason or (
+                        f"step {spin.delta_deg:.1f} deg beyond spin_max_step_deg = "
+                        f"{self.spin_max_step_deg:g}"))
+            kf.update(z, R=Rm)
+            # no tilt measured: stop the rotation where it is (extrapolating a noisy
+            # angular rate over many unmeasured frames drifts without bound), all but
+            # the spin rate where the spin was measured
             kf.x = kf.x.copy()
-            kf.x[9:12] = 0.0
+            w = kf.x[9:12]
+            kf.x[9:12] = float(w @ a) * a if (spin is not None and spin.valid) else 0.0
         kf.x, self._R_ref = recentre(kf.x, self._R_ref)
         R, t = state_to_pose(kf.x, self._R_ref)
         t = np.r_[t[:2], math.nan]
@@ -1380,8 +1435,10 @@ class PaperTracker:
             reasons.append("mirror twin not ruled out (tilt sign)")
         if not accepted:
             searched = "" if ori.n_polls else ", not searched"
+            how = ("spin from the tooth harmonic, tilt predicted" if spin is not None and spin.valid
+                   else "orientation predicted")
             reasons.append(f"template rejected (IoU {ori.score:.3f}, move {move:.2f} deg{searched}): "
-                           "orientation predicted, position from the contour")
+                           f"{how}, position from the contour")
         self._reason = "; ".join(reasons)
         timings["total"] = time.perf_counter() - t0
         self.timings = timings
@@ -1399,4 +1456,8 @@ class PaperTracker:
                                "ambiguous": self._ambiguous, "contour_uv": contour.centroid,
                                "contour_bias_px": np.asarray(bias, float).copy(),
                                "contour_bias_source": bias_source,
+                               "spin_used": bool(spin is not None and spin.valid),
+                               "spin_delta_deg": math.nan if spin is None else spin.delta_deg,
+                               "spin_sigma_deg": math.nan if spin is None else spin.sigma_deg,
+                               "spin_amplitude": math.nan if spin is None else spin.amplitude,
                                "timings": dict(timings)})

@@ -236,6 +236,8 @@ def _diagnostics(result, seq_ds, cal_ds=None, est=None) -> dict:
     acc = [e.get("template_accepted") for e in (result.extra or []) if "template_accepted" in e]
     if acc:
         out["template_accepted_fraction"] = float(np.mean([bool(a) for a in acc]))
+        spin = [bool(e.get("spin_used")) for e in result.extra if "template_accepted" in e]
+        out["spin_used_fraction"] = float(np.mean(spin))
     if np.isfinite(result.uv).all(axis=1).sum() > 2:
         from scenes.camera import project
         g = seq_ds.ground_truth
@@ -465,7 +467,10 @@ def _assessment(ex, scores, noise, pooled=None, diag=None) -> list[str]:
         out.append(f"- The template orientation update was accepted on "
                    f"{100 * diag['template_accepted_fraction']:.0f} % of the frames (the tracker gates it by "
                    "the overlap of template and filled contour and by the step from the Kalman "
-                   "prediction); on the others the orientation is the prediction.")
+                   "prediction); on "
+                   f"{100 * diag.get('spin_used_fraction', 0.0):.0f} % the rotation about the optical "
+                   "axis came from the teeth's angular harmonic (spin cue, the tilt predicted); on the "
+                   "others the orientation is the prediction.")
     if diag.get("peak_fraction"):
         out.append(f"- {100 * diag['peak_fraction']:.0f} % of the fresh estimates sit exactly at a "
                    "feature's focus: the measured sharpness exceeded the fitted Gaussian's peak (the "

@@ -10,6 +10,8 @@ Section II-E of the paper, on plain arrays:
   correspondences (eq. 8), with the mirror ambiguity handled.
 - :mod:`.silhouette`: fast rasterised CAD silhouettes at a pose.
 - :mod:`.orientation`: 3-D orientation by online model-based templates.
+- :mod:`.spin`: the rotation about the optical axis from the teeth's
+  angular harmonic (where the templates fail on a defocused phase object).
 - :mod:`.kalman`: linear Kalman filter (pure functions and a small class).
 """
 from .contour import ContourResult, extract_contour, REFERENCE_POINTS
@@ -23,6 +25,7 @@ from .kalman import (KalmanPrediction, KalmanUpdate, predict, update, KalmanFilt
                      pose_constant_velocity_model, pose_to_measurement, state_to_pose, recentre,
                      Pose, PoseChart)
 from .silhouette import SilhouetteRenderer, render_silhouette, projected_bbox, window_around
+from .spin import SpinMeasurement, measure_spin, symmetry_order
 
 __all__ = ["ContourResult", "extract_contour", "REFERENCE_POINTS",
            "ContourOffsetCurve", "fit_contour_offset",
@@ -35,4 +38,5 @@ __all__ = ["ContourResult", "extract_contour", "REFERENCE_POINTS",
            "rts_smoother", "LinearGaussianModel", "constant_velocity_model",
            "pose_constant_velocity_model", "pose_to_measurement", "state_to_pose", "recentre",
            "Pose", "PoseChart",
-           "SilhouetteRenderer", "render_silhouette", "projected_bbox", "window_around"]
+           "SilhouetteRenderer", "render_silhouette", "projected_bbox", "window_around",
+           "SpinMeasurement", "measure_spin", "symmetry_order"]

@@ -561,6 +561,43 @@ def test_contour_bias_calibrated_follows_the_stage():
         PaperTracker(contour_bias_max_deg=-1)
 
 
+def test_spin_from_the_tooth_harmonic_when_templates_are_rejected():
+    """Every template rejected (min_template_score above 1, as a defocused phase
+    mask is on rendered frames): with ``spin_cue`` (default) the rotation about
+    the optical axis comes from the teeth's angular harmonic and follows the
+    gear's spin (0.3 deg per frame); without it the orientation stays where the
+    clicks put it and the spin error grows with the frames."""
+    frames = np.stack([render(R_CAL, world_t(T_CAL_XY, s), s, seed=100 + i, absorb=0.0)
+                       for i, s in enumerate(S_CAL)])
+    run = CalibrationRun(frames=frames, stage_z=S_CAL, microscope=MIC, model=GEAR,
+                         clicks=clicks_for(R_CAL, world_t(T_CAL_XY, 0.0), seed=1))
+    s, poses = sequence(30)
+    seq = [render(R, t, s[i], seed=500 + i, absorb=0.0) for i, (R, t) in enumerate(poses)]
+
+    def spin_error(Re, Rt):          # the in-plane angle, modulo the 45 deg symmetry
+        d = np.degrees(np.arctan2(Re[1, 0], Re[0, 0]) - np.arctan2(Rt[1, 0], Rt[0, 0]))
+        return abs((d + 22.5) % 45.0 - 22.5)
+
+    err, used = {}, {}
+    for cue in (True, False):
+        tr = PaperTracker(min_template_score=1.01, spin_cue=cue)
+        tr.calibrate(run)
+        tr.reset(InitialGuess(microscope=MIC, model=GEAR, clicks=clicks_for(*poses[0], seed=2),
+                              stage_z=float(s[0])))
+        ests = [tr.estimate(f) for f in seq]
+        assert all(e.valid and not e.extra["template_accepted"] for e in ests)
+        err[cue] = np.array([spin_error(e.R, R) for e, (R, _) in zip(ests, poses)])
+        used[cue] = np.array([e.extra["spin_used"] for e in ests])
+        if cue:
+            assert all("spin from the tooth harmonic" in e.reason for e, u in zip(ests, used[cue]) if u)
+            assert all(np.isfinite(e.extra["spin_sigma_deg"]) for e in ests)
+    assert used[True].mean() > 0.9 and not used[False].any()
+    assert err[True][10:].max() < 1.0, err[True]
+    assert err[False][-5:].min() > 4.0, err[False]
+    with pytest.raises(ConfigError, match="spin_max_step_deg"):
+        PaperTracker(spin_max_step_deg=0)
+
+
 def test_local_guess_settles_a_start_at_the_peak():
     """``global_side_cue="local_guess"`` (default): a sequence starting inside the
     global peak zone has a guessed branch; the first frame whose window-mean cue
