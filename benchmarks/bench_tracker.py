@@ -48,7 +48,7 @@ from estimators.synthetic import (GEAR, MIC, R_CAL, S_CAL, T_CAL_XY, clicks_for,
                                   world_t)
 from estimators.tracker import PaperTracker  # noqa: E402
 
-PARTS = ("contour", "orientation", "kalman", "local_depth", "global_depth")
+PARTS = ("contour", "orientation", "spin", "kalman", "local_depth", "global_depth")
 
 
 def sequence(T=60):
@@ -59,7 +59,9 @@ ZERO_CROSSING = {"threshold": "otsu", "boundary": "zero_crossing"}
 # (title, frame kind, PaperTracker options)
 CASES = [("phase object, defaults", "phase", {}),
          ("phase object, global on whole frame", "phase", {"global_region": "frame"}),
-         ("absorbing rim, zero-crossing contour", "absorbing", {"contour_params": ZERO_CROSSING})]
+         ("absorbing rim, zero-crossing contour", "absorbing", {"contour_params": ZERO_CROSSING}),
+         # as on rendered frames, whose defocused phase masks no template matches well
+         ("phase object, templates rejected (spin cue)", "phase", {"min_template_score": 1.01})]
 ABSORB = {"phase": 0.0, "absorbing": 0.03}
 
 
@@ -142,7 +144,8 @@ def main(argv=None):
     rows = [("estimate(), whole", "total")] + [(p, p) for p in PARTS]
     for title, key in rows:
         vals = [res[t]["total"] if key == "total" else res[t]["parts"][key] for t in titles]
-        lines.append(f"| {title} | " + " | ".join(f"{a:.2f} | {b:.2f}" for a, b in vals) + " |")
+        lines.append(f"| {title} | " + " | ".join("n/a | n/a" if np.isnan(a) else f"{a:.2f} | {b:.2f}"
+                                                 for a, b in vals) + " |")
         print(f"  {title:<22s} " + "   ".join(f"{a:7.2f} / {b:7.2f}" for a, b in vals)
               + "  ms (best / median)")
     lines += ["| first frame of a sequence | " + " | ".join(f"{res[t]['first_ms']:.1f} | "
@@ -165,12 +168,19 @@ def main(argv=None):
                 "windows, closed-form eq. 7) is about a millisecond; the global step is "
                 "dominated by GDER, which the fixed-size box around the object cuts several-"
                 "fold. The Kalman line is the predict + update + chart recentring of the "
-                "12-state pose model. The machine's load average (other jobs on its cores) "
+                "12-state pose model (where the templates are rejected, also the silhouette "
+                "at the prediction whose centroid offset and harmonic the measurement uses). "
+                "Calibration includes the contour on every scan frame (the contour offset "
+                "against the stage, `contour_bias=\"calibrated\"`: about 1 s of its 1.4 s). The machine's load average (other jobs on its cores) "
                 "inflates the medians; the best-of column is the figure to compare.", "",
                 "On rendered frames (the `orientation` and `rotate-translate` reports give the "
                 "speed of each run) the phase mask of a gear several um from focus matches no "
                 "silhouette well (IoU 0.7-0.85): the template search is skipped there "
-                "(`template_search_margin`), so those frames cost less than these."]
+                "(`template_search_margin`), so those frames cost less than these. The last "
+                "column rejects every template as those frames do (its search still runs here, "
+                "the masks scoring above the gate): the spin line is the rotation about the "
+                "optical axis from the teeth's angular harmonic, empty where the templates are "
+                "accepted."]
     print("\n".join(verdict))
     lines += verdict
     write_report(args.out, "tracker.md", lines)
