@@ -113,14 +113,37 @@ class WindowSideCue:
     noise: np.ndarray
     min_separation: float = 2.0
 
+    def _packed(self):
+        """All features' curves in one increasing table: feature i's arguments shifted
+        by ``shift[i]`` past the previous feature's, so one ``np.interp`` serves all
+        (built once; the per-frame query has no Python loop)."""
+        pk = getattr(self, "_pack", None)
+        if pk is None:
+            F = len(self.x)
+            lo, hi, shift = np.full(F, np.inf), np.full(F, -np.inf), np.zeros(F)
+            xs, ms, edge = [], [], 0.0
+            for i, (xi, mi) in enumerate(zip(self.x, self.m)):
+                xi, mi = np.asarray(xi, float), np.asarray(mi, float)
+                if xi.size < 2:
+                    continue
+                shift[i] = edge + 1.0 - xi[0]
+                lo[i], hi[i] = xi[0], xi[-1]
+                xs.append(xi + shift[i])
+                ms.append(mi)
+                edge = xi[-1] + shift[i]
+            X = np.concatenate(xs) if xs else np.zeros(1)
+            M = np.concatenate(ms) if ms else np.full(1, np.nan)
+            pk = self._pack = (X, M, lo, hi, shift)
+        return pk
+
     def predict(self, d: np.ndarray) -> np.ndarray:
         """The curve's value at depths ``d`` (F,), NaN outside each calibrated range."""
         d = np.asarray(d, float)
-        out = np.full(d.shape, np.nan)
-        for i, (xi, mi) in enumerate(zip(self.x, self.m)):
-            if xi.size >= 2 and np.isfinite(d[i]) and xi[0] <= d[i] <= xi[-1]:
-                out[i] = np.interp(d[i], xi, mi)
-        return out
+        X, M, lo, hi, shift = self._packed()
+        with np.errstate(invalid="ignore"):
+            inside = np.isfinite(d) & (d >= lo) & (d <= hi)
+        out = np.interp(np.where(inside, d + shift, X[0]), X, M)
+        return np.where(inside, out, np.nan)
 
     def side_hint(self, d, measured) -> tuple[int | None, np.ndarray]:
         """The rigid body's side (+1 beyond focus, -1 nearer) from the window means.

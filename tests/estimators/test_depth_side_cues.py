@@ -197,3 +197,31 @@ def test_phase_branch_hint_for_the_global_method():
     assert cal.branch_hint(3.0, 6.0, -1, 20.0) is None     # both beyond the flip
     assert cal.branch_hint(-3.0, 6.0, 1, 1.0) is None      # sign not trusted
 
+
+
+def test_window_cue_predict_matches_per_feature_interpolation():
+    """The packed table (one np.interp for all features) gives each feature's own
+    curve, NaN outside its range and for a feature without a curve."""
+    from estimators.depth.window_side import WindowSideCue
+    rng = np.random.default_rng(5)
+    xs, ms = [], []
+    for i in range(7):
+        n = 0 if i == 3 else int(rng.integers(2, 30))
+        x = np.sort(rng.uniform(-6, 6, n)) + (0.0 if n == 0 else np.arange(n) * 1e-6)
+        xs.append(x)
+        ms.append(rng.normal(size=n))
+    cue = WindowSideCue(x=xs, m=ms, noise=np.ones(7))
+    for _ in range(20):
+        d = rng.uniform(-8, 8, 7)
+        d[rng.integers(0, 7)] = np.nan
+        got = cue.predict(d)
+        for i in range(7):
+            ok = xs[i].size >= 2 and np.isfinite(d[i]) and xs[i][0] <= d[i] <= xs[i][-1]
+            if ok:
+                assert got[i] == pytest.approx(np.interp(d[i], xs[i], ms[i]), abs=1e-12)
+            else:
+                assert np.isnan(got[i])
+    # the ends are inside
+    ends = np.array([x[0] if x.size else np.nan for x in xs])
+    np.testing.assert_allclose(cue.predict(ends)[[0, 1, 2, 4, 5, 6]],
+                               [m[0] for i, m in enumerate(ms) if i != 3])
