@@ -72,7 +72,6 @@ class GlobalDepthEstimator:
         phi = global_sharpness(run.frames, self.focus, **self.focus_params)
         self.calibration = calibrate_global(run.stage_z, phi, focus_code=self.focus,
                                             focus_params=self.focus_params, n_max=self.n_max)
-        self._samples = (np.asarray(run.stage_z, float).copy(), phi)
         return {"method": "global", "focus": self.focus, "phi": phi.tolist(),
                 "stage_z": np.asarray(run.stage_z, float).tolist(),
                 "calibration": self.calibration.to_dict()}
@@ -88,8 +87,7 @@ class GlobalDepthEstimator:
             raise RuntimeError("GlobalDepthEstimator.reset: calibrate() first")
         cal, self.split_note = self.calibration, "dominant peak"
         if self.split == "start":
-            cal, self.split_note = split_for_start(self.calibration, *self._samples, guess.stage_z,
-                                                   n_max=self.n_max)
+            cal, self.split_note = split_for_start(self.calibration, guess.stage_z, n_max=self.n_max)
         self.sequence_calibration = cal
         self.tracker = GlobalDepthTracker(cal, z0=guess.stage_z)
 

@@ -852,7 +852,6 @@ class PaperTracker:
         self.global_calibration = calibrate_global(s, phi_g, focus_code=self.global_focus,
                                                    focus_params=self.global_focus_params,
                                                    n_max=self.n_max)
-        self._global_samples = (s.copy(), np.asarray(phi_g, float).copy())
 
         # 3. local models, 4. the mirror twin settled by the in-focus positions
         def local_fit(Rc, tc):
@@ -1133,8 +1132,7 @@ class PaperTracker:
         ``global_split``), and a note on the choice."""
         if self.global_split == "dominant":
             return self.global_calibration, "dominant peak"
-        s, phi = self._global_samples
-        return split_for_start(self.global_calibration, s, phi, stage0, n_max=self.n_max)
+        return split_for_start(self.global_calibration, stage0, n_max=self.n_max)
 
     def _init_filter(self, R, t) -> None:
         m = pose_constant_velocity_model(self.dt, self.q_pos, self.q_rot, self.r_pos, self.r_rot,

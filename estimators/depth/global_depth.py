@@ -143,11 +143,14 @@ class GlobalDepthCalibration:
         Rms residual of the global fit over the samples near the peak (model
         within the top 25 % of the peak's height; all samples if fewer than
         8 there): the sharpness noise where the tracker decides on switching.
+    samples : (z, phi) of (n_frames,) ndarrays, or None
+        The finite calibration samples the fits were made from (a sequence's
+        split at another peak, :func:`split_for_start`, refits them).
 
     Notes
     -----
     ``to_dict``/``from_dict`` (and ``save``/``load`` as JSON) keep the fitted
-    parameters; the lookup tables are rebuilt from them on loading.
+    parameters and the samples; the lookup tables are rebuilt on loading.
     """
 
     global_fit: GaussianSumFit
@@ -163,8 +166,15 @@ class GlobalDepthCalibration:
     lut_size: int = 4096
     cut_fraction: tuple = (0.0, 0.0)
     peak_noise: float = math.nan
+    samples: tuple | None = None
 
     def __post_init__(self):
+        if self.samples is not None:
+            zs, ps = (np.asarray(a, float).ravel() for a in self.samples)
+            if zs.shape != ps.shape:
+                raise ConfigError("calibration.samples", (zs.shape, ps.shape),
+                                  "z and phi must be the same length")
+            self.samples = (zs, ps)
         z_lo, z_hi = (float(v) for v in self.z_range)
         self.z_range = (z_lo, z_hi)
         if not (z_lo <= self.z_s <= z_hi):
@@ -232,6 +242,8 @@ class GlobalDepthCalibration:
             "peak_noise": float(self.peak_noise),
             "global_fit": self.global_fit.to_dict(), "side1": self.side1.to_dict(),
             "side2": self.side2.to_dict(),
+            "samples": None if self.samples is None else {"z": self.samples[0].tolist(),
+                                                          "phi": self.samples[1].tolist()},
         }
 
     @classmethod
@@ -246,7 +258,9 @@ class GlobalDepthCalibration:
                    focus_params=dict(d.get("focus_params", {})),
                    n_frames=int(d.get("n_frames", 0)), n_dropped=int(d.get("n_dropped", 0)),
                    lut_size=int(d.get("lut_size", 4096)),
-                   peak_noise=float(d.get("peak_noise", math.nan)))
+                   peak_noise=float(d.get("peak_noise", math.nan)),
+                   samples=(None if not d.get("samples") else
+                            (d["samples"]["z"], d["samples"]["phi"])))
 
     def save(self, path) -> None:
         """Write the calibration as JSON."""
@@ -424,21 +438,32 @@ def calibrate_global(z, phi, *, focus_code: str = "GDER", focus_params: dict | N
                                   z_range=(z_lo, z_hi), focus_code=str(focus_code).upper(),
                                   focus_params=dict(focus_params or {}), n_frames=int(len(z)),
                                   n_dropped=n_dropped, lut_size=int(lut_size),
-                                  peak_noise=peak_noise)
+                                  peak_noise=peak_noise, samples=(z.copy(), phi.copy()))
 
 
-def split_for_start(calibration: GlobalDepthCalibration, z, phi, start, **calibrate_kw):
+def split_for_start(calibration: GlobalDepthCalibration, start, **calibrate_kw):
     """The calibration to track a sequence starting at depth ``start`` with.
 
-    ``calibration`` is the dominant split of the samples (``z``, ``phi``);
-    the result is the split at the peak climbed from ``start``
-    (``calibrate_global(z, phi, split_near=start, **calibrate_kw)``), or
-    ``calibration`` itself when that is the dominant peak, the start is
-    unknown (None or not finite) or no significant peak is reached. Returns
-    (calibration, note): the note says which, for a report.
+    ``calibration`` is the dominant split of its samples
+    (``calibration.samples``); the result is the split at the peak climbed
+    from ``start`` (``calibrate_global(z, phi, split_near=start,
+    **calibrate_kw)``), or ``calibration`` itself when that is the dominant
+    peak, the start is unknown (None or not finite) or no significant peak
+    is reached. Returns (calibration, note): the note says which, for a
+    report.
+
+    Raises
+    ------
+    ConfigError
+        A known start with a calibration that holds no samples (one loaded
+        from a file written before they were kept).
     """
     if start is None or not np.isfinite(start):
         return calibration, "dominant peak (no start depth)"
+    if calibration.samples is None:
+        raise ConfigError("calibration.samples", None,
+                          "a split for the start needs the calibration's samples; recalibrate")
+    z, phi = calibration.samples
     kw = {"focus_code": calibration.focus_code, "focus_params": calibration.focus_params,
           "lut_size": calibration.lut_size, **calibrate_kw}
     try:

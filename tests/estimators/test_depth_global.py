@@ -378,16 +378,26 @@ def test_climb_goes_uphill_and_prominence_is_the_higher_saddle():
 
 
 def test_split_for_start():
+    from dataclasses import replace
     from estimators.depth import split_for_start
     z, phi = _two_peaks()
     dom = calibrate_global(z, phi)
-    low, note = split_for_start(dom, z, phi, -8.5)
+    np.testing.assert_allclose(dom.samples[0], z[np.isfinite(phi)])     # the samples it keeps
+    low, note = split_for_start(dom, -8.5)
     assert low.z_s == pytest.approx(-6.0, abs=0.1) and "climbed from the start" in note
     assert low.focus_code == dom.focus_code
-    same, note = split_for_start(dom, z, phi, 5.0)
+    same, note = split_for_start(dom, 5.0)
     assert same is dom and note.startswith("dominant peak (climbed")
     for start in (None, float("nan")):
-        assert split_for_start(dom, z, phi, start) == (dom, "dominant peak (no start depth)")
+        assert split_for_start(dom, start) == (dom, "dominant peak (no start depth)")
+    # the samples travel with the calibration's JSON, and a split needs them
+    back = GlobalDepthCalibration.from_dict(json.loads(json.dumps(dom.to_dict())))
+    np.testing.assert_allclose(back.samples[1], dom.samples[1])
+    assert split_for_start(back, -8.5)[0].z_s == pytest.approx(low.z_s)
+    with pytest.raises(ConfigError, match="samples"):
+        split_for_start(replace(dom, samples=None), -8.5)
+    with pytest.raises(ConfigError, match="samples"):
+        replace(dom, samples=(z, phi[:-1]))
 
 
 def test_branch_is_guess_lifecycle(cal):

@@ -419,19 +419,18 @@ def test_sequence_split_and_local_stage_plumbing(calibrated):
     from estimators.depth import calibrate_global
     from estimators.depth.gaussians import gaussian_sum
     tr, _ = calibrated
-    keep = tr.global_calibration, tr._global_samples
+    keep = tr.global_calibration
     try:
         z = np.r_[np.linspace(-12, 8, 161), np.linspace(8, -12, 161)]
         phi = gaussian_sum(z, np.array([1000.0, 600.0]), np.array([3.0, -6.0]), np.array([1.6, 1.8]))
         tr.global_calibration = calibrate_global(z, phi)
-        tr._global_samples = (z, phi)
         low, note = tr._sequence_split(-8.5)
         assert low.z_s == pytest.approx(-6.0, abs=0.1) and "climbed from the start" in note
         same, note = tr._sequence_split(5.0)
         assert same is tr.global_calibration and "dominant" in note
         assert tr._sequence_split(None)[0] is tr.global_calibration
     finally:
-        tr.global_calibration, tr._global_samples = keep
+        tr.global_calibration = keep
     b = tr.local_calibration_stage.b
     k = MIC.optics.axial_scale
     fresh = np.isfinite(b)
