@@ -346,9 +346,9 @@ class PaperTracker:
         (:func:`estimators.pose.fit_contour_offset`: a running median over
         +-``contour_bias_window_um`` of stage; :attr:`contour_offset_curve`,
         ``calibrate()["contour_offset"]``), read at the last stage estimate
-        while the orientation is within ``contour_bias_max_deg`` of the
-        calibration's (the offset follows the tilt), else the first frame's
-        offset as with ``"reset"``; on the `orientation` sequence the 2-D
+        while the orientation's axis is within ``contour_bias_max_deg`` of the
+        calibration's (the offset follows the tilt, not a spin about the
+        axis), else the first frame's offset as with ``"reset"``; on the `orientation` sequence the 2-D
         error falls from 1.7 to 1.1 px. ``"reset"``: at the first frame the
         contour centroid is compared with where the clicked pose puts the
         object's silhouette centroid, and that offset is taken off every
@@ -361,7 +361,10 @@ class PaperTracker:
         while the offset stays what it was at the start (the same pose,
         similar defocus). None: the centroid as measured.
     contour_bias_max_deg : float
-        See ``contour_bias="calibrated"`` (5 deg, symmetry-aware geodesic).
+        See ``contour_bias="calibrated"`` (5 deg between the model z axes).
+        Without an unambiguous registration at calibration the offsets are
+        measured against the template pose on the sharpest frame, so the
+        curve holds the changes from that frame's offset only.
     contour_bias_window_um : float
         Half width of the calibrated curve's stage window (2 um: of the
         order of the tracker's stage error, so that a stage estimate 1-2 um
@@ -395,7 +398,7 @@ class PaperTracker:
     spin_sigma_scale_deg, spin_min_amplitude, spin_max_step_deg : float
         Its noise ``spin_sigma_scale_deg / |c|`` (0.15 deg), the gate on the
         coefficient's magnitude |c| (0.02) and on the step from the
-        prediction (6 deg).
+        prediction (6 deg, and at most 45/N: half the aliasing period).
     r_centroid : float
         Measurement noise (um, std) of the contour centroid, the position the
         filter measures when the template result is rejected; a defocused
@@ -496,6 +499,8 @@ class PaperTracker:
                               "must be a finite distance > 0 um")
         self.contour_bias_window_um = float(contour_bias_window_um)
         self.contour_offset_curve = None
+        if not isinstance(spin_cue, (bool, np.bool_)):
+            raise ConfigError("spin_cue", spin_cue, "must be True or False")
         self.spin_cue = bool(spin_cue)
         for name, v in (("spin_sigma_scale_deg", spin_sigma_scale_deg),
                         ("spin_min_amplitude", spin_min_amplitude),
@@ -970,11 +975,16 @@ class PaperTracker:
         expect = self._uv(R, t) + self._centroid_offset(R)
         area0 = float(np.count_nonzero(self._silhouette(R, np.zeros(3))))
         off = np.full((len(frames), 2), np.nan)
+        skipped = []
         for i, f in enumerate(frames):
-            c = extract_contour(f, **self.contour_params)
+            try:
+                c = extract_contour(f, **self.contour_params)
+            except ValueError as exc:           # a bad frame (NaN pixels ...): no offset
+                skipped.append(f"frame {i}: {exc}")
+                continue
             if c.valid and 0.4 * area0 <= c.area <= 2.5 * area0:
                 off[i] = np.asarray(c.centroid, float) - expect
-        out = {"stage_z": s, "measured_px": off}
+        out = {"stage_z": s, "measured_px": off, "skipped": skipped}
         try:
             self.contour_offset_curve = fit_contour_offset(s, off, window_um=self.contour_bias_window_um)
             out["curve"] = self.contour_offset_curve.to_dict()
@@ -985,11 +995,13 @@ class PaperTracker:
     def _bias_for(self, R) -> tuple:
         """The offset (px) to take off the contour centroid under orientation R, and
         where it came from: the calibrated curve at the last stage estimate (the
-        start's before one) while R is within ``contour_bias_max_deg`` of the
-        calibration's orientation, else the first frame's offset."""
+        start's before one) while R's axis is within ``contour_bias_max_deg`` of the
+        calibration's (the offset follows the tilt; a spin about the axis leaves
+        it), else the first frame's offset."""
         curve = self.contour_offset_curve
         if self.contour_bias == "calibrated" and curve is not None and self.calibration_pose is not None:
-            dist = symmetric_geodesic_deg(R, self.calibration_pose[0], self.model.symmetries)
+            cosang = abs(float(np.asarray(R)[:, 2] @ self.calibration_pose[0][:, 2]))
+            dist = math.degrees(math.acos(min(cosang, 1.0)))
             stage = self._stage_z if np.isfinite(self._stage_z) else self._stage0
             if dist <= self.contour_bias_max_deg and np.isfinite(stage):
                 return curve(stage), "calibrated"
@@ -1345,12 +1357,15 @@ class PaperTracker:
             z = np.r_[xy, kf.x[3:6]]
             a = np.array([0.0, 0.0, 1.0])          # the optical axis
             if self.spin_cue:
-                ta = time.perf_counter()
+                tspin = time.perf_counter()
                 spin = measure_spin(frame, sil[0], centroid, self.microscope, self._spin_order,
                                     sigma_scale_deg=self.spin_sigma_scale_deg,
                                     min_amplitude=self.spin_min_amplitude)
-                timings["spin"] = time.perf_counter() - ta
-                if spin.valid and abs(spin.delta_deg) <= self.spin_max_step_deg:
+                timings["spin"] = time.perf_counter() - tspin
+                ta += timings["spin"]           # (not counted twice in the Kalman line)
+                # a step of more than half the aliasing period (90/N) is not trusted
+                max_step = min(self.spin_max_step_deg, 45.0 / max(self._spin_order, 1))
+                if spin.valid and abs(spin.delta_deg) <= max_step:
                     # the image turned about the optical axis: a rotation measured along
                     # z only (the rate and the tilt across it stay unmeasured)
                     R_meas = rot_z(math.radians(spin.delta_deg)) @ R_pred
@@ -1359,8 +1374,8 @@ class PaperTracker:
                     Rm[2:5, 2:5] = sig ** 2 * np.outer(a, a) + big * (np.eye(3) - np.outer(a, a))
                 else:
                     spin = replace(spin, valid=False, reason=spin.reason or (
-                        f"step {spin.delta_deg:.1f} deg beyond spin_max_step_deg = "
-                        f"{self.spin_max_step_deg:g}"))
+                        f"step {spin.delta_deg:.1f} deg beyond {max_step:g} deg "
+                        "(spin_max_step_deg, at most 45/N)"))
             kf.update(z, R=Rm)
             # no tilt measured: stop the rotation where it is (extrapolating a noisy
             # angular rate over many unmeasured frames drifts without bound), all but

@@ -177,7 +177,9 @@ def run_ablation(spec_path, out="results/ablations", cache="cache", workers: int
         w.writerows(rows)
     md = [f"# Ablation `{spec['name']}`", "", spec.get("description", ""), "",
           f"Experiment `{spec['experiment']}` (estimator `{ex.estimator}`), metric `{spec['metric']}` "
-          "(lower is better; empty where the setting failed, reason in the CSV).", "",
+          "(lower is better; empty where the setting failed, reason in the CSV). ms_per_frame: "
+          f"inside one of {max(1, workers)} worker processes sharing the machine's cores, so "
+          "compare it within a table only; the benchmarks time the estimators alone.", "",
           "| " + " | ".join(c.split(".", 1)[-1] for c in cols[:-1]) + " |",
           "|" + "---|" * (len(cols) - 1)]
     for r in sorted(rows, key=lambda r: (np.inf if r[spec["metric"]] is None else r[spec["metric"]])):

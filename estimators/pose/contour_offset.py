@@ -14,7 +14,9 @@ tracker applies it only near that orientation.
 The measured offsets scatter by 1-3 px from frame to frame (the contour
 takes one rim or the next), so the curve is a running median over a stage
 window: robust to those jumps, and unbiased where the offset changes
-linearly inside the window.
+linearly inside the window, except within a window of the scan's ends,
+where the window is one-sided (about slope x window / 2 there) and the
+curve is then held beyond the scan.
 """
 from __future__ import annotations
 
@@ -62,9 +64,15 @@ class ContourOffsetCurve:
 
     @classmethod
     def from_dict(cls, d: dict) -> "ContourOffsetCurve":
-        return cls(stage_z=np.asarray(d["stage_z"], float),
-                   offset_px=np.asarray(d["offset_px"], float).reshape(-1, 2),
-                   window_um=float(d["window_um"]), n_samples=np.asarray(d["n_samples"], int))
+        s = np.asarray(d["stage_z"], float).ravel()
+        off = np.asarray(d["offset_px"], float)
+        n = np.asarray(d["n_samples"], int).ravel()
+        if off.shape != (len(s), 2) or n.shape != s.shape or len(s) < 2:
+            raise ConfigError("contour_offset", (s.shape, off.shape, n.shape),
+                              "needs stage_z (M,), offset_px (M, 2) and n_samples (M,), M >= 2")
+        if not np.all(np.diff(s) > 0):
+            raise ConfigError("contour_offset.stage_z", s.tolist()[:5], "must increase")
+        return cls(stage_z=s, offset_px=off, window_um=float(d["window_um"]), n_samples=n)
 
 
 def fit_contour_offset(stage_z, offset_px, *, window_um: float = 1.0,
@@ -103,7 +111,7 @@ def fit_contour_offset(stage_z, offset_px, *, window_um: float = 1.0,
     n = inside.sum(1)
     keep = n >= max(int(min_samples), 1)
     if keep.sum() < 2:
-        raise ConfigError("stage_z", f"{len(s)} usable frames",
+        raise ConfigError("offset_px", f"{len(s)} finite rows of {len(ok)}",
                           f"fewer than 2 stage positions have {min_samples} valid contour offsets "
                           f"within +-{window_um:g} um")
     grid, inside, n = grid[keep], inside[keep], n[keep]

@@ -46,8 +46,8 @@ class SpinMeasurement:
     ----------
     delta_deg : float
         Rotation about the world's optical (z) axis that takes the template's
-        pose to the image's (R_image = Rz(delta) R_template), in (-90/N,
-        90/N] deg; NaN when not valid. For an object whose axis is near the
+        pose to the image's (R_image = Rz(delta) R_template), in [-90/N,
+        90/N) deg; NaN when not valid. For an object whose axis is near the
         optical axis this is its spin about its own axis; a rotation about
         the optical axis turns a parallel projection rigidly, whatever the
         tilt.
@@ -127,7 +127,7 @@ def angular_harmonic(weights: np.ndarray, center, order: int, r_min: float, r_ma
     du = np.arange(wd, dtype=np.float64) * step + off - cu
     dv = np.arange(h, dtype=np.float64) * step + off - cv
     r2 = du[None, :] ** 2 + dv[:, None] ** 2
-    sel = (r2 >= r_min * r_min) & (r2 <= r_max * r_max) & (w != 0)
+    sel = (r2 >= r_min * r_min) & (r2 <= r_max * r_max) & (r2 > 0) & (w != 0)
     if not sel.any():
         return 0j
     rows, cols = np.nonzero(sel)
@@ -207,7 +207,7 @@ def measure_spin(frame, template, center, microscope: Microscope, order: int,
     R_ = int(math.ceil(hi)) + 1
     r0, r1 = max(int(cv) - R_, 0), min(int(cv) + R_ + 1, H)
     c0, c1 = max(int(cu) - R_, 0), min(int(cu) + R_ + 1, W)
-    if r1 - r0 < 3 or c1 - c0 < 3:
+    if r1 - r0 < 3 * step or c1 - c0 < 3 * step:
         return SpinMeasurement(math.nan, math.inf, 0.0, abs(c_t), order, False,
                                "the annulus lies outside the frame")
     if background is None:
@@ -215,7 +215,7 @@ def measure_spin(frame, template, center, microscope: Microscope, order: int,
     crop = f[r0:r1, c0:c1].astype(np.float64) - float(background)
     c_o = angular_harmonic(crop, (cu - c0, cv - r0), order, lo, hi, step)
     amp = abs(c_o)
-    if amp < min_amplitude:
+    if not (amp >= min_amplitude):
         return SpinMeasurement(math.nan, math.inf, amp, abs(c_t), order, False,
                                f"tooth harmonic {amp:.3f} below {min_amplitude:g}")
     # an image turned by alpha (atan2(v, u) grows) has c_o = c_t exp(-i N alpha);

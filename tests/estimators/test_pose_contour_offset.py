@@ -47,9 +47,14 @@ def test_round_trip_and_bad_input():
     assert back.window_um == 1.5
     with pytest.raises(ValueError, match="stage_z"):
         curve(float("nan"))
+    d = curve.to_dict()
+    with pytest.raises(ConfigError, match="contour_offset"):
+        ContourOffsetCurve.from_dict({**d, "offset_px": d["offset_px"][:-1]})
+    with pytest.raises(ConfigError, match="increase"):
+        ContourOffsetCurve.from_dict({**d, "stage_z": d["stage_z"][::-1]})
     with pytest.raises(ConfigError, match="offset_px"):
         fit_contour_offset(s, off[:, :1])
     with pytest.raises(ConfigError, match="window_um"):
         fit_contour_offset(s, off, window_um=0.0)
-    with pytest.raises(ConfigError, match="stage_z"):        # no contour on most frames
+    with pytest.raises(ConfigError, match="offset_px"):      # no contour on most frames
         fit_contour_offset(s, np.where(np.arange(len(s))[:, None] < 48, np.nan, off))

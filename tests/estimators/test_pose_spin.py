@@ -28,7 +28,7 @@ def centre(img):
 def test_symmetry_order_and_sign():
     assert symmetry_order(GEAR.symmetries) == GearSpec().teeth == 8
     assert symmetry_order(np.eye(4)[None]) == 1 and symmetry_order(None) == 1
-    assert image_rotation_sign(MIC) in (-1, 1)
+    assert image_rotation_sign(MIC) == 1          # u along x, v along y
 
 
 @pytest.mark.parametrize("c", [3.0, -3.0])
@@ -70,6 +70,9 @@ def test_aliasing_and_bad_input():
     assert not measure_spin(noise, np.zeros((50, 50)), (320.0, 240.0), MIC, 8).valid
     assert not measure_spin(noise, sil(R0), (math.nan, 240.0), MIC, 8).valid
     assert not measure_spin(noise, sil(R0), (5000.0, 240.0), MIC, 8).valid
+    # an annulus whose crop is a sliver of the frame's edge (a few columns)
+    sliver = measure_spin(noise, sil(R0), (785.0, 240.0), MIC, 8, step=4)
+    assert not sliver.valid and "outside the frame" in sliver.reason
 
 
 def test_harmonic_helpers():
@@ -83,6 +86,14 @@ def test_harmonic_helpers():
     assert np.angle(c1) == pytest.approx(-0.8, abs=0.02)
     assert abs(c1 - c2) < 0.02
     assert angular_harmonic(np.zeros((10, 10)), (5, 5), 8, 1, 4) == 0
+    # a ring centred off the grid: no first harmonic on the block-mean grid either
+    # (the blocks' centres placed right), and none from a sample at the centre
+    ring2 = (np.abs(np.hypot(u - 100.3, v - 99.6) - 60.0) < 4.0).astype(float)
+    for step in (1, 2, 3):
+        assert abs(angular_harmonic(ring2, (100.3, 99.6), 1, 0.0, 90, step)) < 0.01
+    dot = np.zeros((9, 9))
+    dot[4, 4] = 1.0
+    assert angular_harmonic(dot, (4.0, 4.0), 8, 0.0, 3.0) == 0
     (cu, cv), r_in, r_out = annulus_of(sil(np.eye(3)))
     k = MIC.K[0, 0]
     assert r_in == pytest.approx(GearSpec().root_radius * k, rel=0.03)

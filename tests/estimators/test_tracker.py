@@ -560,6 +560,21 @@ def test_contour_bias_calibrated_follows_the_stage():
         PaperTracker(contour_bias_max_deg=-1)
 
 
+def test_calibration_survives_a_bad_frame():
+    """A calibration frame with a NaN pixel costs that frame's contour offset, not
+    the calibration (the contour refuses the frame; the offset curve skips it)."""
+    frames = np.stack([render(R_CAL, world_t(T_CAL_XY, s), s, seed=100 + i, absorb=0.0)
+                       for i, s in enumerate(S_CAL)])
+    frames = frames.astype(np.float64)         # (render gives uint16)
+    frames[10, 5, 5] = np.nan
+    tr = PaperTracker()
+    info = tr.calibrate(CalibrationRun(frames=frames, stage_z=S_CAL, microscope=MIC, model=GEAR,
+                                       clicks=clicks_for(R_CAL, world_t(T_CAL_XY, 0.0), seed=1)))
+    co = info["contour_offset"]
+    assert len(co["skipped"]) == 1 and co["skipped"][0].startswith("frame 10:")
+    assert co["measured_px"][10] == [None, None] and tr.contour_offset_curve is not None
+
+
 def test_spin_from_the_tooth_harmonic_when_templates_are_rejected():
     """Every template rejected (min_template_score above 1, as a defocused phase
     mask is on rendered frames): with ``spin_cue`` (default) the rotation about
