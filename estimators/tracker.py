@@ -143,7 +143,8 @@ class TrackerState:
     R_ref : (3, 3) ndarray
         Reference rotation of the rotation-vector chart (R = exp([r]) R_ref).
     stage_z : float
-        Last global depth estimate (stage um; NaN before the first).
+        Last stage estimate (stage um, the global one fused with the local
+        depths' with ``stage_fusion``; NaN before the first).
     global_branch : int
         Inverse branch of the global tracker (1: z <= z_s, 2: z > z_s).
     global_phi : float
@@ -399,6 +400,17 @@ class PaperTracker:
         Its noise ``spin_sigma_scale_deg / |c|`` (0.15 deg), the gate on the
         coefficient's magnitude |c| (0.02) and on the step from the
         prediction (6 deg, and at most 45/N: half the aliasing period).
+    stage_fusion : bool
+        ``Estimate.stage_z`` as the inverse-variance mean of the global
+        estimate and the stage the fresh local depths put the object at
+        (True by default, ours; :meth:`_fused_stage`): the global variance
+        from the sharpness noise over the model's slope, so on a plateau
+        of the sharpness curve the local depths decide; the local stage is
+        used only within ``stage_fusion_max_gap_um`` (3 um) of the global
+        one and where the model at it agrees with the frame's sharpness
+        within 3 noise. `orientation` 1.22 -> 0.41 um.
+    stage_fusion_max_gap_um, stage_fusion_floor_um : float
+        The gap (3 um) and the local stage's least standard error (0.1 um).
     r_centroid : float
         Measurement noise (um, std) of the contour centroid, the position the
         filter measures when the template result is rejected; a defocused
@@ -436,7 +448,9 @@ class PaperTracker:
                  global_split: str = "start", contour_bias: str | None = "calibrated",
                  contour_bias_max_deg: float = 5.0, contour_bias_window_um: float = 2.0,
                  spin_cue: bool = True, spin_sigma_scale_deg: float = 0.15,
-                 spin_min_amplitude: float = 0.02, spin_max_step_deg: float = 6.0):
+                 spin_min_amplitude: float = 0.02, spin_max_step_deg: float = 6.0,
+                 stage_fusion: bool = True, stage_fusion_max_gap_um: float = 3.0,
+                 stage_fusion_floor_um: float = 0.1):
         focus_get(global_focus)
         focus_get(local_focus)
         if global_region not in ("object", "frame"):
@@ -511,6 +525,15 @@ class PaperTracker:
         self.spin_min_amplitude = float(spin_min_amplitude)
         self.spin_max_step_deg = float(spin_max_step_deg)
         self._spin_order = 1
+        if not isinstance(stage_fusion, (bool, np.bool_)):
+            raise ConfigError("stage_fusion", stage_fusion, "must be True or False")
+        self.stage_fusion = bool(stage_fusion)
+        for name, v in (("stage_fusion_max_gap_um", stage_fusion_max_gap_um),
+                        ("stage_fusion_floor_um", stage_fusion_floor_um)):
+            if not (np.isfinite(v) and v > 0):
+                raise ConfigError(name, v, "must be a finite distance > 0 um")
+        self.stage_fusion_max_gap_um = float(stage_fusion_max_gap_um)
+        self.stage_fusion_floor_um = float(stage_fusion_floor_um)
         self._contour_bias = np.zeros(2)        # the first frame's offset ("reset")
         self._bias_used = np.zeros(2)           # the offset taken off the last centroid
         self._bias_source = "none"
@@ -1139,6 +1162,38 @@ class PaperTracker:
         k = self.microscope.optics.axial_scale
         return float(np.median(z[fresh] / k + self.local_calibration_stage.b[fresh]))
 
+    def _fused_stage(self, s_g: float, phi: float, z, fresh) -> tuple:
+        """The stage position from the global estimate ``s_g`` and the local depths
+        (``stage_fusion``): their inverse-variance mean where the local one is
+        consistent with the frame's sharpness and near the global one, else the
+        global one. Returns (stage, diagnostics)."""
+        out = {"stage_global": s_g, "stage_local": math.nan, "stage_from": "global"}
+        if np.count_nonzero(fresh) < 3:
+            return s_g, out
+        k = self.microscope.optics.axial_scale
+        st = z[fresh] / k + self.local_calibration_stage.b[fresh]
+        st = st[np.isfinite(st)]
+        if len(st) < 3:
+            return s_g, out
+        s_l = float(np.median(st))
+        sig_l = max(1.4826 * float(np.median(np.abs(st - s_l))) / math.sqrt(len(st)),
+                    self.stage_fusion_floor_um)
+        cal = self.sequence_global_calibration
+        noise = cal.peak_noise if np.isfinite(cal.peak_noise) and cal.peak_noise > 0 else cal.global_fit.rmse
+        h = 0.05
+        slope = abs(float(cal.model(s_g + h) - cal.model(s_g - h))) / (2 * h)
+        sig_g = noise / max(slope, 1e-12)
+        out.update(stage_local=s_l, stage_local_sigma=sig_l, stage_global_sigma=sig_g)
+        if abs(s_l - s_g) > self.stage_fusion_max_gap_um:
+            out["stage_from"] = "global (local too far)"
+            return s_g, out
+        if abs(float(cal.model(s_l)) - phi) > 3.0 * noise:
+            out["stage_from"] = "global (local inconsistent with the sharpness)"
+            return s_g, out
+        wg, wl = 1.0 / sig_g ** 2, 1.0 / sig_l ** 2
+        out["stage_from"] = "fused"
+        return (wg * s_g + wl * s_l) / (wg + wl), out
+
     def _sequence_split(self, stage0):
         """The global calibration for a sequence starting at stage ``stage0`` (see
         ``global_split``), and a note on the choice."""
@@ -1427,6 +1482,10 @@ class PaperTracker:
             sgn, q = phase_side(frame, self._silhouette(R, t))
             branch = self.phase_calibration.branch_hint(*self._global.candidates(phi), sgn, q)
         g = self._global.update(phi, branch=branch)
+        stage, fusion = float(g.value), {"stage_global": float(g.value), "stage_local": math.nan,
+                                         "stage_from": "global"}
+        if self.stage_fusion and g.valid:
+            stage, fusion = self._fused_stage(float(g.value), float(phi), loc.z, fresh)
         timings["global_depth"] = time.perf_counter() - ta
         # -- commit
         self._pose = (R, t)
@@ -1434,7 +1493,7 @@ class PaperTracker:
         self._last_bbox = np.asarray(contour.region_bbox, float)
         self._missed = 0
         self._n_valid += 1
-        self._stage_z, self._phi = float(g.value), float(phi)
+        self._stage_z, self._phi = stage, float(phi)
         self._status = st
         self._ambiguous = bool(self._ambiguous and ori.ambiguous)
         reasons = []
@@ -1455,7 +1514,7 @@ class PaperTracker:
         self._reason = "; ".join(reasons)
         timings["total"] = time.perf_counter() - t0
         self.timings = timings
-        return Estimate(stage_z=float(g.value), uv=uv, R=R.copy(), t=t.copy(), feature_depth=fd,
+        return Estimate(stage_z=stage, uv=uv, R=R.copy(), t=t.copy(), feature_depth=fd,
                         valid=True, reason=self._reason,
                         extra={"feature_status": st, "n_held": n_held, "phi": float(phi),
                                "branch": int(g.branch), "global_valid": bool(g.valid),
@@ -1469,6 +1528,7 @@ class PaperTracker:
                                "ambiguous": self._ambiguous, "contour_uv": contour.centroid,
                                "contour_bias_px": np.asarray(bias, float).copy(),
                                "contour_bias_source": bias_source,
+                               **fusion,
                                "spin_used": bool(spin is not None and spin.valid),
                                "spin_delta_deg": math.nan if spin is None else spin.delta_deg,
                                "spin_sigma_deg": math.nan if spin is None else spin.sigma_deg,

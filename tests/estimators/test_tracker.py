@@ -147,6 +147,46 @@ def test_tracks_a_sequence(tracked):
     assert np.allclose(tr.state.R, ests[-1].R)
 
 
+def test_stage_fusion_weights_and_gates(tracked):
+    """_fused_stage: the global and local stage positions by inverse variance, the
+    global one's from the sharpness noise over the model's slope: on a steep flank
+    the global one rules, at the flat peak the local one; a local stage too far
+    from the global one or inconsistent with the frame's sharpness is not used."""
+    tr = tracked[0]
+    cal = tr.sequence_global_calibration
+    b = tr.local_calibration_stage.b
+    k = MIC.optics.axial_scale
+    fresh = np.isfinite(b)
+    z_for = lambda s_l: np.where(fresh, k * (s_l - b), np.nan)      # every feature at s_l
+    grid = np.linspace(*cal.monotone_range, 401)
+    slope = np.abs(np.gradient(cal.model(grid), grid))
+    steep = float(grid[np.argmax(slope)])
+    noise = cal.peak_noise
+    d = noise / slope.max()                   # one global sigma off: consistent
+    st, info = tr._fused_stage(steep, float(cal.model(steep)), z_for(steep + d), fresh)
+    assert info["stage_from"] == "fused" and info["stage_local"] == pytest.approx(steep + d)
+    assert info["stage_global_sigma"] == pytest.approx(d, rel=0.05)
+    assert info["stage_global_sigma"] < info["stage_local_sigma"]
+    assert abs(st - steep) < abs(st - (steep + d))
+    zs = float(cal.z_s)
+    off = np.linspace(0.0, 2.0, 2001)
+    d0 = float(off[np.argmax(cal.model(zs) - cal.model(zs + off) >= noise)])   # one noise down
+    assert d0 > 0
+    st, info = tr._fused_stage(zs, float(cal.model(zs)), z_for(zs + d0), fresh)
+    assert info["stage_from"] == "fused" and info["stage_global_sigma"] > 10 * info["stage_local_sigma"]
+    assert st == pytest.approx(zs + d0, abs=0.01 * d0 + 1e-3)
+    st, info = tr._fused_stage(zs, float(cal.model(zs)), z_for(zs + 5.0), fresh)
+    assert st == zs and info["stage_from"].startswith("global (local too far")
+    st, info = tr._fused_stage(zs, float(cal.model(zs)) * 0.5, z_for(zs + 0.3), fresh)
+    assert st == zs and "inconsistent" in info["stage_from"]
+    st, info = tr._fused_stage(zs, 1.0, z_for(zs), np.zeros_like(fresh))
+    assert st == zs and info["stage_from"] == "global"
+    with pytest.raises(ConfigError, match="stage_fusion"):
+        PaperTracker(stage_fusion="yes")
+    with pytest.raises(ConfigError, match="stage_fusion_max_gap_um"):
+        PaperTracker(stage_fusion_max_gap_um=0.0)
+
+
 def test_harness_shapes(tracked):
     from simbench.harness import TrackResult
     _, _, _, ests = tracked
