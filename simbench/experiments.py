@@ -117,7 +117,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         calibration=_TILTED_CALIBRATION,
         sequence={"preset": "local-sine-tilted"},
         placement="estimators.paper:LocalDepthEstimator",
-        floors={"rotation_deg": 1.0, "xy_px": 0.5}, relative_feature_depth=True),
+        floors={"rotation_deg": 1.0, "xy_px": 0.5, "depth_rmse_um": 0.5}, relative_feature_depth=True),
     "rotate-translate": Experiment(
         name="rotate-translate",
         description="The case the paper names but does not test: a trapped gear (no slide) translating "
