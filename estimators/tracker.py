@@ -296,6 +296,13 @@ class PaperTracker:
         level; if the crop holds no valid object the whole frame is searched
         (so a bad frame is judged on the whole frame). About half the cost
         of the whole frame's filters. ``"frame"``: always the whole frame.
+    local_max_height_misfit_um : float or None
+        A local fit whose in-focus position is more than this (2 um, in
+        depth) from where the CAD heights put it given the other features
+        (the median of ``-k b_i - z_i``) is marked uncalibrated: its window
+        has fitted another face's peak (ours; on `orientation` 8 of the 16
+        top-face root corners, 3.5-5 um off, whose depths carried 3-5 um
+        biases: the tracker's per-feature depth 1.94 -> 0.8x um). None: off.
     local_min_r2 : float
         A local fit with a lower coefficient of determination, or whose
         centre b_i is not strictly inside the scanned stage range, is marked
@@ -450,7 +457,8 @@ class PaperTracker:
                  spin_cue: bool = True, spin_sigma_scale_deg: float = 0.15,
                  spin_min_amplitude: float = 0.02, spin_max_step_deg: float = 6.0,
                  stage_fusion: bool = True, stage_fusion_max_gap_um: float = 3.0,
-                 stage_fusion_floor_um: float = 0.1):
+                 stage_fusion_floor_um: float = 0.1,
+                 local_max_height_misfit_um: float | None = 2.0):
         focus_get(global_focus)
         focus_get(local_focus)
         if global_region not in ("object", "frame"):
@@ -534,6 +542,12 @@ class PaperTracker:
                 raise ConfigError(name, v, "must be a finite distance > 0 um")
         self.stage_fusion_max_gap_um = float(stage_fusion_max_gap_um)
         self.stage_fusion_floor_um = float(stage_fusion_floor_um)
+        if not (local_max_height_misfit_um is None or (np.isfinite(local_max_height_misfit_um)
+                                                       and local_max_height_misfit_um > 0)):
+            raise ConfigError("local_max_height_misfit_um", local_max_height_misfit_um,
+                              "must be None or a finite depth > 0 um")
+        self.local_max_height_misfit_um = (None if local_max_height_misfit_um is None
+                                           else float(local_max_height_misfit_um))
         self._contour_bias = np.zeros(2)        # the first frame's offset ("reset")
         self._bias_used = np.zeros(2)           # the offset taken off the last centroid
         self._bias_source = "none"
@@ -940,6 +954,8 @@ class PaperTracker:
             else:
                 mirror["decided_by"] = "undecided: kept the registration's choice"
         info["mirror"] = mirror
+        # (after the mirror test, which compares the same fits under both poses)
+        cal_s = self._screen_heights(cal_s, R)
         self.calibration_pose = (R.copy(), t.copy())
         self.contour_offset_curve = None
         if self.contour_bias == "calibrated":
@@ -1058,6 +1074,30 @@ class PaperTracker:
         for i in np.flatnonzero(poor):
             msgs[i] = f"rejected: r2 = {cal_s.r2[i]:.3g} < local_min_r2 = {self.local_min_r2:g}"
         return replace(cal_s, success=succ, messages=msgs)
+
+    def _screen_heights(self, cal_s: LocalDepthCalibration, R) -> LocalDepthCalibration:
+        """Mark local fits unusable whose in-focus stage position disagrees with the
+        CAD heights: the depth offsets ``-k b_i - z_i`` of a rigid body are one
+        constant; a fit more than ``local_max_height_misfit_um`` from their median
+        has found another face's peak in its window (a root corner's window holds
+        the gap between two teeth, both faces)."""
+        lim = self.local_max_height_misfit_um
+        ok = cal_s.calibrated
+        if lim is None or ok.sum() < 4:
+            return cal_s
+        k = self.microscope.optics.axial_scale
+        d = -k * cal_s.b - self._heights(R)
+        med = float(np.median(d[ok]))
+        with np.errstate(invalid="ignore"):
+            bad = ok & (np.abs(d - med) > lim)
+        if not bad.any():
+            return cal_s
+        msgs = list(cal_s.messages)
+        for i in np.flatnonzero(bad):
+            msgs[i] = (f"rejected: in focus at stage {cal_s.b[i]:.3g} um, {abs(d[i] - med):.2g} um "
+                       f"(depth) from where the CAD heights put it given the other features "
+                       f"(local_max_height_misfit_um = {lim:g})")
+        return replace(cal_s, success=cal_s.success & ~bad, messages=msgs)
 
     def _set_box(self, R, t) -> None:
         """Fix the global box: the object's projected extent plus the margin."""

@@ -187,6 +187,33 @@ def test_stage_fusion_weights_and_gates(tracked):
         PaperTracker(stage_fusion_max_gap_um=0.0)
 
 
+def test_local_fits_off_the_cad_heights_are_rejected(calibrated):
+    """A local fit in focus where the CAD heights do not put it (another face's peak
+    in its window) is marked uncalibrated; the rest are kept; None turns it off."""
+    from dataclasses import replace
+    tr, _ = calibrated
+    cal = tr.local_calibration_stage
+    R = tr.calibration_pose[0]
+    ok = np.flatnonzero(cal.calibrated)
+    assert len(ok) >= 6
+    assert tr._screen_heights(cal, R) is cal or np.all(tr._screen_heights(cal, R).calibrated == cal.calibrated)
+    k = MIC.optics.axial_scale
+    b = cal.b.copy()
+    b[ok[0]] += 3.0 / k                 # 3 um of depth off
+    b[ok[1]] -= 1.0 / k                 # 1 um: within the 2 um allowed
+    out = tr._screen_heights(replace(cal, b=b), R)
+    assert not out.calibrated[ok[0]] and "CAD heights" in out.messages[ok[0]]
+    assert out.calibrated[ok[1]] and out.calibrated[ok[2:]].all()
+    keep = tr.local_max_height_misfit_um
+    try:
+        tr.local_max_height_misfit_um = None
+        assert tr._screen_heights(replace(cal, b=b), R).calibrated[ok[0]]
+    finally:
+        tr.local_max_height_misfit_um = keep
+    with pytest.raises(ConfigError, match="local_max_height_misfit_um"):
+        PaperTracker(local_max_height_misfit_um=-1.0)
+
+
 def test_harness_shapes(tracked):
     from simbench.harness import TrackResult
     _, _, _, ests = tracked
