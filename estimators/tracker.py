@@ -302,7 +302,8 @@ class PaperTracker:
         (the median of ``-k b_i - z_i``) is marked uncalibrated: its window
         has fitted another face's peak (ours; on `orientation` 8 of the 16
         top-face root corners, 3.5-5 um off, whose depths carried 3-5 um
-        biases: the tracker's per-feature depth 1.94 -> 0.8x um). None: off.
+        biases: the tracker's per-feature depth 1.94 -> 0.69 um, its stage z
+        0.41 -> 0.19 um). None: off.
     local_min_r2 : float
         A local fit with a lower coefficient of determination, or whose
         centre b_i is not strictly inside the scanned stage range, is marked
@@ -415,7 +416,7 @@ class PaperTracker:
         of the sharpness curve the local depths decide; the local stage is
         used only within ``stage_fusion_max_gap_um`` (3 um) of the global
         one and where the model at it agrees with the frame's sharpness
-        within 3 noise. `orientation` 1.22 -> 0.41 um.
+        within 3 noise. `orientation` 1.22 -> 0.19 um.
     stage_fusion_max_gap_um, stage_fusion_floor_um : float
         The gap (3 um) and the local stage's least standard error (0.1 um).
     r_centroid : float
