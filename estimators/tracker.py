@@ -67,7 +67,8 @@ from .depth import (HELD, INVALID, OK, PEAK, UNCALIBRATED, GlobalDepthTracker,
                     local_sharpness, local_sharpness_series, window_mean_deviation)
 from .focus import get as focus_get, measure as focus_measure, measure_frames
 from .pose.contour_offset import fit_contour_offset
-from .pose.spin import measure_spin, symmetry_order
+from .pose.spin import annulus_of, measure_spin, symmetry_order
+from .pose.symmetry_centre import symmetry_centre
 from .pose.phase import phase_side
 from .pose import (KalmanFilter, TemplateOrientationEstimator, extract_contour, mirror_twin,
                    pose_constant_velocity_model, pose_to_measurement, recentre,
@@ -408,6 +409,26 @@ class PaperTracker:
         Its noise ``spin_sigma_scale_deg / |c|`` (0.15 deg), the gate on the
         coefficient's magnitude |c| (0.02) and on the step from the
         prediction (6 deg, and at most 45/N: half the aliasing period).
+    position : {"symmetry", "contour"}
+        Where the position measurement comes from. ``"symmetry"`` (default,
+        ours): the image's centre of N-fold symmetry
+        (:func:`estimators.pose.symmetry_centre.symmetry_centre`, N the
+        model's rotational order) less its offset from the origin's
+        projection, calibrated against the stage on the calibration scan
+        (running median over +-``symmetry_window_um``); its level moved by
+        the first frame's clicks weighted by the two registrations' standard
+        errors. Used while the model axis is within ``contour_bias_max_deg``
+        of the calibration's, the frame is no more asymmetric than
+        ``symmetry_residual_factor`` times the calibration's 95th percentile
+        (another pose: on `rotate-translate` the tilted frames are 4-8 times
+        the flat calibration's) and the global branch is known; else the
+        contour centroid as before. On `orientation` the 2-D error falls
+        from 0.95 to 0.51 px, about the calibration clicks' standard error
+        (sigma sqrt(2 / N) = 0.5 px). ``"contour"``: the contour centroid.
+    symmetry_window_um, r_symmetry, symmetry_residual_factor : float
+        Its curve's stage window (1 um: the offsets are smooth, the up and
+        down passes within 0.1 px), its measurement noise in the Kalman
+        filter (0.02 um) and the asymmetry gate's factor (1.5).
     stage_fusion : bool
         ``Estimate.stage_z`` as the inverse-variance mean of the global
         estimate and the stage the fresh local depths put the object at
@@ -459,7 +480,9 @@ class PaperTracker:
                  spin_min_amplitude: float = 0.02, spin_max_step_deg: float = 6.0,
                  stage_fusion: bool = True, stage_fusion_max_gap_um: float = 3.0,
                  stage_fusion_floor_um: float = 0.1,
-                 local_max_height_misfit_um: float | None = 2.0):
+                 local_max_height_misfit_um: float | None = 2.0,
+                 position: str = "symmetry", symmetry_window_um: float = 1.0,
+                 r_symmetry: float = 0.02, symmetry_residual_factor: float = 1.5):
         focus_get(global_focus)
         focus_get(local_focus)
         if global_region not in ("object", "frame"):
@@ -543,6 +566,23 @@ class PaperTracker:
                 raise ConfigError(name, v, "must be a finite distance > 0 um")
         self.stage_fusion_max_gap_um = float(stage_fusion_max_gap_um)
         self.stage_fusion_floor_um = float(stage_fusion_floor_um)
+        if position not in ("symmetry", "contour"):
+            raise ConfigError("position", position, "expected 'symmetry' or 'contour'")
+        self.position = position
+        for name, v in (("symmetry_window_um", symmetry_window_um), ("r_symmetry", r_symmetry)):
+            if not (np.isfinite(v) and v > 0):
+                raise ConfigError(name, v, "must be a finite number > 0")
+        self.symmetry_window_um = float(symmetry_window_um)
+        self.r_symmetry = float(r_symmetry)
+        if not (np.isfinite(symmetry_residual_factor) and symmetry_residual_factor >= 1):
+            raise ConfigError("symmetry_residual_factor", symmetry_residual_factor,
+                              "must be a finite number >= 1")
+        self.symmetry_residual_factor = float(symmetry_residual_factor)
+        self.symmetry_offset_curve = None
+        self._sym_annulus = None
+        self._sym_rel_max = math.nan
+        self._sym_level = np.zeros(2)
+        self._sym_level_se = math.nan
         if not (local_max_height_misfit_um is None or (np.isfinite(local_max_height_misfit_um)
                                                        and local_max_height_misfit_um > 0)):
             raise ConfigError("local_max_height_misfit_um", local_max_height_misfit_um,
@@ -956,9 +996,19 @@ class PaperTracker:
                 mirror["decided_by"] = "undecided: kept the registration's choice"
         info["mirror"] = mirror
         # (after the mirror test, which compares the same fits under both poses)
+        self._height_screen_note = "no fit rejected"
         cal_s = self._screen_heights(cal_s, R)
+        info["local_height_screen"] = self._height_screen_note
         self.calibration_pose = (R.copy(), t.copy())
         self.contour_offset_curve = None
+        self.symmetry_offset_curve = None
+        self._cal_click_se = self._click_position_se(reg) if (reg is not None and not reg.ambiguous) \
+            else math.nan
+        if self.position == "symmetry" and self._spin_order >= 3:
+            clicked = reg is not None and not reg.ambiguous
+            ref = np.asarray(t0 if clicked else t, float)
+            info["symmetry_offset"] = self._calibrate_symmetry_offset(frames, s, R, ref)
+            info["symmetry_offset"]["reference"] = "clicks" if clicked else "template pose"
         if self.contour_bias == "calibrated":
             # the contour's offset at every stage position, against the clicked
             # position (the pose's where the registration is ambiguous or absent)
@@ -1032,6 +1082,98 @@ class PaperTracker:
             out["error"] = str(exc)     # the tracker falls back to the first frame's offset
         return out
 
+    def _calibrate_symmetry_offset(self, frames, s, R, t) -> dict:
+        """The image's centre of N-fold symmetry on every calibration frame, against
+        the origin's projection at the calibration pose, and its running median
+        :attr:`symmetry_offset_curve` (``position="symmetry"``)."""
+        (_, _), r_in, r_out = annulus_of(self._origin_silhouette(R)[0])
+        m = r_out - r_in
+        self._sym_annulus = (max(r_in - 2.0 * m, 0.25 * r_in), r_out + 1.5 * m)
+        expect = self._uv(R, t)
+        off = np.full((len(frames), 2), np.nan)
+        rel = np.full(len(frames), np.nan)
+        skipped = []
+        for i, f in enumerate(frames):
+            try:
+                c = extract_contour(f, **self.contour_params)
+            except ValueError as exc:
+                skipped.append(f"frame {i}: {exc}")
+                continue
+            if not c.valid:
+                continue
+            sc = symmetry_centre(f, c.centroid, self._spin_order, *self._sym_annulus)
+            if sc.valid:
+                off[i], rel[i] = sc.uv - expect, sc.residual
+            else:
+                skipped.append(f"frame {i}: {sc.reason}")
+        # how asymmetric the image of the object in this pose is: a sequence frame
+        # beyond that has another pose (a tilt), where the curve does not hold
+        fin = np.isfinite(rel)
+        self._sym_rel_max = (self.symmetry_residual_factor * float(np.percentile(rel[fin], 95))
+                             if fin.sum() >= 3 else math.nan)
+        out = {"stage_z": s, "measured_px": off, "residual": rel, "skipped": skipped,
+               "annulus_px": list(self._sym_annulus), "residual_max": self._sym_rel_max}
+        try:
+            self.symmetry_offset_curve = fit_contour_offset(s, off, window_um=self.symmetry_window_um)
+            out["curve"] = self.symmetry_offset_curve.to_dict()
+        except ConfigError as exc:
+            out["error"] = str(exc)     # the tracker falls back to the contour
+        return out
+
+    def _near_calibration_axis(self, R) -> bool:
+        """Is R's model axis within ``contour_bias_max_deg`` of the calibration's?"""
+        if self.calibration_pose is None:
+            return False
+        cosang = abs(float(np.asarray(R)[:, 2] @ self.calibration_pose[0][:, 2]))
+        return math.degrees(math.acos(min(cosang, 1.0))) <= self.contour_bias_max_deg
+
+    def _symmetric_position(self, frame, start, R):
+        """The origin's projection (px) from the image's centre of symmetry less its
+        calibrated offset at the last stage estimate, or (None, why)."""
+        curve = self.symmetry_offset_curve
+        if self.position != "symmetry" or curve is None or self._sym_annulus is None:
+            return None, "off"
+        if not self._near_calibration_axis(R):
+            return None, "axis away from the calibration's"
+        stage = self._stage_z if np.isfinite(self._stage_z) else self._stage0
+        if not np.isfinite(stage):
+            return None, "no stage estimate"
+        if self._global is not None and self._global.branch_is_guess and self._n_valid > 0:
+            # the curve is steep: read it only at a stage whose branch is known
+            return None, "the global branch is still a guess"
+        sc = symmetry_centre(frame, start, self._spin_order, *self._sym_annulus)
+        if not sc.valid:
+            return None, sc.reason
+        if not (sc.residual <= self._sym_rel_max):
+            return None, (f"asymmetry {sc.residual:.2f} beyond the calibration's "
+                          f"{self._sym_rel_max:.2f} (another pose)")
+        return sc.uv - (curve(stage) + self._sym_level), ""
+
+    def _sym_level_from_clicks(self, frame, contour, R, t_click) -> None:
+        """The symmetry offset curve's level, from both click sets: the curve was
+        measured against the calibration's clicked position (its level carries that
+        registration's error), the first frame's clicks locate the object again; the
+        level moves by their difference weighted by the two standard errors (where
+        they agree within 3 of them: else the pose or stage differs and the curve's
+        level is kept)."""
+        curve = self.symmetry_offset_curve
+        note = "not used"
+        if (curve is not None and self._registration is not None and not self._registration.ambiguous
+                and self._near_calibration_axis(R) and np.isfinite(self._stage0)):
+            se_c, se_s = self._cal_click_se, self._click_position_se(self._registration)
+            sc = symmetry_centre(frame, contour.centroid, self._spin_order, *self._sym_annulus)
+            if sc.valid and sc.residual <= self._sym_rel_max and np.isfinite(se_c) and np.isfinite(se_s):
+                d = sc.uv - (self._uv(R, np.r_[t_click[:2], 0.0]) + curve(self._stage0))
+                lim = 3.0 * math.hypot(se_c, se_s)
+                if float(np.hypot(*d)) <= lim:
+                    w = se_c ** 2 / (se_c ** 2 + se_s ** 2)
+                    self._sym_level = w * d
+                    note = f"moved by {w:.2f} of the clicks' {float(np.hypot(*d)):.2f} px"
+                else:
+                    note = f"kept: the clicks differ by {float(np.hypot(*d)):.2f} px (> {lim:.2f})"
+        self.last_reset["symmetry_level_px"] = self._sym_level.tolist()
+        self.last_reset["symmetry_level"] = note
+
     def _bias_for(self, R) -> tuple:
         """The offset (px) to take off the contour centroid under orientation R, and
         where it came from: the calibrated curve at the last stage estimate (the
@@ -1040,10 +1182,8 @@ class PaperTracker:
         it), else the first frame's offset."""
         curve = self.contour_offset_curve
         if self.contour_bias == "calibrated" and curve is not None and self.calibration_pose is not None:
-            cosang = abs(float(np.asarray(R)[:, 2] @ self.calibration_pose[0][:, 2]))
-            dist = math.degrees(math.acos(min(cosang, 1.0)))
             stage = self._stage_z if np.isfinite(self._stage_z) else self._stage0
-            if dist <= self.contour_bias_max_deg and np.isfinite(stage):
+            if self._near_calibration_axis(R) and np.isfinite(stage):
                 return curve(stage), "calibrated"
         if np.any(self._contour_bias != 0):
             return self._contour_bias, "first frame"
@@ -1088,16 +1228,29 @@ class PaperTracker:
             return cal_s
         k = self.microscope.optics.axial_scale
         d = -k * cal_s.b - self._heights(R)
-        med = float(np.median(d[ok]))
+        # centred on the densest cluster of offsets (the median would fall between
+        # two groups of similar size), ties to the one nearest the median
+        dk = d[ok]
+        counts = np.sum(np.abs(dk[:, None] - dk[None, :]) <= lim, axis=1)
+        best = np.flatnonzero(counts == counts.max())
+        med0 = float(np.median(dk))
+        centre = float(dk[best[np.argmin(np.abs(dk[best] - med0))]])
+        med = float(np.median(dk[np.abs(dk - centre) <= lim]))
         with np.errstate(invalid="ignore"):
             bad = ok & (np.abs(d - med) > lim)
         if not bad.any():
+            return cal_s
+        if ok.sum() - bad.sum() < max(3, int(np.ceil(0.5 * ok.sum()))):
+            # no clear majority: leave the fits as they are rather than guess
+            self._height_screen_note = (f"not applied: only {int(ok.sum() - bad.sum())} of "
+                                        f"{int(ok.sum())} fits agree within {lim:g} um")
             return cal_s
         msgs = list(cal_s.messages)
         for i in np.flatnonzero(bad):
             msgs[i] = (f"rejected: in focus at stage {cal_s.b[i]:.3g} um, {abs(d[i] - med):.2g} um "
                        f"(depth) from where the CAD heights put it given the other features "
                        f"(local_max_height_misfit_um = {lim:g})")
+        self._height_screen_note = f"{int(bad.sum())} of {int(ok.sum())} fits rejected"
         return replace(cal_s, success=cal_s.success & ~bad, messages=msgs)
 
     def _set_box(self, R, t) -> None:
@@ -1203,37 +1356,71 @@ class PaperTracker:
         k = self.microscope.optics.axial_scale
         return float(np.median(z[fresh] / k + self.local_calibration_stage.b[fresh]))
 
-    def _fused_stage(self, s_g: float, phi: float, z, fresh) -> tuple:
+    def _fused_stage(self, s_g: float, phi: float, loc, fresh, R) -> tuple:
         """The stage position from the global estimate ``s_g`` and the local depths
-        (``stage_fusion``): their inverse-variance mean where the local one is
-        consistent with the frame's sharpness and near the global one, else the
-        global one. Returns (stage, diagnostics)."""
-        out = {"stage_global": s_g, "stage_local": math.nan, "stage_from": "global"}
-        if np.count_nonzero(fresh) < 3:
+        (``stage_fusion``): their inverse-variance mean where the local one lies
+        within ``stage_fusion_max_gap_um`` of the global one and the global model
+        at it agrees with the frame's sharpness ``phi`` within 3 noise, else the
+        global one. Returns (stage, diagnostics).
+
+        The sharpness test, not one on the two standard errors: on a plateau of
+        the curve both pass; on a flank the global estimate is precise and the
+        local one moves the mean little either way (a gate on the combined
+        error rejected the plateau's local stages on `orientation` as often as
+        their outliers: 0.30 against 0.19 um). Near the peak the model is
+        nearly even, so a local stage on the wrong side within the gap passes
+        the test; the gap bounds what it can do."""
+        out = {"stage_global": s_g, "stage_local": math.nan, "stage_local_sigma": math.nan,
+               "stage_global_sigma": math.nan, "stage_from": "global"}
+        s_l, sig_l = self._local_stage_robust(loc, fresh, R)
+        if not np.isfinite(s_l):
             return s_g, out
-        k = self.microscope.optics.axial_scale
-        st = z[fresh] / k + self.local_calibration_stage.b[fresh]
-        st = st[np.isfinite(st)]
-        if len(st) < 3:
-            return s_g, out
-        s_l = float(np.median(st))
-        sig_l = max(1.4826 * float(np.median(np.abs(st - s_l))) / math.sqrt(len(st)),
-                    self.stage_fusion_floor_um)
         cal = self.sequence_global_calibration
-        noise = cal.peak_noise if np.isfinite(cal.peak_noise) and cal.peak_noise > 0 else cal.global_fit.rmse
+        # the slope of the global fit, not of the side fit s_g was inverted on: a
+        # side's sum of a few Gaussians smooths over a plateau of the data (on
+        # `orientation` its rms residual is 4 times the noise), the global fit has it
+        noise = float(self._global.noise)
         h = 0.05
         slope = abs(float(cal.model(s_g + h) - cal.model(s_g - h))) / (2 * h)
-        sig_g = noise / max(slope, 1e-12)
+        sig_g = noise / slope if slope > 0 else math.inf
         out.update(stage_local=s_l, stage_local_sigma=sig_l, stage_global_sigma=sig_g)
-        if abs(s_l - s_g) > self.stage_fusion_max_gap_um:
+        gap = abs(s_l - s_g)
+        if gap > self.stage_fusion_max_gap_um:
             out["stage_from"] = "global (local too far)"
             return s_g, out
         if abs(float(cal.model(s_l)) - phi) > 3.0 * noise:
             out["stage_from"] = "global (local inconsistent with the sharpness)"
             return s_g, out
-        wg, wl = 1.0 / sig_g ** 2, 1.0 / sig_l ** 2
+        wg, wl = (0.0 if math.isinf(sig_g) else 1.0 / sig_g ** 2), 1.0 / sig_l ** 2
+        fused = (wg * s_g + wl * s_l) / (wg + wl)
+        if not np.isfinite(fused):
+            return s_g, out
         out["stage_from"] = "fused"
-        return (wg * s_g + wl * s_l) / (wg + wl), out
+        return float(fused), out
+
+    def _local_stage_robust(self, loc, fresh, R) -> tuple:
+        """The stage the fresh, in-range local depths (``loc``: the local tracker's
+        estimate, its ``z`` and ``extrapolated``) put the object at under the
+        current orientation R, ``s0 + (z_i - h_i(R)) / k`` (s0 where the origin was
+        in focus at calibration, h_i the features' heights), and its standard error
+        (1.4826 MAD / sqrt(n), at least ``stage_fusion_floor_um``); NaN if fewer than
+        3 features."""
+        z = np.asarray(loc.z, float)
+        use = np.asarray(fresh, bool) & np.isfinite(z)
+        if getattr(loc, "extrapolated", None) is not None:
+            use &= ~np.asarray(loc.extrapolated, bool)
+        if use.sum() < 3 or self.calibration_pose is None:
+            return math.nan, math.nan
+        k = self.microscope.optics.axial_scale
+        # each feature's own in-focus stage b_i (it holds the feature's offset
+        # between sharpness peak and focus, which the CAD heights do not), moved by
+        # its height change since the calibration's orientation
+        dh = self._heights(self.calibration_pose[0])[use] - self._heights(R)[use]
+        st = z[use] / k + self.local_calibration_stage.b[use] + dh / k
+        s_l = float(np.median(st))
+        sig = max(1.4826 * float(np.median(np.abs(st - s_l))) / math.sqrt(len(st)),
+                  self.stage_fusion_floor_um)
+        return s_l, sig
 
     def _sequence_split(self, stage0):
         """The global calibration for a sequence starting at stage ``stage0`` (see
@@ -1282,6 +1469,8 @@ class PaperTracker:
             self.last_reset["click_position_se_px"] = self._click_position_se(self._registration)
             if np.all(np.isfinite(bias)) and self._beyond_clicks(bias, self._registration):
                 self._contour_bias = bias
+        self._sym_level = np.zeros(2)
+        self._sym_level_from_clicks(frame, contour, ori.R, t_click)
         bias, source = self._bias_for(ori.R)
         self.last_reset["contour_bias_px"] = np.asarray(bias, float).tolist()
         self.last_reset["contour_bias_source"] = source
@@ -1425,6 +1614,9 @@ class PaperTracker:
                      else self.min_template_score - self.template_search_margin)
             bias, bias_source = self._bias_for(R_pred)
             centroid = contour.centroid - bias
+            tsym = time.perf_counter()
+            sym_uv, sym_why = self._symmetric_position(frame, contour.centroid, R_pred)
+            timings["symmetry"] = time.perf_counter() - tsym
             ori = self._orient.update(contour.mask, R_pred, np.r_[t_pred[:2], math.nan],
                                       centroid=centroid,
                                       min_start_score=floor if floor and floor > 0 else None,
@@ -1441,15 +1633,25 @@ class PaperTracker:
         if accepted:
             z = pose_to_measurement(ori.R, np.r_[ori.t[:2], 0.0], self._R_ref,
                                     self.model.symmetries, R_pred)[_MEAS_IDX]
-            kf.update(z)
+            Rm = None
+            if sym_uv is not None:
+                # the position from the centre of symmetry (the templates' from the
+                # contour centroid)
+                z[:2] = self._uv_to_xy(sym_uv)
+                Rm = self._kf.R.copy()
+                Rm[:2, :2] = np.eye(2) * self.r_symmetry ** 2
+            kf.update(z, R=Rm)
         else:
             # a poor mask (defocus halo, clutter): the position from the contour
             # centroid, the spin about the object's axis from the tooth harmonic
             # (spin_cue), the tilt predicted
             sil = self._origin_silhouette(R_pred)
-            xy = self._uv_to_xy(centroid - self._centroid_offset(R_pred, sil))
             big = 1e6
-            Rm = np.diag([self.r_centroid ** 2, self.r_centroid ** 2, big, big, big])
+            if sym_uv is not None:
+                xy, r_xy = self._uv_to_xy(sym_uv), self.r_symmetry
+            else:
+                xy, r_xy = self._uv_to_xy(centroid - self._centroid_offset(R_pred, sil)), self.r_centroid
+            Rm = np.diag([r_xy ** 2, r_xy ** 2, big, big, big])
             z = np.r_[xy, kf.x[3:6]]
             a = np.array([0.0, 0.0, 1.0])          # the optical axis
             if self.spin_cue:
@@ -1524,9 +1726,10 @@ class PaperTracker:
             branch = self.phase_calibration.branch_hint(*self._global.candidates(phi), sgn, q)
         g = self._global.update(phi, branch=branch)
         stage, fusion = float(g.value), {"stage_global": float(g.value), "stage_local": math.nan,
-                                         "stage_from": "global"}
+                                         "stage_local_sigma": math.nan,
+                                         "stage_global_sigma": math.nan, "stage_from": "global"}
         if self.stage_fusion and g.valid:
-            stage, fusion = self._fused_stage(float(g.value), float(phi), loc.z, fresh)
+            stage, fusion = self._fused_stage(float(g.value), float(phi), loc, fresh, R)
         timings["global_depth"] = time.perf_counter() - ta
         # -- commit
         self._pose = (R, t)
@@ -1569,6 +1772,8 @@ class PaperTracker:
                                "ambiguous": self._ambiguous, "contour_uv": contour.centroid,
                                "contour_bias_px": np.asarray(bias, float).copy(),
                                "contour_bias_source": bias_source,
+                               "position_source": "symmetry" if sym_uv is not None else "contour",
+                               "symmetry_note": sym_why,
                                **fusion,
                                "spin_used": bool(spin is not None and spin.valid),
                                "spin_delta_deg": math.nan if spin is None else spin.delta_deg,

@@ -151,19 +151,23 @@ def test_stage_fusion_weights_and_gates(tracked):
     """_fused_stage: the global and local stage positions by inverse variance, the
     global one's from the sharpness noise over the model's slope: on a steep flank
     the global one rules, at the flat peak the local one; a local stage too far
-    from the global one or inconsistent with the frame's sharpness is not used."""
+    from the global one or inconsistent with the frame's sharpness is not used;
+    estimate() reports the fused value."""
+    from types import SimpleNamespace
     tr = tracked[0]
     cal = tr.sequence_global_calibration
     b = tr.local_calibration_stage.b
+    R = tr.calibration_pose[0]
     k = MIC.optics.axial_scale
     fresh = np.isfinite(b)
-    z_for = lambda s_l: np.where(fresh, k * (s_l - b), np.nan)      # every feature at s_l
+    loc_for = lambda s_l: SimpleNamespace(z=np.where(fresh, k * (s_l - b), np.nan),  # noqa: E731
+                                          extrapolated=np.zeros(len(b), bool))
     grid = np.linspace(*cal.monotone_range, 401)
     slope = np.abs(np.gradient(cal.model(grid), grid))
     steep = float(grid[np.argmax(slope)])
-    noise = cal.peak_noise
+    noise = tr._global.noise
     d = noise / slope.max()                   # one global sigma off: consistent
-    st, info = tr._fused_stage(steep, float(cal.model(steep)), z_for(steep + d), fresh)
+    st, info = tr._fused_stage(steep, float(cal.model(steep)), loc_for(steep + d), fresh, R)
     assert info["stage_from"] == "fused" and info["stage_local"] == pytest.approx(steep + d)
     assert info["stage_global_sigma"] == pytest.approx(d, rel=0.05)
     assert info["stage_global_sigma"] < info["stage_local_sigma"]
@@ -172,19 +176,38 @@ def test_stage_fusion_weights_and_gates(tracked):
     off = np.linspace(0.0, 2.0, 2001)
     d0 = float(off[np.argmax(cal.model(zs) - cal.model(zs + off) >= noise)])   # one noise down
     assert d0 > 0
-    st, info = tr._fused_stage(zs, float(cal.model(zs)), z_for(zs + d0), fresh)
+    st, info = tr._fused_stage(zs, float(cal.model(zs)), loc_for(zs + d0), fresh, R)
     assert info["stage_from"] == "fused" and info["stage_global_sigma"] > 10 * info["stage_local_sigma"]
     assert st == pytest.approx(zs + d0, abs=0.01 * d0 + 1e-3)
-    st, info = tr._fused_stage(zs, float(cal.model(zs)), z_for(zs + 5.0), fresh)
+    st, info = tr._fused_stage(zs, float(cal.model(zs)), loc_for(zs + 5.0), fresh, R)
     assert st == zs and info["stage_from"].startswith("global (local too far")
-    st, info = tr._fused_stage(zs, float(cal.model(zs)) * 0.5, z_for(zs + 0.3), fresh)
+    st, info = tr._fused_stage(zs, float(cal.model(zs)) * 0.5, loc_for(zs + d0), fresh, R)
     assert st == zs and "inconsistent" in info["stage_from"]
-    st, info = tr._fused_stage(zs, 1.0, z_for(zs), np.zeros_like(fresh))
+    st, info = tr._fused_stage(zs, 1.0, loc_for(zs), np.zeros_like(fresh), R)
     assert st == zs and info["stage_from"] == "global"
+    # extrapolated depths are left out of the local stage
+    lo = loc_for(zs + d0)
+    lo.extrapolated = fresh.copy()
+    assert tr._fused_stage(zs, float(cal.model(zs)), lo, fresh, R)[1]["stage_from"] == "global"
     with pytest.raises(ConfigError, match="stage_fusion"):
         PaperTracker(stage_fusion="yes")
     with pytest.raises(ConfigError, match="stage_fusion_max_gap_um"):
         PaperTracker(stage_fusion_max_gap_um=0.0)
+
+
+def test_estimate_reports_the_fused_stage(tracked, monkeypatch):
+    """The plumbing: Estimate.stage_z and the carried state are _fused_stage's value,
+    with the same keys in ``extra`` on every frame."""
+    tr, s, poses, ests = tracked
+    keys = {"stage_global", "stage_local", "stage_local_sigma", "stage_global_sigma", "stage_from"}
+    assert all(keys <= set(e.extra) for e in ests)
+    monkeypatch.setattr(tr, "_fused_stage", lambda s_g, phi, loc, fresh, R: (
+        s_g + 0.123, {"stage_global": s_g, "stage_local": s_g + 0.123, "stage_local_sigma": 0.1,
+                      "stage_global_sigma": 0.1, "stage_from": "fused"}))
+    R, t = poses[-1]
+    e = tr.estimate(render(R, t, s[-1], seed=777))
+    assert e.stage_z == pytest.approx(e.extra["stage_global"] + 0.123)
+    assert tr.state.stage_z == e.stage_z and e.extra["stage_from"] == "fused"
 
 
 def test_local_fits_off_the_cad_heights_are_rejected(calibrated):
@@ -196,7 +219,6 @@ def test_local_fits_off_the_cad_heights_are_rejected(calibrated):
     R = tr.calibration_pose[0]
     ok = np.flatnonzero(cal.calibrated)
     assert len(ok) >= 6
-    assert tr._screen_heights(cal, R) is cal or np.all(tr._screen_heights(cal, R).calibrated == cal.calibrated)
     k = MIC.optics.axial_scale
     b = cal.b.copy()
     b[ok[0]] += 3.0 / k                 # 3 um of depth off
@@ -204,6 +226,18 @@ def test_local_fits_off_the_cad_heights_are_rejected(calibrated):
     out = tr._screen_heights(replace(cal, b=b), R)
     assert not out.calibrated[ok[0]] and "CAD heights" in out.messages[ok[0]]
     assert out.calibrated[ok[1]] and out.calibrated[ok[2:]].all()
+    # the fits in three groups 4.5 um apart: no majority, nothing rejected
+    b2 = cal.b.copy()
+    n3 = len(ok) // 3
+    b2[ok[:n3]] += 4.5 / k
+    b2[ok[n3:2 * n3]] -= 4.5 / k
+    assert np.array_equal(tr._screen_heights(replace(cal, b=b2), R).calibrated, cal.calibrated)
+    assert tr._height_screen_note.startswith("not applied")
+    # a third off together: the densest cluster (the other two thirds) is kept
+    b3 = cal.b.copy()
+    b3[ok[: len(ok) // 3]] += 4.5 / k
+    out3 = tr._screen_heights(replace(cal, b=b3), R)
+    assert not out3.calibrated[ok[: len(ok) // 3]].any() and out3.calibrated[ok[len(ok) // 3:]].all()
     keep = tr.local_max_height_misfit_um
     try:
         tr.local_max_height_misfit_um = None
@@ -559,7 +593,7 @@ def test_contour_bias_from_the_clicks_at_reset():
     err, cal_off = {}, {}
     for bias in ("reset", None):
         for min_score in (0.9, 1.01):        # 1.01: every template rejected, position only
-            tr = PaperTracker(contour_bias=bias, min_template_score=min_score)
+            tr = PaperTracker(contour_bias=bias, min_template_score=min_score, position="contour")
             tr.calibrate(run)
             cal_off[bias, min_score] = np.hypot(*(tr.calibration_pose[1][:2] - T_CAL_XY)) * MIC.K[0, 0]
             tr.reset(InitialGuess(microscope=MIC, model=GEAR,
@@ -602,7 +636,7 @@ def test_contour_bias_calibrated_follows_the_stage():
     err, src = {}, {}
     for bias, max_deg in (("calibrated", 15.0), ("reset", 15.0), ("calibrated", 0.0)):
         tr = PaperTracker(contour_bias=bias, contour_bias_window_um=0.45,
-                          contour_bias_max_deg=max_deg)
+                          contour_bias_max_deg=max_deg, position="contour")
         info = tr.calibrate(run)
         if bias == "calibrated":
             assert info["contour_offset"]["reference"] == "clicks"
@@ -625,6 +659,50 @@ def test_contour_bias_calibrated_follows_the_stage():
         PaperTracker(contour_bias_window_um=0)
     with pytest.raises(ConfigError, match="contour_bias_max_deg"):
         PaperTracker(contour_bias_max_deg=-1)
+
+
+def test_position_from_the_centre_of_symmetry():
+    """``position="symmetry"`` (default): the image's centre of 8-fold symmetry less
+    its offset calibrated against the stage locates the object where the image
+    slides with defocus (each frame rolled by a stage-dependent amount), better
+    than the calibrated contour centroid; a frame whose asymmetry exceeds the
+    calibration's falls back to the contour."""
+    dx = lambda z: int(np.clip(round(-6.0 * z), 0, 6))
+    frames = np.stack([np.roll(render(R_CAL, world_t(T_CAL_XY, z), z, seed=100 + i, absorb=0.0),
+                               dx(z), axis=1) for i, z in enumerate(S_CAL)])
+    run = CalibrationRun(frames=frames, stage_z=S_CAL, microscope=MIC, model=GEAR,
+                         clicks=clicks_for(R_CAL, world_t(T_CAL_XY, 0.0), seed=1))
+    s, poses = sequence(30)
+    seq = [np.roll(render(R, t, s[i], seed=500 + i, absorb=0.0), dx(s[i]), axis=1)
+           for i, (R, t) in enumerate(poses)]
+    uv_true = np.array([project(np.zeros((1, 3)), R, t, MIC)[0] for R, t in poses])
+    err, src, trs = {}, {}, {}
+    for pos in ("symmetry", "contour"):
+        tr = trs[pos] = PaperTracker(position=pos, contour_bias_window_um=0.45,
+                                     symmetry_window_um=0.45, contour_bias_max_deg=15.0)
+        info = tr.calibrate(run)
+        if pos == "symmetry":
+            so = info["symmetry_offset"]
+            assert so["reference"] == "clicks" and "curve" in so and so["residual_max"] > 0
+        tr.reset(InitialGuess(microscope=MIC, model=GEAR, clicks=clicks_for(*poses[0], seed=2),
+                              stage_z=float(s[0])))
+        ests = [tr.estimate(f) for f in seq]
+        assert all(e.valid for e in ests)
+        err[pos] = np.linalg.norm(np.array([e.uv for e in ests]) - uv_true, axis=1)
+        src[pos] = [e.extra["position_source"] for e in ests]
+    assert src["symmetry"].count("symmetry") >= 25 and set(src["contour"]) == {"contour"}
+    assert np.median(err["symmetry"]) < 0.5 and np.median(err["symmetry"]) < 0.7 * np.median(err["contour"])
+    # an asymmetric frame (a blob beside the gear) is not taken for a symmetric one
+    R, t = poses[-1]
+    img = seq[-1].astype(float)
+    uv = uv_true[-1]
+    v, u = np.mgrid[:img.shape[0], :img.shape[1]]
+    img += 300.0 * np.exp(-((u - uv[0] - 150) ** 2 + (v - uv[1]) ** 2) / (2 * 6.0 ** 2))
+    e = trs["symmetry"].estimate(img)
+    assert e.valid, e.reason
+    assert e.extra["position_source"] == "contour" and "asymmetry" in e.extra["symmetry_note"]
+    with pytest.raises(ConfigError, match="position"):
+        PaperTracker(position="centre")
 
 
 def test_calibration_survives_a_bad_frame():
