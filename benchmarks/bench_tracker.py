@@ -48,7 +48,7 @@ from estimators.synthetic import (GEAR, MIC, R_CAL, S_CAL, T_CAL_XY, clicks_for,
                                   world_t)
 from estimators.tracker import PaperTracker  # noqa: E402
 
-PARTS = ("contour", "orientation", "spin", "kalman", "local_depth", "global_depth")
+PARTS = ("contour", "orientation", "spin", "symmetry", "kalman", "local_depth", "global_depth")
 
 
 def sequence(T=60):

@@ -238,6 +238,8 @@ def _diagnostics(result, seq_ds, cal_ds=None, est=None) -> dict:
         out["template_accepted_fraction"] = float(np.mean([bool(a) for a in acc]))
         spin = [bool(e.get("spin_used")) for e in result.extra if "template_accepted" in e]
         out["spin_used_fraction"] = float(np.mean(spin))
+        src = [e.get("position_source") for e in result.extra if "template_accepted" in e]
+        out["symmetry_position_fraction"] = float(np.mean([x == "symmetry" for x in src]))
     if np.isfinite(result.uv).all(axis=1).sum() > 2:
         from scenes.camera import project
         g = seq_ds.ground_truth
@@ -458,11 +460,14 @@ def _assessment(ex, scores, noise, pooled=None, diag=None) -> list[str]:
                        f"estimator's side rule){tail}.")
     xy = ((scores.get("xy") or {}).get("px") or {})
     if "uv_jitter_px" in diag and xy.get("rmse") is not None and xy["rmse"] >= 0.5:
+        fs = diag.get("symmetry_position_fraction", 0.0)
         out.append(f"- The 2-D position misses 0.5 px: {diag['uv_first_error_px']:.1f} px off on the first "
-                   f"frame and a frame-to-frame jitter of {diag['uv_jitter_px']:.1f} px rms. Where it comes "
-                   "from the contour centroid (the tracker's position measurement), the rendered frames' "
-                   "asymmetric halos and Monte Carlo noise move the extracted contour; the registration "
-                   "from the clicks alone is reported by the `local` experiment.")
+                   f"frame and a frame-to-frame jitter of {diag['uv_jitter_px']:.1f} px rms. On "
+                   f"{100 * fs:.0f} % of the frames it came from the image's centre of symmetry less its "
+                   "offset calibrated against the stage, whose level carries the calibration clicks' "
+                   "error (sigma sqrt(2 / N), 0.5 px for 8 clicks of 1 px); elsewhere from the contour "
+                   "centroid, which the rendered frames' asymmetric halos and Monte Carlo noise move; "
+                   "the registration from the clicks alone is reported by the `local` experiment.")
     if "template_accepted_fraction" in diag:
         out.append(f"- The template orientation update was accepted on "
                    f"{100 * diag['template_accepted_fraction']:.0f} % of the frames (the tracker gates it by "

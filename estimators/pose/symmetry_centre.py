@@ -7,7 +7,7 @@ object turn with the teeth. The centre c minimising
     sum_x (I(x) - I(R (x - c) + c))^2        (R: the turn by 360/N)
 
 over an annulus that holds the teeth is found by Gauss-Newton (the residual
-is linear in c through ``(1 - R) c``), on 2x2 block means of the frame with
+is linear in c through ``(1 - R) c``), on 3x3 block means of the frame with
 a light blur. Unlike a thresholded contour's centroid it does not jump when
 the contour takes the next rim: on the tilted gear's calibration scan its
 offset from the model origin moves smoothly with defocus (+3 px 12 um
@@ -60,8 +60,8 @@ def _bin(a: np.ndarray, step: int) -> np.ndarray:
 
 
 def symmetry_centre(frame, start, order: int, r_in: float, r_out: float, *,
-                    background: float | None = None, step: int = 2, blur_px: float = 1.0,
-                    max_iter: int = 10, tol_px: float = 0.01, max_move_px: float | None = None
+                    background: float | None = None, step: int = 3, blur_px: float = 1.0,
+                    max_iter: int = 10, tol_px: float = 0.02, max_move_px: float | None = None
                     ) -> SymmetryCentre:
     """The centre of N-fold rotational symmetry of the object's image near ``start``.
 
@@ -78,7 +78,9 @@ def symmetry_centre(frame, start, order: int, r_in: float, r_out: float, *,
     background : float, optional
         Subtracted first (default: the median of a 4x subsample).
     step : int
-        Work on step x step block means (2).
+        Work on step x step block means (3: on the tilted gear's frames the
+        calibrated centres predict a sequence's to 0.062 px at 3.7 ms per
+        frame, 0.059 px at 6.7 ms with 2, 0.067 px at 2.7 ms with 4).
     blur_px : float
         Gaussian blur on the block-mean grid (its px), against pixel noise.
     max_iter, tol_px
