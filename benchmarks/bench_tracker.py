@@ -180,7 +180,9 @@ def main(argv=None):
                 "column rejects every template as those frames do (its search still runs here, "
                 "the masks scoring above the gate): the spin line is the rotation about the "
                 "optical axis from the teeth's angular harmonic, empty where the templates are "
-                "accepted."]
+                "accepted. The symmetry line is the image's centre of 8-fold symmetry "
+                "(`position=\"symmetry\"`); 0 on the frames its gates skip (a global branch "
+                "still a guess, an asymmetry beyond the calibration's)."]
     print("\n".join(verdict))
     lines += verdict
     write_report(args.out, "tracker.md", lines)
