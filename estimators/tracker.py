@@ -423,8 +423,9 @@ class PaperTracker:
         (another pose: on `rotate-translate` the tilted frames are 4-8 times
         the flat calibration's) and the global branch is known; else the
         contour centroid as before. On `orientation` the 2-D error falls
-        from 0.95 to 0.51 px, about the calibration clicks' standard error
-        (sigma sqrt(2 / N) = 0.5 px). ``"contour"``: the contour centroid.
+        from 0.95 to 0.40 px (the calibration clicks' standard error is
+        sigma sqrt(2 / N) = 0.5 px). ``"contour"``: the contour centroid.
+        The model's rotational order must be 3 or more.
     symmetry_window_um, r_symmetry, symmetry_residual_factor : float
         Its curve's stage window (1 um: the offsets are smooth, the up and
         down passes within 0.1 px), its measurement noise in the Kalman
@@ -582,7 +583,8 @@ class PaperTracker:
         self._sym_annulus = None
         self._sym_rel_max = math.nan
         self._sym_level = np.zeros(2)
-        self._sym_level_se = math.nan
+        self._stage_prev = math.nan
+        self._start_known = False
         if not (local_max_height_misfit_um is None or (np.isfinite(local_max_height_misfit_um)
                                                        and local_max_height_misfit_um > 0)):
             raise ConfigError("local_max_height_misfit_um", local_max_height_misfit_um,
@@ -1120,6 +1122,16 @@ class PaperTracker:
             out["error"] = str(exc)     # the tracker falls back to the contour
         return out
 
+    def _lookup_stage(self) -> float:
+        """The stage to read the calibrated offset curves at for this frame: the
+        last estimate extrapolated by the last step (the curves are steep, up to 2
+        px per um, and the stage moves up to 0.8 um per frame), the start's before
+        there is one."""
+        s1, s0 = self._stage_z, self._stage_prev
+        if np.isfinite(s1) and np.isfinite(s0):
+            return float(2.0 * s1 - s0)
+        return float(s1) if np.isfinite(s1) else float(self._stage0)
+
     def _near_calibration_axis(self, R) -> bool:
         """Is R's model axis within ``contour_bias_max_deg`` of the calibration's?"""
         if self.calibration_pose is None:
@@ -1135,12 +1147,15 @@ class PaperTracker:
             return None, "off"
         if not self._near_calibration_axis(R):
             return None, "axis away from the calibration's"
-        stage = self._stage_z if np.isfinite(self._stage_z) else self._stage0
+        stage = self._lookup_stage()
         if not np.isfinite(stage):
             return None, "no stage estimate"
-        if self._global is not None and self._global.branch_is_guess and self._n_valid > 0:
-            # the curve is steep: read it only at a stage whose branch is known
-            return None, "the global branch is still a guess"
+        first = self._n_valid == 0
+        if (first and not self._start_known) or (
+                not first and self._global is not None and self._global.branch_is_guess):
+            # the curve is steep: read it only at a known stage (the start's, given)
+            # or at an estimate whose branch is known
+            return None, "no trustworthy stage (the global branch is still a guess)"
         sc = symmetry_centre(frame, start, self._spin_order, *self._sym_annulus)
         if not sc.valid:
             return None, sc.reason
@@ -1159,14 +1174,17 @@ class PaperTracker:
         curve = self.symmetry_offset_curve
         note = "not used"
         if (curve is not None and self._registration is not None and not self._registration.ambiguous
-                and self._near_calibration_axis(R) and np.isfinite(self._stage0)):
-            se_c, se_s = self._cal_click_se, self._click_position_se(self._registration)
+                and self._near_calibration_axis(R) and self._start_known):
+            # without calibration clicks the curve's level is the template pose's on
+            # the sharpest frame: the sequence's clicks are then the only reference
+            se_c = self._cal_click_se if np.isfinite(self._cal_click_se) else math.inf
+            se_s = self._click_position_se(self._registration)
             sc = symmetry_centre(frame, contour.centroid, self._spin_order, *self._sym_annulus)
-            if sc.valid and sc.residual <= self._sym_rel_max and np.isfinite(se_c) and np.isfinite(se_s):
+            if sc.valid and sc.residual <= self._sym_rel_max and np.isfinite(se_s):
                 d = sc.uv - (self._uv(R, np.r_[t_click[:2], 0.0]) + curve(self._stage0))
-                lim = 3.0 * math.hypot(se_c, se_s)
-                if float(np.hypot(*d)) <= lim:
-                    w = se_c ** 2 / (se_c ** 2 + se_s ** 2)
+                lim = 3.0 * (math.hypot(se_c, se_s) if math.isfinite(se_c) else se_s)
+                if math.isinf(se_c) or float(np.hypot(*d)) <= lim:
+                    w = 1.0 if math.isinf(se_c) else se_c ** 2 / (se_c ** 2 + se_s ** 2)
                     self._sym_level = w * d
                     note = f"moved by {w:.2f} of the clicks' {float(np.hypot(*d)):.2f} px"
                 else:
@@ -1182,7 +1200,7 @@ class PaperTracker:
         it), else the first frame's offset."""
         curve = self.contour_offset_curve
         if self.contour_bias == "calibrated" and curve is not None and self.calibration_pose is not None:
-            stage = self._stage_z if np.isfinite(self._stage_z) else self._stage0
+            stage = self._lookup_stage()
             if self._near_calibration_axis(R) and np.isfinite(stage):
                 return curve(stage), "calibrated"
         if np.any(self._contour_bias != 0):
@@ -1240,7 +1258,7 @@ class PaperTracker:
             bad = ok & (np.abs(d - med) > lim)
         if not bad.any():
             return cal_s
-        if ok.sum() - bad.sum() < max(3, int(np.ceil(0.5 * ok.sum()))):
+        if not (ok.sum() - bad.sum() > 0.5 * ok.sum() and ok.sum() - bad.sum() >= 3):
             # no clear majority: leave the fits as they are rather than guess
             self._height_screen_note = (f"not applied: only {int(ok.sum() - bad.sum())} of "
                                         f"{int(ok.sum())} fits agree within {lim:g} um")
@@ -1300,6 +1318,8 @@ class PaperTracker:
         gcal, split_note = self._sequence_split(guess.stage_z)
         self.sequence_global_calibration = gcal
         known = guess.stage_z is not None and np.isfinite(guess.stage_z)
+        self._start_known = bool(known)
+        self._stage_prev = math.nan
         self._global = GlobalDepthTracker(gcal, z0=self._stage0 if known else None)
         self._pose = (R, np.r_[t[:2], math.nan])
         self._init_filter(R, t)
@@ -1617,6 +1637,7 @@ class PaperTracker:
             tsym = time.perf_counter()
             sym_uv, sym_why = self._symmetric_position(frame, contour.centroid, R_pred)
             timings["symmetry"] = time.perf_counter() - tsym
+            ta += timings["symmetry"]           # (not counted in the orientation line)
             ori = self._orient.update(contour.mask, R_pred, np.r_[t_pred[:2], math.nan],
                                       centroid=centroid,
                                       min_start_score=floor if floor and floor > 0 else None,
@@ -1737,6 +1758,7 @@ class PaperTracker:
         self._last_bbox = np.asarray(contour.region_bbox, float)
         self._missed = 0
         self._n_valid += 1
+        self._stage_prev = self._stage_z
         self._stage_z, self._phi = stage, float(phi)
         self._status = st
         self._ambiguous = bool(self._ambiguous and ori.ambiguous)
@@ -1754,7 +1776,8 @@ class PaperTracker:
             how = ("spin from the tooth harmonic, tilt predicted" if spin is not None and spin.valid
                    else "orientation predicted")
             reasons.append(f"template rejected (IoU {ori.score:.3f}, move {move:.2f} deg{searched}): "
-                           f"{how}, position from the contour")
+                           f"{how}, position from the "
+                           f"{'centre of symmetry' if sym_uv is not None else 'contour'}")
         self._reason = "; ".join(reasons)
         timings["total"] = time.perf_counter() - t0
         self.timings = timings

@@ -128,7 +128,7 @@ def symmetry_centre(frame, start, order: int, r_in: float, r_out: float, *,
     ca, sa = math.cos(a), math.sin(a)
     A = np.array([[1 - ca, sa], [-sa, 1 - ca]])      # d x' / d c = (1 - R)
     lo2, hi2 = (r_in / step) ** 2, (r_out / step) ** 2
-    it, rel = 0, math.nan
+    it, rel, converged = 0, math.nan, False
     for it in range(1, max_iter + 1):
         dx, dy = xx - cx, yy - cy
         r2 = dx * dx + dy * dy
@@ -149,10 +149,14 @@ def symmetry_centre(frame, start, order: int, r_in: float, r_out: float, *,
         scale = float(np.sqrt(np.mean(img[m].astype(np.float64) ** 2)))
         rel = float(np.sqrt(np.mean(res ** 2)) / max(scale, 1e-12))
         if math.hypot(*delta) * step < tol_px:
+            converged = True            # (rel is the residual before this last, tiny step)
             break
     u = c0 + off + cx * step
     v = r0 + off + cy * step
     moved = math.hypot(cx - cx0, cy - cy0) * step
+    if not converged:
+        return SymmetryCentre(np.full(2, np.nan), False,
+                              f"no convergence in {max_iter} steps", it, rel)
     if not (np.isfinite(u) and np.isfinite(v)) or moved > max_move_px:
         return SymmetryCentre(np.full(2, np.nan), False,
                               f"the centre moved {moved:.1f} px from the start (more than "

@@ -701,6 +701,14 @@ def test_position_from_the_centre_of_symmetry():
     e = trs["symmetry"].estimate(img)
     assert e.valid, e.reason
     assert e.extra["position_source"] == "contour" and "asymmetry" in e.extra["symmetry_note"]
+    # the level took the first frame's clicks into account (or says why not)
+    tr = trs["symmetry"]
+    assert tr.last_reset["symmetry_level"].startswith(("moved", "kept"))
+    # without a start stage the first frame has no stage to read the curve at
+    tr.reset(InitialGuess(microscope=MIC, model=GEAR, clicks=clicks_for(*poses[0], seed=2)))
+    e0 = tr.estimate(seq[0])
+    assert e0.extra["position_source"] == "contour" and "trustworthy" in e0.extra["symmetry_note"]
+    assert tr.last_reset["symmetry_level"] == "not used"
     with pytest.raises(ConfigError, match="position"):
         PaperTracker(position="centre")
 
