@@ -1004,19 +1004,20 @@ class PaperTracker:
         self.calibration_pose = (R.copy(), t.copy())
         self.contour_offset_curve = None
         self.symmetry_offset_curve = None
-        self._cal_click_se = self._click_position_se(reg) if (reg is not None and not reg.ambiguous) \
-            else math.nan
-        if self.position == "symmetry" and self._spin_order >= 3:
-            clicked = reg is not None and not reg.ambiguous
-            ref = np.asarray(t0 if clicked else t, float)
-            info["symmetry_offset"] = self._calibrate_symmetry_offset(frames, s, R, ref)
+        # the offsets of the contour and of the centre of symmetry at every stage
+        # position, against the clicked position (the template pose's where the
+        # registration is ambiguous or absent), from one contour per scan frame
+        clicked = reg is not None and not reg.ambiguous
+        ref = np.asarray(t0 if clicked else t, float)
+        self._cal_click_se = self._click_position_se(reg) if clicked else math.nan
+        use_sym = self.position == "symmetry" and self._spin_order >= 3
+        if use_sym or self.contour_bias == "calibrated":
+            contours = self._scan_contours(frames)
+        if use_sym:
+            info["symmetry_offset"] = self._calibrate_symmetry_offset(frames, contours, s, R, ref)
             info["symmetry_offset"]["reference"] = "clicks" if clicked else "template pose"
         if self.contour_bias == "calibrated":
-            # the contour's offset at every stage position, against the clicked
-            # position (the pose's where the registration is ambiguous or absent)
-            clicked = reg is not None and not reg.ambiguous
-            ref = np.asarray(t0 if clicked else t, float)
-            info["contour_offset"] = self._calibrate_contour_offset(frames, s, R, ref)
+            info["contour_offset"] = self._calibrate_contour_offset(contours, s, R, ref)
             info["contour_offset"]["reference"] = "clicks" if clicked else "template pose"
         # the calibration's sharpness-vs-depth samples of each feature, sorted by depth
         order = np.argsort(s, kind="stable")
@@ -1061,20 +1062,27 @@ class PaperTracker:
         })
         return jsonable(info)
 
-    def _calibrate_contour_offset(self, frames, s, R, t) -> dict:
-        """Measure the contour's offset on every calibration frame and fit
-        :attr:`contour_offset_curve` (``contour_bias="calibrated"``)."""
-        expect = self._uv(R, t) + self._centroid_offset(R)
-        area0 = float(np.count_nonzero(self._silhouette(R, np.zeros(3))))
-        off = np.full((len(frames), 2), np.nan)
-        skipped = []
+    def _scan_contours(self, frames) -> list:
+        """The contour of every calibration frame: (ContourResult or None, why not)
+        per frame; a frame the contour refuses (NaN pixels ...) is None."""
+        out = []
         for i, f in enumerate(frames):
             try:
-                c = extract_contour(f, **self.contour_params)
-            except ValueError as exc:           # a bad frame (NaN pixels ...): no offset
-                skipped.append(f"frame {i}: {exc}")
-                continue
-            if c.valid and 0.4 * area0 <= c.area <= 2.5 * area0:
+                out.append((extract_contour(f, **self.contour_params), ""))
+            except ValueError as exc:
+                out.append((None, f"frame {i}: {exc}"))
+        return out
+
+    def _calibrate_contour_offset(self, contours, s, R, t) -> dict:
+        """The contour's offset on every calibration frame (``contours`` from
+        :meth:`_scan_contours`) and :attr:`contour_offset_curve`
+        (``contour_bias="calibrated"``)."""
+        expect = self._uv(R, t) + self._centroid_offset(R)
+        area0 = float(np.count_nonzero(self._silhouette(R, np.zeros(3))))
+        off = np.full((len(contours), 2), np.nan)
+        skipped = [why for c, why in contours if c is None]
+        for i, (c, _) in enumerate(contours):
+            if c is not None and c.valid and 0.4 * area0 <= c.area <= 2.5 * area0:
                 off[i] = np.asarray(c.centroid, float) - expect
         out = {"stage_z": s, "measured_px": off, "skipped": skipped}
         try:
@@ -1084,7 +1092,7 @@ class PaperTracker:
             out["error"] = str(exc)     # the tracker falls back to the first frame's offset
         return out
 
-    def _calibrate_symmetry_offset(self, frames, s, R, t) -> dict:
+    def _calibrate_symmetry_offset(self, frames, contours, s, R, t) -> dict:
         """The image's centre of N-fold symmetry on every calibration frame, against
         the origin's projection at the calibration pose, and its running median
         :attr:`symmetry_offset_curve` (``position="symmetry"``)."""
@@ -1095,11 +1103,9 @@ class PaperTracker:
         off = np.full((len(frames), 2), np.nan)
         rel = np.full(len(frames), np.nan)
         skipped = []
-        for i, f in enumerate(frames):
-            try:
-                c = extract_contour(f, **self.contour_params)
-            except ValueError as exc:
-                skipped.append(f"frame {i}: {exc}")
+        for i, (f, (c, why)) in enumerate(zip(frames, contours)):
+            if c is None:
+                skipped.append(why)
                 continue
             if not c.valid:
                 continue
@@ -1627,6 +1633,10 @@ class PaperTracker:
             kf.predict()
         R_pred, t_pred = state_to_pose(kf.x, self._R_ref)
         timings["kalman"] = time.perf_counter() - ta
+        # -- the position from the centre of symmetry (position="symmetry")
+        ta = time.perf_counter()
+        sym_uv, sym_why = self._symmetric_position(frame, contour.centroid, R_pred)
+        timings["symmetry"] = time.perf_counter() - ta
         # -- templates from the prediction
         ta = time.perf_counter()
         try:
@@ -1634,10 +1644,6 @@ class PaperTracker:
                      else self.min_template_score - self.template_search_margin)
             bias, bias_source = self._bias_for(R_pred)
             centroid = contour.centroid - bias
-            tsym = time.perf_counter()
-            sym_uv, sym_why = self._symmetric_position(frame, contour.centroid, R_pred)
-            timings["symmetry"] = time.perf_counter() - tsym
-            ta += timings["symmetry"]           # (not counted in the orientation line)
             ori = self._orient.update(contour.mask, R_pred, np.r_[t_pred[:2], math.nan],
                                       centroid=centroid,
                                       min_start_score=floor if floor and floor > 0 else None,

@@ -33,6 +33,7 @@ import cv2
 import numpy as np
 
 from scenes.camera import Microscope, project
+from .blocks import block_mean
 
 __all__ = ["SpinMeasurement", "symmetry_order", "image_rotation_sign", "angular_harmonic",
            "annulus_of", "measure_spin"]
@@ -100,17 +101,6 @@ def image_rotation_sign(microscope: Microscope) -> int:
     return 1 if cross >= 0 else -1
 
 
-def _bin(a: np.ndarray, step: int) -> np.ndarray:
-    """Mean over step x step blocks (the trailing rows and columns that do not fill
-    a block are dropped): decimation without aliasing a thin rim."""
-    if step == 1:
-        return np.asarray(a, np.float64)
-    a = np.asarray(a, np.float32)
-    h, w = a.shape[0] // step, a.shape[1] // step
-    # INTER_AREA at an integer factor is the block mean
-    return cv2.resize(a[:h * step, :w * step], (w, h), interpolation=cv2.INTER_AREA).astype(np.float64)
-
-
 def angular_harmonic(weights: np.ndarray, center, order: int, r_min: float, r_max: float,
                      step: int = 1) -> complex:
     """``sum w exp(-i order theta) / sum |w|`` over the annulus r_min <= r <= r_max
@@ -120,7 +110,7 @@ def angular_harmonic(weights: np.ndarray, center, order: int, r_min: float, r_ma
     pixels; plain subsampling would alias a rim 2-3 px wide: 0.4 deg of bias
     on the unit tests' TIE frames, block means 0.1 deg)."""
     step = max(int(step), 1)
-    w = _bin(weights, step)
+    w = block_mean(weights, step, np.float64)
     h, wd = w.shape
     cu, cv = float(center[0]), float(center[1])
     off = 0.5 * (step - 1)                   # a block's centre in the full array's pixels

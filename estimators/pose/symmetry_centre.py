@@ -23,6 +23,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .blocks import block_mean
+
 __all__ = ["SymmetryCentre", "symmetry_centre"]
 
 
@@ -49,14 +51,6 @@ class SymmetryCentre:
     reason: str = ""
     iterations: int = 0
     residual: float = math.nan
-
-
-def _bin(a: np.ndarray, step: int) -> np.ndarray:
-    if step == 1:
-        return np.asarray(a, np.float32)
-    h, w = a.shape[0] // step, a.shape[1] // step
-    return cv2.resize(np.asarray(a, np.float32)[:h * step, :w * step], (w, h),
-                      interpolation=cv2.INTER_AREA)
 
 
 def symmetry_centre(frame, start, order: int, r_in: float, r_out: float, *,
@@ -113,7 +107,7 @@ def symmetry_centre(frame, start, order: int, r_in: float, r_out: float, *,
     if background is None:
         background = float(np.median(f[::4, ::4]))
     crop = f[r0:r0 + 2 * R_ + 1, c0:c0 + 2 * R_ + 1].astype(np.float32) - np.float32(background)
-    img = _bin(crop, step)
+    img = block_mean(crop, step)
     if blur_px > 0:
         img = cv2.GaussianBlur(img, (0, 0), float(blur_px))
     gx = cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)

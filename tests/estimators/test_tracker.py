@@ -613,16 +613,12 @@ def test_contour_bias_from_the_clicks_at_reset():
         PaperTracker(contour_bias="always")
 
 
-def test_contour_bias_calibrated_follows_the_stage():
-    """A contour offset that changes with the stage position (as the halo of a
-    tilted gear does with defocus): ``contour_bias="calibrated"`` (the default)
-    measures it on every calibration frame against the clicks and takes the
-    curve's value at the tracker's stage estimate off each centroid; a constant
-    offset from the first frame ("reset") is wrong where the stage has moved.
-    Away from the calibration's orientation the first frame's offset is used (the
-    sequence turns 5-9 deg from it, its estimates up to 10: 15 deg allowed here, 5
-    by default)."""
-    dx = lambda z: int(np.clip(round(-6.0 * z), 0, 6))     # 5 px at -0.9 um, 1 px at -0.2 um
+@pytest.fixture(scope="module")
+def sliding_scene():
+    """Phase-object frames whose image slides with the stage (each frame rolled by
+    a stage-dependent amount, 5 px at -0.9 um, 1 px at -0.2 um), as the defocused
+    image of a tilted gear does: (dx, calibration run, stage, poses, frames, true uv)."""
+    dx = lambda z: int(np.clip(round(-6.0 * z), 0, 6))     # noqa: E731
     frames = np.stack([np.roll(render(R_CAL, world_t(T_CAL_XY, z), z, seed=100 + i, absorb=0.0),
                                dx(z), axis=1) for i, z in enumerate(S_CAL)])
     run = CalibrationRun(frames=frames, stage_z=S_CAL, microscope=MIC, model=GEAR,
@@ -631,6 +627,19 @@ def test_contour_bias_calibrated_follows_the_stage():
     seq = [np.roll(render(R, t, s[i], seed=500 + i, absorb=0.0), dx(s[i]), axis=1)
            for i, (R, t) in enumerate(poses)]
     uv_true = np.array([project(np.zeros((1, 3)), R, t, MIC)[0] for R, t in poses])
+    return dx, run, s, poses, seq, uv_true
+
+
+def test_contour_bias_calibrated_follows_the_stage(sliding_scene):
+    """A contour offset that changes with the stage position (as the halo of a
+    tilted gear does with defocus): ``contour_bias="calibrated"`` (the default)
+    measures it on every calibration frame against the clicks and takes the
+    curve's value at the tracker's stage estimate off each centroid; a constant
+    offset from the first frame ("reset") is wrong where the stage has moved.
+    Away from the calibration's orientation the first frame's offset is used (the
+    sequence turns 5-9 deg from it, its estimates up to 10: 15 deg allowed here, 5
+    by default)."""
+    dx, run, s, poses, seq, uv_true = sliding_scene
     far = np.array([abs(dx(z) - dx(s[0])) >= 3 for z in s])     # where a constant is wrong
     assert far.sum() >= 5
     err, src = {}, {}
@@ -661,21 +670,13 @@ def test_contour_bias_calibrated_follows_the_stage():
         PaperTracker(contour_bias_max_deg=-1)
 
 
-def test_position_from_the_centre_of_symmetry():
+def test_position_from_the_centre_of_symmetry(sliding_scene):
     """``position="symmetry"`` (default): the image's centre of 8-fold symmetry less
     its offset calibrated against the stage locates the object where the image
     slides with defocus (each frame rolled by a stage-dependent amount), better
     than the calibrated contour centroid; a frame whose asymmetry exceeds the
     calibration's falls back to the contour."""
-    dx = lambda z: int(np.clip(round(-6.0 * z), 0, 6))
-    frames = np.stack([np.roll(render(R_CAL, world_t(T_CAL_XY, z), z, seed=100 + i, absorb=0.0),
-                               dx(z), axis=1) for i, z in enumerate(S_CAL)])
-    run = CalibrationRun(frames=frames, stage_z=S_CAL, microscope=MIC, model=GEAR,
-                         clicks=clicks_for(R_CAL, world_t(T_CAL_XY, 0.0), seed=1))
-    s, poses = sequence(30)
-    seq = [np.roll(render(R, t, s[i], seed=500 + i, absorb=0.0), dx(s[i]), axis=1)
-           for i, (R, t) in enumerate(poses)]
-    uv_true = np.array([project(np.zeros((1, 3)), R, t, MIC)[0] for R, t in poses])
+    dx, run, s, poses, seq, uv_true = sliding_scene
     err, src, trs = {}, {}, {}
     for pos in ("symmetry", "contour"):
         tr = trs[pos] = PaperTracker(position=pos, contour_bias_window_um=0.45,
