@@ -42,6 +42,17 @@ BASE = {"name": "bench-integrator", "seed": 1, "frames": 4, "fps": 10.0,
 FRAME = 2
 MAX_PASS_SPP = 64
 CORES = os.cpu_count() or 1
+#: seed pairs per noise figure (8: standard error ~3 % of the figure; the
+#: scenario default of 4 scatters by ~5-10 % at 640x480, too coarse to read
+#: the half-shot-noise target off a single setting)
+PAIRS = 8
+#: the faster settings (opt-in: a changed plugin default would change the frames of
+#: every cached dataset without changing its scenario key)
+FAST = {"pupil_tile": 8, "background_spp": 8}
+#: series name -> (integrator, integrator options)
+SERIES = {"path": ("path", {}), "brightfield": ("brightfield", {}),
+          "brightfield+tiles+quiet": ("brightfield", FAST)}
+BF_SERIES = ("brightfield", "brightfield+tiles+quiet")
 
 
 NOTES = """## How `brightfield` works, and what it approximates
@@ -58,6 +69,16 @@ NOTES = """## How `brightfield` works, and what it approximates
   cone's share of the samples and a piecewise-uniform density over the rings (5 % of the
   uniform density kept everywhere). Unbiased: the plan does not depend on the image's
   samples and every part of the pupil keeps a positive density.
+- **Pixel tiles**: the 8x8 pixels of a tile share one random lattice shift, each pixel
+  offset by its own sub-cell of a 64x finer lattice (row-major rank p: (p/m, p G/m), m =
+  64 n). Each pixel's samples are still a uniformly shifted lattice (unbiased, the same
+  per-pixel variance), but the errors of neighbouring pixels cancel in the diffraction
+  PSF's average over them: less noise after the PSF at the same time.
+- **Quiet pixels**: where the pilot saw no variance in either stratum within 32 px (the
+  empty field around the object: only the cone lit, nothing refracted reaching it), a pixel
+  gets 8 samples instead of `spp` (its own pass and random stream). Unbiased (the class
+  comes from the pilot's independent samples); about a quarter of the frame's time saved on
+  the default frame, where 57 % of the pixels are quiet.
 - **Fresnel**: deterministic refraction with weight T and the dielectric's eta^2 radiance
   scaling (the scene's own BSDF, sampled with sample1 = 1); total internal reflection
   followed exactly. Reflected branches heading towards the condenser: the first one of a
@@ -78,12 +99,16 @@ NOTES = """## How `brightfield` works, and what it approximates
 """
 
 
-def make_renderer(integrator: str, spp: int):
+def make_renderer(series: str, spp: int):
     from scenes.scenario import scenario_from_dict
     from simbench.render import FrameRenderer
+    integrator, options = SERIES[series]
     passes = -(-spp // MAX_PASS_SPP)
     per = spp // passes
-    sc = scenario_from_dict({**BASE, "render": {"spp": per, "integrator": integrator}})
+    render = {"spp": per, "integrator": integrator}
+    if options:
+        render["integrator_options"] = options
+    sc = scenario_from_dict({**BASE, "render": render})
     r = FrameRenderer(sc)
     h = r.handle
     if passes > 1:
@@ -124,6 +149,10 @@ ABLATION = [
     ("+ pilot plan, 32 rings, 64 pilot samples", {"rings": 32, "pilot_samples": 64, "split_min_r": 0.0}),
     ("+ pilot plan, 64 rings, 128 pilot samples", {"split_min_r": 0.0}),
     ("+ split only where R >= 0.1 (default)", {}),
+    ("+ 8x8-pixel tiles share one pupil lattice (pupil_tile = 8)", {"pupil_tile": 8}),
+    ("+ quiet pixels (the empty field) at 8 spp (background_spp = 8)", FAST),
+    ("tiles + quiet, 4x4-pixel tiles", {**FAST, "pupil_tile": 4}),
+    ("tiles + quiet, a quiet margin of one pilot cell (8 px)", {**FAST, "quiet_margin": 8}),
     ("default without splitting (split = 0)", {"split": 0}),
     ("default with reflection = all", {"reflection": "all"}),
     ("default with condenser = disk", {"condenser": "disk"}),
@@ -148,7 +177,7 @@ def ablation(spp: int, repeats: int):
         h.render = render
         r.radiance(FRAME)
         ts = [frame_time(r) for _ in range(repeats)]
-        n = estimate_mc_noise(r, FRAME)
+        n = estimate_mc_noise(r, FRAME, pairs=PAIRS)
         out.append((name, float(np.median([u for _, u in ts])) / CORES, n["mc_noise_object"],
                     n["mc_noise_background"]))
         print(f"ablation {spp} spp: {name}: {out[-1][1]:.2f} CPU s / cores, object {out[-1][2]:.4f}, "
@@ -171,7 +200,8 @@ def bias_check(n_seeds: int, spp_path: int, spp_bf: int):
     variants = [("path", None, spp_path), ("brightfield", {}, spp_bf),
                 ("brightfield reflection=all", {"reflection": "all"}, spp_bf),
                 ("brightfield reflection=none", {"reflection": "none"}, spp_bf),
-                ("brightfield condenser=disk", {"condenser": "disk"}, spp_bf)]
+                ("brightfield condenser=disk", {"condenser": "disk"}, spp_bf),
+                ("brightfield+tiles+quiet", FAST, spp_bf)]
     h = SceneHandle.build(model, m, substrate=True, spp=spp_path)
     h.set_frame(np.eye(3), np.zeros(3), focal_z=0.0)
     out = {}
@@ -219,6 +249,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--path-spp", type=int, nargs="+", default=[16, 64, 256])
     ap.add_argument("--bf-spp", type=int, nargs="+", default=[8, 16, 32, 48, 56, 64, 128])
+    ap.add_argument("--fast-spp", type=int, nargs="+", default=[16, 32, 48, 64, 96],
+                    help="spp of the brightfield+tiles+quiet series")
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--bias-seeds", type=int, default=16)
     ap.add_argument("--bias-spp-path", type=int, default=1024)
@@ -229,10 +261,12 @@ def main() -> None:
     a = ap.parse_args()
     if a.quick:
         a.path_spp, a.bf_spp, a.repeats, a.bias_seeds, a.ablation_spp = [16, 64], [16, 64], 1, 6, 8
+        a.fast_spp = [16, 64]
         a.bias_spp_path, a.bias_spp_bf = 256, 64
-    from simbench.render import NOISE_PAIRS, estimate_mc_noise
+    from simbench.render import estimate_mc_noise
 
-    configs = [("path", s) for s in a.path_spp] + [("brightfield", s) for s in a.bf_spp]
+    configs = ([("path", s) for s in a.path_spp] + [("brightfield", s) for s in a.bf_spp]
+               + [("brightfield+tiles+quiet", s) for s in a.fast_spp])
     rends = {}
     for c in configs:
         rends[c] = make_renderer(*c)
@@ -244,13 +278,13 @@ def main() -> None:
     rows = []
     for c in configs:
         r, spp = rends[c]
-        n = estimate_mc_noise(r, FRAME)
+        n = estimate_mc_noise(r, FRAME, pairs=PAIRS)
         dt = float(np.median([w for w, _ in times[c]]))
         cpu = float(np.median([u for _, u in times[c]])) / CORES
         rows.append({"integrator": c[0], "spp": spp, "wall": dt, "t": cpu, "obj": n["mc_noise_object"],
                      "p95": n["mc_noise_object_p95"], "bg": n["mc_noise_background"],
                      "shot_mid": n["camera_shot_noise_mid_grey"], "shot_bg": n["camera_shot_noise_background"]})
-        print(f"{c[0]:12s} {spp:4d} spp: {dt:6.2f} s/frame wall, {cpu:6.2f} CPU s / {CORES} cores  MC noise object {n['mc_noise_object']:.4f} "
+        print(f"{c[0]:24s} {spp:4d} spp: {dt:6.2f} s/frame wall, {cpu:6.2f} CPU s / {CORES} cores  MC noise object {n['mc_noise_object']:.4f} "
               f"(p95 {n['mc_noise_object_p95']:.4f}) background {n['mc_noise_background']:.5f}", flush=True)
         del r
         rends[c] = None
@@ -260,23 +294,24 @@ def main() -> None:
     hi = max(y["obj"] for y in rows if y["integrator"] == "path")
     res = {}
     for key in ("t", "wall"):                          # CPU s / cores, and wall seconds
-        fits = {name: fit_power(*zip(*[(x[key], x["obj"]) for x in rows if x["integrator"] == name]))
-                for name in ("path", "brightfield")}
-        speed = [(x["spp"], x["obj"], x[key], time_for(x["obj"], *fits["path"]),
-                  time_for(x["obj"], *fits["path"]) / x[key], lo <= x["obj"] <= hi)
-                 for x in rows if x["integrator"] == "brightfield"]
-        met = [x for x in rows if x["integrator"] == "brightfield" and x["obj"] < target and x[key] <= 2.0]
-        res[key] = {"fits": fits, "speed": speed, "met": bool(met),
-                    "bf_at_target": time_for(target, *fits["brightfield"]),
-                    "path_at_target": time_for(target, *fits["path"])}
         label = "CPU s / cores" if key == "t" else "wall s"
-        for spp, o, t, tp, s, inside in speed:
-            print(f"[{label}] noise {o:.4f}: brightfield {t:.2f} s ({spp} spp), path {tp:.1f} s "
-                  f"({'interpolated' if inside else 'extrapolated'}) -> {s:.1f}x", flush=True)
-        print(f"[{label}] target: MC noise on the object < {target:.4f} (half the shot noise at mid grey) at "
-              f"<= 2 s/frame: {'met' if met else 'not met'}; brightfield fit reaches it at "
-              f"{res[key]['bf_at_target']:.2f} s/frame, path at {res[key]['path_at_target']:.0f} s/frame",
-              flush=True)
+        fits = {name: fit_power(*zip(*[(x[key], x["obj"]) for x in rows if x["integrator"] == name]))
+                for name in ("path",) + BF_SERIES}
+        res[key] = {"fits": fits, "path_at_target": time_for(target, *fits["path"])}
+        for name in BF_SERIES:
+            speed = [(x["spp"], x["obj"], x[key], time_for(x["obj"], *fits["path"]),
+                      time_for(x["obj"], *fits["path"]) / x[key], lo <= x["obj"] <= hi)
+                     for x in rows if x["integrator"] == name]
+            met = [x for x in rows if x["integrator"] == name and x["obj"] < target and x[key] <= 2.0]
+            res[key][name] = {"speed": speed, "met": [x["spp"] for x in met],
+                              "at_target": time_for(target, *fits[name])}
+            for spp, o, t, tp, sp, inside in speed:
+                print(f"[{label}] noise {o:.4f}: {name} {t:.2f} s ({spp} spp), path {tp:.1f} s "
+                      f"({'interpolated' if inside else 'extrapolated'}) -> {sp:.1f}x", flush=True)
+            print(f"[{label}] target: MC noise on the object < {target:.4f} (half the shot noise at mid "
+                  f"grey) at <= 2 s/frame: {name}: {'met at ' + str(met[0]['spp']) + ' spp' if met else 'not met'}"
+                  f"; its fit reaches it at {res[key][name]['at_target']:.2f} s/frame, path at "
+                  f"{res[key]['path_at_target']:.0f} s/frame", flush=True)
 
     abl = ablation(a.ablation_spp, a.repeats)
     bias_rows, bias_spp_path, bias_seeds = bias_check(a.bias_seeds, a.bias_spp_path, a.bias_spp_bf)
@@ -295,7 +330,7 @@ def main() -> None:
         "one process (median of the repeats).", "",
         "Scene: 640x480, default optics and gear on its slide (the bench_render scenario, frame 2: focus "
         "at the gear's mid-height), the telecentric sensor, one scene for both. Noise: after the "
-        f"diffraction PSF, per seed pair the std of the difference / sqrt 2, pooled over {NOISE_PAIRS} "
+        f"diffraction PSF, per seed pair the std of the difference / sqrt 2, pooled over {PAIRS} "
         "independent pairs (jackknife standard error over the pairs), on the object (pixels whose "
         "smoothed mean departs from the background by > 2 %: gear and halo) and on the background, as "
         "fractions of the background signal (`simbench.render.estimate_mc_noise`). Settings above 64 spp: "
@@ -309,24 +344,37 @@ def main() -> None:
                      f"{x['p95']:.4f} | {x['bg']:.5f} |")
     lines += ["", f"Camera shot noise: {rows[0]['shot_bg']:.4f} at the background level, {shot_mid:.4f} at "
               f"mid grey (half the full well); the target is MC noise on the object < {target:.4f}.", ""]
+    lines += [f"`brightfield` is the plugin with its default options; `brightfield+tiles+quiet` sets "
+              f"`[render.integrator_options]` {FAST} (8x8-pixel tiles sharing one pupil lattice, the "
+              "empty field's pixels at 8 samples; see the notes below). The presets keep the defaults: a "
+              "changed default would change the frames of every cached dataset without changing its "
+              "scenario key.", ""]
     for key, label in (("t", "CPU s / cores"), ("wall", "wall s")):
         r = res[key]
-        (ap_, bp), (ab, bb) = r["fits"]["path"], r["fits"]["brightfield"]
+        ap_, bp = r["fits"]["path"]
         lines += [f"### Equal noise, time in {label}", "",
-                  f"Power-law fits noise = a t^b: path a = {ap_:.4f}, b = {bp:.3f}; brightfield a = {ab:.4f}, "
-                  f"b = {bb:.3f}. Path's time to each brightfield noise level read off its fit "
-                  "(extrapolated below its lowest measured noise).", "",
-                  "| brightfield spp | noise | brightfield s | path s to the same noise | speed-up |",
-                  "|---:|---:|---:|---:|---:|"]
-        for spp, o, t, tp, s, inside in r["speed"]:
-            lines.append(f"| {spp} | {o:.4f} | {t:.2f} | {tp:.1f}{'' if inside else ' (extrapolated)'} | "
-                         f"{s:.1f}x |")
-        lines += ["", f"Target (object MC noise < {target:.4f} at <= 2 s/frame, {label}): "
-                  f"**{'met' if r['met'] else 'not met'}** by a measured setting; the brightfield fit reaches "
-                  f"{target:.4f} at {r['bf_at_target']:.2f} s, the path fit at {r['path_at_target']:.0f} s.", ""]
+                  f"Power-law fits noise = a t^b: path a = {ap_:.4f}, b = {bp:.3f}; "
+                  + "; ".join(f"{n} a = {r['fits'][n][0]:.4f}, b = {r['fits'][n][1]:.3f}" for n in BF_SERIES)
+                  + ". Path's time to each noise level read off its fit (extrapolated below its lowest "
+                  "measured noise).", "",
+                  "| series | spp | noise | s | path s to the same noise | speed-up |",
+                  "|---|---:|---:|---:|---:|---:|"]
+        for name in BF_SERIES:
+            for spp, o, t, tp, sp, inside in r[name]["speed"]:
+                lines.append(f"| {name} | {spp} | {o:.4f} | {t:.2f} | {tp:.1f}"
+                             f"{'' if inside else ' (extrapolated)'} | {sp:.1f}x |")
+        lines.append("")
+        for name in BF_SERIES:
+            m = r[name]["met"]
+            lines.append(f"- Target (object MC noise < {target:.4f} at <= 2 s/frame, {label}), {name}: "
+                         f"**{'met' if m else 'not met'}**"
+                         f"{' at ' + ', '.join(str(v) for v in m) + ' spp' if m else ' by a measured setting'}; "
+                         f"its fit reaches {target:.4f} at {r[name]['at_target']:.2f} s "
+                         f"(path's fit at {r['path_at_target']:.0f} s).")
+        lines.append("")
     lines += [f"## What each part does ({a.ablation_spp} spp, same frame)", "",
-              "Each row changes one thing (the brightfield rows cumulatively down to the default, then one "
-              "change from the default); time in CPU s / cores.", "",
+              "Each row changes one thing (the brightfield rows cumulatively down to the default and on to "
+              "tiles + quiet pixels, then one change from one of those); time in CPU s / cores.", "",
               "| variant | CPU s / cores | MC noise on object | MC noise on background |",
               "|---|---:|---:|---:|"]
     for name, t, o, b in abl:

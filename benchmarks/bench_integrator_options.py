@@ -38,6 +38,10 @@ SETTINGS = [
     ("pilot_stride 16", 52, {"pilot_stride": 16}),
     ("pilot_stride 16, rings 96", 52, {"pilot_stride": 16, "rings": 96}),
     ("rings 128", 48, {"rings": 128}),
+    ("tiles + quiet pixels", 48, {"pupil_tile": 8, "background_spp": 8}),
+    ("tiles + quiet pixels", 56, {"pupil_tile": 8, "background_spp": 8}),
+    ("tiles + quiet pixels, pilot_stride 16, rings 96", 56,
+     {"pupil_tile": 8, "background_spp": 8, "pilot_stride": 16, "rings": 96}),
 ]
 
 
@@ -107,7 +111,10 @@ def main(argv=None) -> None:
               "others with `[render.integrator_options]`. `pilot_stride` 16 plans the per-pixel sample "
               "counts from a pilot on every 16th pixel instead of every 8th (less pilot time), `rings` "
               "the pupil's stratification rings (more: less noise, more time); fewer `pilot_samples` "
-              "than the default 128 leave rare bright outliers (0.018 at 32).", ""]
+              "than the default 128 leave rare bright outliers (0.018 at 32). `pupil_tile` 8 lets the "
+              "8x8 pixels of a tile share one pupil lattice (their errors cancel under the PSF) and "
+              "`background_spp` 8 renders the empty field's pixels (no variance in the pilot within "
+              "32 px) with 8 samples: the two together are the recommended setting.", ""]
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / "integrator_options.md").write_text("\n".join(lines))
     print("\n".join(lines))

@@ -27,6 +27,20 @@ Where the stock path tracer's noise comes from, and what replaces it
      rank-1 (Korobov/Fibonacci) lattice** in (r^2, phi), one random shift
      per pixel and stratum (Cranley-Patterson rotation): each sample is
      uniform in its stratum (unbiased), the set evenly spread;
+   - **pixels correlated in tiles** (``pupil_tile`` = 8; the default 1
+     keeps an independent shift per pixel, see below): the 8 x 8 pixels
+     of a tile share one random shift, and pixel p of the tile adds the
+     offset (p/m, p G/m), m = 64 n (:func:`tile_generator`). Each pixel's
+     set is still a uniformly shifted n-point lattice (unbiased per pixel,
+     the same per-pixel variance), but the tile's pixels together hold one
+     m-point lattice: where the integrand changes little from pixel to
+     pixel their errors cancel, and what reaches the camera is the image
+     after the diffraction PSF (an Airy disk ~7 px across at the default
+     optics), which averages neighbouring pixels. On the default frame at
+     48 spp this lowers the object noise after the PSF from 0.0078 to
+     0.0064 (8 seed pairs, +- 0.0002-0.0004) at the same time; 4 x 4 tiles
+     give 0.0072-0.0074, an ordered-dither (Bayer) order of the pixels in the
+     tile instead of row-major 0.0067;
    - a **pilot plan** per frame: uniform pupil samples (``pilot_samples`` =
      128 per pixel on a grid every ``pilot_stride`` = 8 pixels, two samples
      per pixel in all, from a random stream of its own) give each
@@ -40,7 +54,23 @@ Where the stock path tracer's noise comes from, and what replaces it
      unbiased whatever the pilot saw. On the default gear the light that
      refraction brings into the cone from outside it comes from a narrow
      band of the annulus (rho ~ 0.65-0.85, 0.5-0.7 of the NA): the plan puts
-     most annulus samples there.
+     most annulus samples there;
+   - **quiet pixels** (``background_spp`` = 8; the default 0 keeps ``spp``
+     everywhere): where the pilot saw no
+     variance in either stratum at any pilot pixel within ``quiet_margin``
+     (32 px), only the cone is lit and nothing refracted reaches it (the
+     empty field around the object), so the pixel gets ``background_spp``
+     samples instead of ``spp`` (its own pass, the plan's cone share, its own
+     random stream); every pixel's estimate stays unbiased (the class comes
+     from the pilot's independent samples), only its sample count differs.
+     On the default frame 57 % of the pixels are quiet: the frame takes about
+     25 % less time at the same object noise. The margin matters: with one
+     pilot cell (8 px) the halo's outskirts, where the sparse pilot misses
+     the rare light refracted into the cone from far out in the pupil, fall
+     in the quiet class and their few samples carry those sparks with large
+     weights (object noise 0.0066 -> 0.0073 at 48 spp). Of the pilot's own
+     cost, its statistics are one ``bincount`` pass per moment (a loop over
+     the 65 strata took 0.5 s per frame, a fifth of the frame).
 
    The position inside the pixel is jittered uniformly (box filter, as the
    stock film). What each step buys is measured in the results file
@@ -112,8 +142,9 @@ again only through a further reflection off the sample); non-dielectric
 surfaces (e.g. a black knife edge) are BSDF-sampled once per vertex,
 without emitter sampling (unbiased, other variance).
 
-Also tried, no gain, not kept: per-pixel sample counts from a pilot (the
-noisy pixels spread over the whole halo: equal efficiency), a lattice for
+Also tried, no gain, not kept: per-pixel sample counts from a pilot inside
+the object and its halo (the noisy pixels spread over the whole halo: equal
+efficiency; the quiet pixels above are the empty field, where it pays), a lattice for
 the in-pixel position, coherent ray tracing (slower), Fresnel computed in
 the loop instead of the BSDF call (same speed), a shorter ``max_depth``
 (the time goes into the first few segments).
@@ -124,6 +155,7 @@ frames after the first reuse the compiled kernels.
 """
 from __future__ import annotations
 
+import functools
 import math
 
 from .backend import mitsuba
@@ -155,6 +187,35 @@ def korobov_generator(n: int) -> int:
     return 1
 
 
+def _lattice_min_dist2(m: int, g: int) -> float:
+    """Squared toroidal minimum distance of the rank-1 lattice {(k/m, k g/m mod 1)}."""
+    best = 2.0
+    for k in range(1, m):
+        x = k / m
+        y = (k * g % m) / m
+        x, y = min(x, 1.0 - x), min(y, 1.0 - y)
+        best = min(best, x * x + y * y)
+    return best
+
+
+@functools.lru_cache(maxsize=256)
+def tile_generator(n: int, b: int) -> int:
+    """Generator G of the m = b n point rank-1 lattice shared by a tile of b pixels.
+
+    Pixel p of the tile takes the points p, p + b, p + 2b, ... of the big
+    lattice: the n-point lattice of generator ``G mod n`` shifted by
+    (p/m, p G/m), so ``G = korobov_generator(n) + j n`` (0 <= j < b) keeps
+    each pixel's own set the stratum's lattice; j is chosen for the largest
+    minimum distance of the big lattice (its union is then evenly spread).
+    """
+    g = korobov_generator(n)
+    if b <= 1:
+        return g
+    m = b * n
+    cands = [g + j * n for j in range(b) if math.gcd(g + j * n, m) == 1] or [g]
+    return max(cands, key=lambda G: _lattice_min_dist2(m, G))
+
+
 class BrightfieldIntegrator(mi.SamplingIntegrator):
     """Deterministic-refraction path tracer with stratified, pilot-planned pupil sampling.
 
@@ -169,6 +230,16 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
     - ``pupil`` (``"strata"``, ``"sensor"``): the integrator's own pupil
       samples (telecentric sensor) or the sensor's mixture sampling through
       Mitsuba's render loop;
+    - ``pupil_tile`` (1..8, 1): side of the pixel tiles whose pupil lattices
+      are interleaved (1: an independent shift per pixel; 8 recommended);
+    - ``background_spp`` (0: off; 8 recommended), ``quiet_sd`` (0.005 of the
+      background radiance), ``quiet_margin`` (32 px): the quiet pixels'
+      sample count and how they are found;
+
+    Defaults are kept as they were when an option is added (a changed
+    default would change the frames of every cached dataset without
+    changing its scenario key); the recommended settings are opted into with
+    ``[render.integrator_options]``.
     - ``pilot`` (bool, true), ``pilot_stride`` (8 px), ``pilot_samples``
       (128), ``rings`` (64), ``defensive`` (0.05): the per-frame pilot plan;
     - ``cone_fraction`` (0.25): share of the samples in the cone without a
@@ -209,6 +280,18 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
             raise ValueError("brightfield: rings, pilot_stride >= 1, pilot_samples >= 4")
         if not 0.0 < self.defensive <= 1.0:
             raise ValueError(f"brightfield: defensive = {self.defensive} must be in (0, 1]")
+        self.background_spp = int(props.get("background_spp", 0))
+        if self.background_spp != 0 and self.background_spp < 2:
+            raise ValueError(f"brightfield: background_spp = {self.background_spp} must be 0 (off) or >= 2")
+        self.quiet_sd = float(props.get("quiet_sd", 0.005))
+        if not 0.0 <= self.quiet_sd < 1.0:
+            raise ValueError(f"brightfield: quiet_sd = {self.quiet_sd} must be in [0, 1)")
+        self.quiet_margin = int(props.get("quiet_margin", 32))
+        if self.quiet_margin < 0:
+            raise ValueError(f"brightfield: quiet_margin = {self.quiet_margin} px must be >= 0")
+        self.pupil_tile = int(props.get("pupil_tile", 1))
+        if not 1 <= self.pupil_tile <= 8:
+            raise ValueError(f"brightfield: pupil_tile = {self.pupil_tile} must be in [1, 8]")
         self.pupil = str(props.get("pupil", "strata"))
         if self.pupil not in ("strata", "sensor"):
             raise ValueError(f"brightfield: pupil = {self.pupil!r}: 'strata' or 'sensor'")
@@ -362,6 +445,54 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
         q = [1.0 / self.rings] * self.rings
         return n_c, q
 
+    def stratum_stats(self, values, stratum):
+        """Per pilot pixel and stratum: sample count and variance (ddof 1), each (P, rings + 1).
+
+        One bincount pass per moment (O(P M), not a loop over the strata); the
+        variance from the centred sums.
+        """
+        import numpy as np
+        K = self.rings
+        P = values.shape[0]
+        key = (np.arange(P)[:, None] * (K + 1) + stratum).ravel()
+        cnt = np.bincount(key, minlength=P * (K + 1)).reshape(P, K + 1)
+        v = np.asarray(values, dtype=np.float64).ravel()
+        s1 = np.bincount(key, weights=v, minlength=P * (K + 1)).reshape(P, K + 1)
+        mean = s1 / np.maximum(cnt, 1)
+        dev = v - mean.reshape(-1)[key]
+        ss = np.bincount(key, weights=dev * dev, minlength=P * (K + 1)).reshape(P, K + 1)
+        return cnt, ss / np.maximum(cnt - 1, 1)
+
+    def quiet_pixels(self, values, stratum, grid, W: int, H: int):
+        """(H, W) bool: pixels whose whole neighbourhood the pilot saw without pupil variance.
+
+        A pilot pixel is quiet where every stratum's within-pixel standard
+        deviation is at most ``quiet_sd`` times the median cone radiance (the
+        background level): an empty field, where only the cone is lit and no
+        refracted light reaches it. Its cell of the pilot grid (``stride`` px
+        square) is quiet when every cell within ``quiet_margin`` px is (the
+        halo's outskirts, where the pilot's sparse samples can miss the rare
+        refracted light that reaches the cone, stay loud). Nothing of the
+        image depends on this but the number of samples a pixel gets.
+        """
+        import numpy as np
+        st, rows, cols = grid
+        cnt, var = self.stratum_stats(values, stratum)
+        cone = np.where(stratum == 0, values, np.nan)
+        with np.errstate(all="ignore"):
+            level = float(np.nanmedian(cone)) if np.isfinite(cone).any() else 0.0
+        sd = np.sqrt(np.where(cnt >= 2, var, 0.0)).max(axis=1).reshape(rows, cols)
+        loud = ~(sd <= self.quiet_sd * max(level, 1e-12))
+        m = -(-self.quiet_margin // st)                      # in pilot cells, rounded up
+        pad = np.pad(loud, m, mode="edge")
+        near = np.zeros_like(loud)
+        for dy in range(2 * m + 1):
+            for dx in range(2 * m + 1):
+                near |= pad[dy:dy + rows, dx:dx + cols]
+        ry = np.minimum(np.arange(H) // st, rows - 1)
+        rx = np.minimum(np.arange(W) // st, cols - 1)
+        return ~near[ry[:, None], rx[None, :]]
+
     def plan_from_pilot(self, values, stratum, spp: int, frac_c: float):
         """Neyman allocation from pilot samples.
 
@@ -375,17 +506,10 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
         import numpy as np
         K = self.rings
         area = np.array([frac_c] + [(1.0 - frac_c) / K] * K)
-        sd = np.zeros(K + 1)
-        for s in range(K + 1):
-            m = stratum == s
-            cnt = m.sum(axis=1)
-            ok = cnt >= 2
-            if not ok.any():
-                continue
-            x = np.where(m, values, 0.0)
-            mean = x.sum(axis=1) / np.maximum(cnt, 1)
-            var = (np.where(m, (values - mean[:, None]) ** 2, 0.0).sum(axis=1) / np.maximum(cnt - 1, 1))
-            sd[s] = np.sqrt(var[ok].mean())
+        cnt, var = self.stratum_stats(values, stratum)
+        ok = cnt >= 2
+        n_ok = ok.sum(axis=0)
+        sd = np.sqrt(np.where(ok, var, 0.0).sum(axis=0) / np.maximum(n_ok, 1))
         a = area * sd
         if a.sum() <= 0.0:
             return self.default_plan(spp)
@@ -424,15 +548,63 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
                                  0, self.rings - 1))
         stratum = dr.select(r2 < na_c * na_c, mi.UInt32(0), ring + 1)
         dr.eval(L, stratum)
+        self.last_pilot_grid = (st, ys.shape[0], ys.shape[1])
         return (np.asarray(L, dtype=np.float64).reshape(P, M), np.asarray(stratum).reshape(P, M))
 
-    def _pass(self, scene, sensor, seed_o, spp: int, plan):
-        """Mean radiance of every pixel at ``spp`` samples with the pupil ``plan``.
+    def _lattice(self, n_c: int, n_a: int) -> dict:
+        """Opaque lattice sizes and generators of the two pupil strata (a new plan reuses the kernel)."""
+        B = self.pupil_tile ** 2
+        return {"nc": dr.opaque(mi.UInt32, n_c), "na": dr.opaque(mi.UInt32, n_a),
+                "gc": dr.opaque(mi.UInt32, korobov_generator(n_c)),
+                "ga": dr.opaque(mi.UInt32, korobov_generator(n_a)),
+                "Gc": dr.opaque(mi.UInt32, tile_generator(n_c, B)),
+                "Ga": dr.opaque(mi.UInt32, tile_generator(n_a, B))}
+
+    def _pupil_unit(self, seed_o, px, py, j, W: int, lat: dict):
+        """(in cone, x, y): sample j of pixel (px, py) on the unit square of its stratum.
+
+        Samples 0 .. n_c - 1 of a pixel are the cone's, the rest the
+        annulus's; each stratum's samples form a rank-1 lattice of n points
+        and generator g, shifted by a uniform random vector (Cranley-Patterson
+        rotation), so each sample is uniform on the square (unbiased). With
+        ``pupil_tile`` = t > 1 the t x t pixels of a tile share one random
+        shift, and pixel p (row-major rank in the tile) adds (p/m, p G/m) to
+        it, m = t^2 n, G = :func:`tile_generator`: its set is still a shifted
+        n-point lattice, uniform, and the tile's pixels together hold the
+        m-point lattice, so the errors of neighbouring pixels cancel in what
+        the diffraction PSF averages over them.
+        """
+        in_c = j < lat["nc"]
+        k = dr.select(in_c, j, j - lat["nc"])
+        N = dr.select(in_c, lat["nc"], lat["na"])
+        g = dr.select(in_c, lat["gc"], lat["ga"])
+        tl = self.pupil_tile
+        stratum = dr.select(in_c, 0, 1)
+        if tl > 1:
+            tile = (py // tl) * ((W + tl - 1) // tl) + px // tl
+            p_in = (py % tl) * tl + px % tl
+            s0, s1 = mi.sample_tea_32(seed_o ^ 0x5BD1E995, tile * 2 + stratum)
+            M = N * (tl * tl)
+            G = dr.select(in_c, lat["Gc"], lat["Ga"])
+            off_x = mi.Float(p_in) / mi.Float(M)
+            off_y = mi.Float((p_in * G) % M) / mi.Float(M)
+        else:
+            s0, s1 = mi.sample_tea_32(seed_o ^ 0x5BD1E995, (py * W + px) * 2 + stratum)
+            off_x = off_y = mi.Float(0.0)
+        Nf = mi.Float(N)
+        x = mi.Float(k) / Nf + mi.Float(s0 >> 8) * (1.0 / 16777216.0) + off_x
+        y = mi.Float((k * g) % N) / Nf + mi.Float(s1 >> 8) * (1.0 / 16777216.0) + off_y
+        return in_c, x - dr.floor(x), y - dr.floor(y)
+
+    def _pass(self, scene, sensor, seed_o, spp: int, plan, pixels=None):
+        """Mean radiance at ``spp`` samples with the pupil ``plan``: of every pixel
+        (row-major), or of the pixels whose flat indices ``pixels`` (UInt32) lists.
 
         The plan's numbers enter as opaque values: a new plan reuses the kernel.
         """
         W, H = sensor.width, sensor.height
-        n = W * H * spp
+        n_pix = W * H if pixels is None else dr.width(pixels)
+        n = n_pix * spp
         if n > 2 ** 32:
             raise ValueError(f"brightfield: {W}x{H} x {spp} spp = {n} samples exceeds 2^32")
         n_c, q = plan
@@ -440,10 +612,7 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
         K = self.rings
         na, na_c = sensor.na, sensor.na_c
         frac_c = (na_c / na) ** 2
-        nc_o = dr.opaque(mi.UInt32, n_c)
-        na_o = dr.opaque(mi.UInt32, n_a)
-        gc_o = dr.opaque(mi.UInt32, korobov_generator(n_c))
-        ga_o = dr.opaque(mi.UInt32, korobov_generator(n_a))
+        lat = self._lattice(n_c, n_a)
         cdf = [0.0]
         for v in q:
             cdf.append(cdf[-1] + v)
@@ -454,29 +623,18 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
         r2b = self.ring_bounds(na, na_c)
 
         idx = dr.arange(mi.UInt32, n)
-        pix = idx // spp
-        j = idx - pix * spp
+        slot = idx // spp
+        j = idx - slot * spp
+        pix = slot if pixels is None else dr.gather(mi.UInt32, pixels, slot)
         py = pix // W
         px = pix - py * W
-        v0, v1 = mi.sample_tea_32(seed_o, idx)
+        v0, v1 = mi.sample_tea_32(seed_o, pix * spp + j)
         rng = mi.PCG32(n, mi.UInt64(v0), mi.UInt64(v1))
         # film position: uniform jitter in the pixel (box filter)
         jx = rng.next_float32()
         jy = rng.next_float32()
         s2 = mi.Point2f((mi.Float(px) + jx) / W, (mi.Float(py) + jy) / H)
-        # pupil: cone and annulus strata, each a randomly shifted rank-1 lattice
-        in_c = j < nc_o
-        k = dr.select(in_c, j, j - nc_o)
-        N = dr.select(in_c, nc_o, na_o)
-        g = dr.select(in_c, gc_o, ga_o)
-        s0, s1 = mi.sample_tea_32(seed_o ^ 0x5BD1E995, pix * 2 + dr.select(in_c, 0, 1))
-        sx = mi.Float(s0 >> 8) * (1.0 / 16777216.0)
-        sy = mi.Float(s1 >> 8) * (1.0 / 16777216.0)
-        Nf = mi.Float(N)
-        x = mi.Float(k) / Nf + sx
-        x = x - dr.floor(x)
-        y = mi.Float((k * g) % N) / Nf + sy
-        y = y - dr.floor(y)
+        in_c, x, y = self._pupil_unit(seed_o, px, py, j, W, lat)
         # annulus: x through the rings' CDF (piecewise-uniform density in r^2)
         r2_a = mi.Float(r2b[0])
         w_a = mi.Float(wring_o[0])
@@ -495,14 +653,26 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
         L = dr.select(dr.isfinite(L), L, 0.0)
         return dr.block_sum(wgt * L, spp) * (1.0 / spp)
 
-    def plan(self, scene, sensor, seed, spp: int):
-        """The pupil plan of a frame: (n_cone, ring shares), from a pilot when enabled."""
+    def plan(self, scene, sensor, seed, spp: int, with_quiet: bool = False):
+        """The pupil plan of a frame: (n_cone, ring shares), from a pilot when enabled.
+
+        With ``with_quiet``: (plan, quiet pixel mask or None), the mask from
+        the same pilot (:meth:`quiet_pixels`; None without a pilot or with
+        ``background_spp = 0``).
+        """
         if not self.pilot or spp < 4:
-            return self.default_plan(spp)
+            plan = self.default_plan(spp)
+            return (plan, None) if with_quiet else plan
         seed_o = mi.UInt32(seed)
         dr.make_opaque(seed_o)
         vals, strata = self._pilot(scene, sensor, seed_o)
-        return self.plan_from_pilot(vals, strata, spp, (sensor.na_c / sensor.na) ** 2)
+        plan = self.plan_from_pilot(vals, strata, spp, (sensor.na_c / sensor.na) ** 2)
+        if not with_quiet:
+            return plan
+        quiet = None
+        if self.background_spp:
+            quiet = self.quiet_pixels(vals, strata, self.last_pilot_grid, sensor.width, sensor.height)
+        return plan, quiet
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
         if isinstance(sensor, int):
@@ -513,11 +683,26 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
             return mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop, evaluate)
         W, H = sensor.width, sensor.height
         with dr.suspend_grad():
-            plan = self.plan(scene, sensor, seed, spp)
+            plan, quiet = self.plan(scene, sensor, seed, spp, with_quiet=True)
             self.last_plan = plan
             seed_o = mi.UInt32(seed)
             dr.make_opaque(seed_o)
-            img = self._pass(scene, sensor, seed_o, spp, plan)
+            spp_q = self.background_spp
+            self.last_quiet_fraction = 0.0 if quiet is None else float(quiet.mean())
+            if quiet is None or not quiet.any() or not 2 <= spp_q < spp:
+                img = self._pass(scene, sensor, seed_o, spp, plan)
+            else:
+                import numpy as np
+                flat = quiet.ravel()
+                loud = mi.UInt32(np.flatnonzero(~flat).astype(np.uint32))
+                calm = mi.UInt32(np.flatnonzero(flat).astype(np.uint32))
+                n_c, q = plan
+                plan_q = (min(spp_q - 1, max(1, int(round(n_c * spp_q / spp)))), q)
+                img = dr.zeros(mi.Float, W * H)
+                if dr.width(loud):
+                    dr.scatter(img, self._pass(scene, sensor, seed_o, spp, plan, loud), loud)
+                # the quiet pixels' own random streams (another seed)
+                dr.scatter(img, self._pass(scene, sensor, seed_o ^ 0x68E31DA4, spp_q, plan_q, calm), calm)
             out = mi.TensorXf(img, shape=(H, W, 1))
             if evaluate:
                 dr.eval(out)

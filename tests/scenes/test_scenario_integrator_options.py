@@ -51,7 +51,7 @@ def test_an_empty_table_is_the_same_as_no_table():
 
 @pytest.mark.parametrize("render,field,words", [
     ({"integrator": "brightfield", "integrator_options": {"foo": 1}},
-     "render.integrator_options.foo", "allowed: condenser"),
+     "render.integrator_options.foo", "allowed: background_spp, condenser"),
     ({"integrator": "brightfield", "integrator_options": {"split_min_r": 1.5}},
      "render.integrator_options.split_min_r", "[0.0, 1.0]"),
     ({"integrator": "brightfield", "integrator_options": {"split_min_r": "0.2"}},

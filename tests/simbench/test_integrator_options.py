@@ -12,7 +12,8 @@ from simbench.integrator import CONDENSER_MODES, REFLECTION_MODES  # noqa: E402
 #: a valid value other than the plugin's default, for every option of INTEGRATOR_OPTIONS
 NON_DEFAULT = {"reflection": "all", "split": 2, "split_min_r": 0.3, "condenser": "disk",
                "pupil": "sensor", "pilot": False, "pilot_stride": 4, "pilot_samples": 32,
-               "rings": 8, "defensive": 0.2, "cone_fraction": 0.4}
+               "rings": 8, "defensive": 0.2, "cone_fraction": 0.4, "pupil_tile": 2,
+               "background_spp": 4, "quiet_sd": 0.01, "quiet_margin": 8}
 
 
 def tiny(integrator="brightfield", spp=8, **opts):

@@ -82,11 +82,12 @@ def test_known_noise_is_recovered_with_an_honest_standard_error():
 
 
 def test_more_pairs_scatter_less_on_a_tiny_render():
-    """A 48x40 brightfield render (no reflections, no pilot: near-Gaussian pupil noise), 12
-    calls of each: 4 pairs scatter less than 1 (ideal 0.5; measured 0.25-0.51 over six
+    """A 48x40 brightfield render (no reflections, no pilot, no pixel tiles: near-Gaussian,
+    independent pupil noise), 12 calls of each: 4 pairs scatter less than 1 (ideal 0.5; measured 0.25-0.51 over six
     seed sets) and the reported standard error matches the scatter (0.5-1.2 measured)."""
     sc = scenario(frames=24, integrator="brightfield",
-                  integrator_options={"pilot": False, "reflection": "none"})
+                  integrator_options={"pilot": False, "reflection": "none",
+                                      "pupil_tile": 1})
     r = FrameRenderer(sc)
     key = "mc_noise_object"
     e4, se4, res = scatter(r, key, 4, 12)
