@@ -12,6 +12,9 @@ Section II-E of the paper, on plain arrays:
 - :mod:`.orientation`: 3-D orientation by online model-based templates.
 - :mod:`.spin`: the rotation about the optical axis from the teeth's
   angular harmonic (where the templates fail on a defocused phase object).
+- :mod:`.tilt`: the out-of-plane tilt from the two caps' outlines (a
+  two-face image model of the transparent prism; the sign from which
+  outline is sharp).
 - :mod:`.kalman`: linear Kalman filter (pure functions and a small class).
 """
 from .contour import ContourResult, extract_contour, REFERENCE_POINTS
@@ -26,6 +29,7 @@ from .kalman import (KalmanPrediction, KalmanUpdate, predict, update, KalmanFilt
                      Pose, PoseChart)
 from .silhouette import SilhouetteRenderer, render_silhouette, projected_bbox, window_around
 from .spin import SpinMeasurement, measure_spin, symmetry_order
+from .tilt import TiltResult, TwoFaceTilt
 
 __all__ = ["ContourResult", "extract_contour", "REFERENCE_POINTS",
            "ContourOffsetCurve", "fit_contour_offset",
@@ -39,4 +43,4 @@ __all__ = ["ContourResult", "extract_contour", "REFERENCE_POINTS",
            "pose_constant_velocity_model", "pose_to_measurement", "state_to_pose", "recentre",
            "Pose", "PoseChart",
            "SilhouetteRenderer", "render_silhouette", "projected_bbox", "window_around",
-           "SpinMeasurement", "measure_spin", "symmetry_order"]
+           "SpinMeasurement", "measure_spin", "symmetry_order", "TiltResult", "TwoFaceTilt"]
