@@ -69,6 +69,7 @@ from .focus import get as focus_get, measure as focus_measure, measure_frames
 from .pose.contour_offset import fit_contour_offset
 from .pose.spin import annulus_of, measure_spin, symmetry_order
 from .pose.symmetry_centre import symmetry_centre
+from .pose.tilt import TwoFaceTilt
 from .pose.phase import phase_side
 from .pose import (KalmanFilter, TemplateOrientationEstimator, extract_contour, mirror_twin,
                    pose_constant_velocity_model, pose_to_measurement, recentre,
@@ -409,6 +410,15 @@ class PaperTracker:
         Its noise ``spin_sigma_scale_deg / |c|`` (0.15 deg), the gate on the
         coefficient's magnitude |c| (0.02) and on the step from the
         prediction (6 deg, and at most 45/N: half the aliasing period).
+    tilt_cue : bool
+        When the templates are rejected, also measure the out-of-plane tilt
+        with the two-face image model (:class:`estimators.pose.tilt.TwoFaceTilt`;
+        objects with two flat faces along the model's z, e.g. the gear), the
+        near face chosen from the last stage estimate against the calibration
+        (each cap's in-focus stage from the features' and the caps' heights).
+        An accepted tilt enters the Kalman filter across the optical axis
+        with standard deviation ``tilt_sigma_deg`` (1.5 deg). False by default
+        (about 0.1 s per frame; results/benchmarks/tilt.md).
     position : {"symmetry", "contour"}
         Where the position measurement comes from. ``"symmetry"`` (default,
         ours): the image's centre of N-fold symmetry
@@ -479,6 +489,7 @@ class PaperTracker:
                  contour_bias_max_deg: float = 5.0, contour_bias_window_um: float = 2.0,
                  spin_cue: bool = True, spin_sigma_scale_deg: float = 0.15,
                  spin_min_amplitude: float = 0.02, spin_max_step_deg: float = 6.0,
+                 tilt_cue: bool = False, tilt_sigma_deg: float = 1.5,
                  stage_fusion: bool = True, stage_fusion_max_gap_um: float = 3.0,
                  stage_fusion_floor_um: float = 0.1,
                  local_max_height_misfit_um: float | None = 2.0,
@@ -558,6 +569,13 @@ class PaperTracker:
         self.spin_min_amplitude = float(spin_min_amplitude)
         self.spin_max_step_deg = float(spin_max_step_deg)
         self._spin_order = 1
+        if not isinstance(tilt_cue, (bool, np.bool_)):
+            raise ConfigError("tilt_cue", tilt_cue, "must be True or False")
+        self.tilt_cue = bool(tilt_cue)
+        if not (np.isfinite(tilt_sigma_deg) and tilt_sigma_deg > 0):
+            raise ConfigError("tilt_sigma_deg", tilt_sigma_deg, "must be a finite angle > 0 deg")
+        self.tilt_sigma_deg = float(tilt_sigma_deg)
+        self._tilt = None
         if not isinstance(stage_fusion, (bool, np.bool_)):
             raise ConfigError("stage_fusion", stage_fusion, "must be True or False")
         self.stage_fusion = bool(stage_fusion)
@@ -679,6 +697,11 @@ class PaperTracker:
         self._local_names = names
         self._local_idx = model.feature_index(names)
         self._spin_order = symmetry_order(model.symmetries)
+        if self.tilt_cue:
+            try:
+                self._tilt = TwoFaceTilt(model, microscope)
+            except ValueError as exc:
+                raise ConfigError("tilt_cue", True, f"the model has no two flat faces: {exc}") from None
 
     def _check_frame(self, frame, shape) -> str:
         """Why ``frame`` cannot be used ("" if it can)."""
@@ -806,6 +829,28 @@ class PaperTracker:
         r0 = int(np.clip(round(cv - h / 2.0), 0, H - h))
         c0 = int(np.clip(round(cu - w / 2.0), 0, W - w))
         return (r0, r0 + h, c0, c0 + w)
+
+    def _near_cap(self, R) -> str | None:
+        """The cap ("top": the model's +z face, or "bottom") nearer to the focal
+        plane at the last stage estimate, None without one or a calibration.
+
+        Each cap is in focus at s0 - h_cap(R) / k (h_cap its world height over the
+        origin, k the axial scale, the tracker's convention of
+        ``_local_stage_robust``), s0 the stage where the origin was in focus at
+        calibration: the median of b_i + h_i(R_cal) / k over the local features.
+        """
+        if self.calibration_pose is None or self._tilt is None or not np.isfinite(self._stage_z):
+            return None
+        b = np.asarray(self.local_calibration_stage.b, float)
+        ok = np.isfinite(b)
+        if not ok.any():
+            return None
+        k = self.microscope.optics.axial_scale
+        s0 = float(np.median(b[ok] + self._heights(self.calibration_pose[0])[ok] / k))
+        R = np.asarray(R, float)
+        d = {cap: abs(self._stage_z - (s0 - R[2, 2] * z / k))
+             for cap, z in (("top", self._tilt.z_top), ("bottom", self._tilt.z_bot))}
+        return min(d, key=d.get)
 
     def _heights(self, R) -> np.ndarray:
         """World z of the local features relative to the model origin (um)."""
@@ -1656,7 +1701,7 @@ class PaperTracker:
         ta = time.perf_counter()
         move = symmetric_geodesic_deg(ori.R, R_pred, self.model.symmetries)
         accepted = ori.score >= self.min_template_score and move <= self.max_template_step_deg
-        spin = None
+        spin = tilt = near = None
         if accepted:
             z = pose_to_measurement(ori.R, np.r_[ori.t[:2], 0.0], self._R_ref,
                                     self.model.symmetries, R_pred)[_MEAS_IDX]
@@ -1701,6 +1746,21 @@ class PaperTracker:
                     spin = replace(spin, valid=False, reason=spin.reason or (
                         f"step {spin.delta_deg:.1f} deg beyond {max_step:g} deg "
                         "(spin_max_step_deg, at most 45/N)"))
+            near = self._near_cap(R_pred) if self._tilt is not None else None
+            if near is not None:
+                tt = time.perf_counter()
+                spun = spin is not None and spin.valid
+                R0 = rot_z(math.radians(spin.delta_deg)) @ R_pred if spun else R_pred
+                tilt = self._tilt.measure(frame, R0, xy, near)
+                timings["tilt"] = time.perf_counter() - tt
+                ta += timings["tilt"]           # (not counted twice in the Kalman line)
+                if tilt.valid:
+                    # the whole rotation measured: across the optical axis by the tilt,
+                    # along it by the spin where that was measured
+                    z[2:5] = pose_to_measurement(tilt.R, np.zeros(3), self._R_ref)[3:6]
+                    st = math.radians(self.tilt_sigma_deg)
+                    s_ax = math.radians(spin.sigma_deg) ** 2 if spun else big
+                    Rm[2:5, 2:5] = s_ax * np.outer(a, a) + st ** 2 * (np.eye(3) - np.outer(a, a))
             kf.update(z, R=Rm)
             # no tilt measured: stop the rotation where it is (extrapolating a noisy
             # angular rate over many unmeasured frames drifts without bound), all but
@@ -1779,8 +1839,11 @@ class PaperTracker:
             reasons.append("mirror twin not ruled out (tilt sign)")
         if not accepted:
             searched = "" if ori.n_polls else ", not searched"
-            how = ("spin from the tooth harmonic, tilt predicted" if spin is not None and spin.valid
-                   else "orientation predicted")
+            tilt_note = ("tilt from the two faces" if tilt is not None and tilt.valid
+                         else "tilt predicted")
+            how = (f"spin from the tooth harmonic, {tilt_note}" if spin is not None and spin.valid
+                   else ("orientation predicted" if tilt_note == "tilt predicted"
+                         else f"spin predicted, {tilt_note}"))
             reasons.append(f"template rejected (IoU {ori.score:.3f}, move {move:.2f} deg{searched}): "
                            f"{how}, position from the "
                            f"{'centre of symmetry' if sym_uv is not None else 'contour'}")
@@ -1808,4 +1871,8 @@ class PaperTracker:
                                "spin_delta_deg": math.nan if spin is None else spin.delta_deg,
                                "spin_sigma_deg": math.nan if spin is None else spin.sigma_deg,
                                "spin_amplitude": math.nan if spin is None else spin.amplitude,
+                               "tilt_used": bool(tilt is not None and tilt.valid),
+                               "tilt_near": near,
+                               "tilt_gain": math.nan if tilt is None else tilt.gain,
+                               "tilt_twin_ratio": math.nan if tilt is None else tilt.twin_ratio,
                                "timings": dict(timings)})

@@ -127,6 +127,9 @@ EXPERIMENTS: dict[str, Experiment] = {
         calibration={"preset": "calibration", "frames": 53, "sample": {"substrate": False}},
         sequence={"preset": "rotate-and-translate", "frames": 60},
         placement="estimators.paper:GlobalDepthEstimator",
+        # the two-face tilt cue (off by default): the gear's tilt, up to 9 deg here,
+        # is what neither the templates nor the spin cue measure on these frames
+        estimator_options={"tilt_cue": True},
         floors={"rotation_deg": 1.0, "xy_px": 0.5, "depth_rmse_um": 0.5}, relative_feature_depth=True),
     "smoke": Experiment(
         name="smoke",
@@ -238,6 +241,8 @@ def _diagnostics(result, seq_ds, cal_ds=None, est=None) -> dict:
         out["template_accepted_fraction"] = float(np.mean([bool(a) for a in acc]))
         spin = [bool(e.get("spin_used")) for e in result.extra if "template_accepted" in e]
         out["spin_used_fraction"] = float(np.mean(spin))
+        tilt = [bool(e.get("tilt_used")) for e in result.extra if "template_accepted" in e]
+        out["tilt_used_fraction"] = float(np.mean(tilt))
         src = [e.get("position_source") for e in result.extra if "template_accepted" in e]
         out["symmetry_position_fraction"] = float(np.mean([x == "symmetry" for x in src]))
     if np.isfinite(result.uv).all(axis=1).sum() > 2:
@@ -474,8 +479,12 @@ def _assessment(ex, scores, noise, pooled=None, diag=None) -> list[str]:
                    "the overlap of template and filled contour and by the step from the Kalman "
                    "prediction); on "
                    f"{100 * diag.get('spin_used_fraction', 0.0):.0f} % the rotation about the optical "
-                   "axis came from the teeth's angular harmonic (spin cue, the tilt predicted); on the "
-                   "others the orientation is the prediction.")
+                   "axis came from the teeth's angular harmonic (spin cue)"
+                   + (f", on {100 * diag['tilt_used_fraction']:.0f} % the tilt from the two faces' "
+                      "outlines (tilt cue, results/benchmarks/tilt.md; elsewhere the tilt predicted: "
+                      "the near face 3 um or more from focus blurs both outlines)"
+                      if diag.get("tilt_used_fraction") else ", the tilt predicted")
+                   + "; on the others the orientation is the prediction.")
     if diag.get("peak_fraction"):
         out.append(f"- {100 * diag['peak_fraction']:.0f} % of the fresh estimates sit exactly at a "
                    "feature's focus: the measured sharpness exceeded the fitted Gaussian's peak (the "

@@ -46,8 +46,17 @@ of 30 frames, rotation error 1.7 deg mean (2.6 max) against 7.2 deg for the
 untilted start, the twin ratio 0.46-0.76 (the right sign) on all of them;
 where the near face is 3 um or more from focus the fit explains hardly more
 than the untilted pose (``gain`` < 0.1) and the frame is rejected. About
-0.1 s per call (some 100 templates at a third of the resolution): an offline
-cue, not yet part of :class:`estimators.tracker.PaperTracker`.
+0.1 s per call (some 100 templates at a third of the resolution). The same
+on the path-traced frames of that trajectory (15 of 30, 1.8 deg).
+:class:`estimators.tracker.PaperTracker` uses it with ``tilt_cue=True`` (off
+by default) where the templates are rejected.
+
+Regime: the model is geometric optics of a thick, strongly refracting body
+(the gear: 11 um of IP-L in water, tens of radians of phase), which the
+bench's ray-traced frames are. On a weak phase object whose frames follow
+the transport-of-intensity equation (``estimators.synthetic``: the edges are
+bipolar lines, not regions) it does not hold: it fits some of those frames
+well at a wrong tilt, and the gates do not catch it.
 """
 from __future__ import annotations
 
@@ -140,7 +149,7 @@ class TwoFaceTilt:
 
     def __init__(self, model, microscope: Microscope, *, scale: float = 1.0 / 3.0,
                  blur_grid_px=(2.0, 6.0, 12.0, 20.0), steps_deg=(2.0, 1.0, 0.5),
-                 min_gain: float = 0.1, max_twin_ratio: float = 0.97, margin_px: float = 40.0,
+                 min_gain: float = 0.1, max_twin_ratio: float = 0.8, margin_px: float = 40.0,
                  normal_tol: float = 1e-3):
         if not isinstance(microscope, Microscope):
             raise TypeError(f"microscope: expected scenes.camera.Microscope, got {type(microscope).__name__}")
@@ -163,6 +172,7 @@ class TwoFaceTilt:
         if not z_top > z_bot:
             raise ValueError(f"model: the +z face (z = {z_top:g}) is not above the -z face (z = {z_bot:g})")
         self.height_um = z_top - z_bot
+        self.z_top, self.z_bot = z_top, z_bot
         self.microscope = microscope
         self.scale = float(scale)
         self.blur_grid_px = tuple(float(b) for b in blur_grid_px)

@@ -766,6 +766,62 @@ def test_spin_from_the_tooth_harmonic_when_templates_are_rejected():
         PaperTracker(spin_max_step_deg=0)
 
 
+@pytest.fixture(scope="module")
+def phase_run():
+    frames = np.stack([render(R_CAL, world_t(T_CAL_XY, s), s, seed=100 + i, absorb=0.0)
+                       for i, s in enumerate(S_CAL)])
+    return CalibrationRun(frames=frames, stage_z=S_CAL, microscope=MIC, model=GEAR,
+                          clicks=clicks_for(R_CAL, world_t(T_CAL_XY, 0.0), seed=1))
+
+
+def test_tilt_cue_picks_the_cap_near_focus_and_reports_what_it_did(phase_run):
+    """``tilt_cue``: the cap nearer to the focal plane follows the stage (each cap in
+    focus at s0 - h_cap / k, the other one when the object is upside down); the cue
+    runs where the templates are rejected and reports its near cap, twin ratio and
+    use; a model without two flat faces is refused. (These synthetic frames are a
+    weak phase object under the transport-of-intensity equation, a regime the cue's
+    geometric-optics model does not describe: it is accepted on some of them and
+    moves the tilt the wrong way, one reason it is off by default.)"""
+    import trimesh
+    from scenes.model import ObjectModel
+    tr = PaperTracker(min_template_score=1.01, tilt_cue=True)
+    tr.calibrate(phase_run)
+    k = MIC.optics.axial_scale
+    b = np.asarray(tr.local_calibration_stage.b, float)
+    s0 = float(np.median(b + tr._heights(tr.calibration_pose[0]) / k))
+    h = tr._tilt.height_um
+    for stage, near in ((s0 + h / k, "bottom"), (s0 - h / k, "top"),
+                        (s0 + 0.1, "bottom"), (s0 - 0.1, "top")):
+        tr._stage_z = stage
+        assert tr._near_cap(np.eye(3)) == near, (stage, s0)
+        # upside down, the other cap is the lower one
+        assert tr._near_cap(np.diag([1.0, -1.0, -1.0])) == ("top" if near == "bottom" else "bottom")
+    s, poses = sequence(12)
+    seq = [render(R, t, s[i], seed=500 + i, absorb=0.0) for i, (R, t) in enumerate(poses)]
+    tr = PaperTracker(min_template_score=1.01, tilt_cue=True)
+    tr.calibrate(phase_run)
+    tr.reset(InitialGuess(microscope=MIC, model=GEAR, clicks=clicks_for(*poses[0], seed=2),
+                          stage_z=float(s[0])))
+    ests = [tr.estimate(f) for f in seq]
+    assert all(e.valid for e in ests)
+    # the sequence's stage stays on one side of s0 (-0.9 to -0.4 um): one cap is the
+    # near one throughout
+    assert {e.extra["tilt_near"] for e in ests[1:]} == {"top"}
+    assert all(np.isfinite(e.extra["tilt_twin_ratio"]) for e in ests[1:])
+    used = [e.extra["tilt_used"] for e in ests]
+    assert any(used) and not all(used)
+    assert all(("tilt from the two faces" in e.reason) == u for e, u in zip(ests, used))
+    assert all("tilt" in e.extra["timings"] for e in ests[1:])
+    ball = ObjectModel(mesh=trimesh.creation.icosphere(subdivisions=2, radius=5.0),
+                       feature_names=["c_top"], feature_points=np.zeros((1, 3)))
+    run_ball = CalibrationRun(frames=phase_run.frames, stage_z=S_CAL, microscope=MIC, model=ball,
+                              clicks=phase_run.clicks)
+    with pytest.raises(ConfigError, match="tilt_cue"):
+        PaperTracker(tilt_cue=True).calibrate(run_ball)
+    with pytest.raises(ConfigError, match="tilt_sigma_deg"):
+        PaperTracker(tilt_sigma_deg=0.0)
+
+
 def test_local_guess_settles_a_start_at_the_peak():
     """``global_side_cue="local_guess"`` (default): a sequence starting inside the
     global peak zone has a guessed branch; the first frame whose window-mean cue
