@@ -221,13 +221,25 @@ class TwoFaceTilt:
         c = np.linalg.solve(G, b[..., None])[..., 0]
         return float(y @ y) - np.einsum("ki,ki->k", c, b)
 
-    def _fit(self, y, R, t_xy, near, blur, win):
-        far = "top" if near == "bottom" else "bottom"
-        bn = self._blur(self._coverages(R, t_xy, near, win), blur)
-        bf = self._blur(self._coverages(R, t_xy, far, win), blur + self.far_extra_px)
-        bn, bf = bn.reshape(len(R), -1), bf.reshape(len(R), -1)
+    def _fit(self, y, R, t_xy, near, blur, win, cover=None):
+        """Residuals of the K poses R at one near-face blur; ``cover`` (near, far)
+        coverages from :meth:`_cover` when already rendered."""
+        cn, cf = self._cover(R, t_xy, near, win) if cover is None else cover
+        bn = self._blur(cn, blur).reshape(len(cn), -1)
+        bf = self._blur(cf, blur + self.far_extra_px).reshape(len(cf), -1)
         cols = np.stack([bn * bf, bn * (1 - bf), bf * (1 - bn)], axis=1)
         return self._residuals(y, cols)
+
+    def _cover(self, R, t_xy, near, win):
+        far = "top" if near == "bottom" else "bottom"
+        return (self._coverages(R, t_xy, near, win).copy(), self._coverages(R, t_xy, far, win))
+
+    def _best_blur(self, y, R1, t_xy, near, win):
+        """(blur, residual) of one pose over the blur grid (one render)."""
+        cover = self._cover(R1[None], t_xy, near, win)
+        res = [float(self._fit(y, R1[None], t_xy, near, b, win, cover)[0]) for b in self.blur_grid_px]
+        k = int(np.argmin(res))
+        return self.blur_grid_px[k], res[k]
 
     # ---------------------------------------------------------------- measure
     def measure(self, frame, R, t_xy, near: str) -> TiltResult:
@@ -265,10 +277,8 @@ class TwoFaceTilt:
         win = (int(round(r0 * self.scale)), int(round(c0 * self.scale)), h_s, w_s)
         n = 0
         # the near face's blur at the start pose
-        res_b = np.array([self._fit(y, R[None], t, near, b, win)[0] for b in self.blur_grid_px])
-        n += len(res_b)
-        blur = self.blur_grid_px[int(np.argmin(res_b))]
-        res0 = float(res_b.min())
+        blur, res0 = self._best_blur(y, R, t, near, win)
+        n += len(self.blur_grid_px)
         # compass search about world x and y at the current blur, then the blur again
         # at the estimate; repeated while the blur changes (a wrong tilt looks
         # blurrier: the start's blur is too wide for the tilted pose)
@@ -287,10 +297,8 @@ class TwoFaceTilt:
                         break
                     best, d = float(res[k]), cand[k]
             R_best = _axis_rotations(np.r_[np.radians(d), 0.0][None])[0] @ R
-            res_b = np.array([self._fit(y, R_best[None], t, near, b, win)[0] for b in self.blur_grid_px])
-            n += len(res_b)
-            new_blur = self.blur_grid_px[int(np.argmin(res_b))]
-            best = float(res_b.min())
+            new_blur, best = self._best_blur(y, R_best, t, near, win)
+            n += len(self.blur_grid_px)
             if new_blur == blur:
                 break
             blur = new_blur
