@@ -418,7 +418,7 @@ class PaperTracker:
         (each cap's in-focus stage from the features' and the caps' heights).
         An accepted tilt enters the Kalman filter across the optical axis
         with standard deviation ``tilt_sigma_deg`` (1.5 deg). False by default
-        (about 0.1 s per frame; results/benchmarks/tilt.md).
+        (about 50 ms per frame; results/benchmarks/tilt.md).
     position : {"symmetry", "contour"}
         Where the position measurement comes from. ``"symmetry"`` (default,
         ours): the image's centre of N-fold symmetry

@@ -46,7 +46,7 @@ of 30 frames, rotation error 1.7 deg mean (2.6 max) against 7.2 deg for the
 untilted start, the twin ratio 0.46-0.76 (the right sign) on all of them;
 where the near face is 3 um or more from focus the fit explains hardly more
 than the untilted pose (``gain`` < 0.1) and the frame is rejected. About
-0.1 s per call (some 100 templates at a third of the resolution). The same
+50 ms per call (some 60 templates at a third of the resolution). The same
 on the path-traced frames of that trajectory (15 of 30, 1.8 deg).
 :class:`estimators.tracker.PaperTracker` uses it with ``tilt_cue=True`` (off
 by default) where the templates are rejected.
@@ -135,8 +135,8 @@ class TwoFaceTilt:
     blur_grid_px : sequence of float
         Candidate blur radii of the near face's outline, frame px.
     steps_deg : sequence of float
-        Compass steps of the search (a 3 x 3 grid about world x and y per
-        step, recentred on the best).
+        Compass steps of the search (the 4 neighbours about world x and y per
+        poll, recentred on the best until none is better, then the next step).
     min_gain : float
         Least relative residual drop against the start for a valid result.
     max_twin_ratio : float
@@ -284,7 +284,9 @@ class TwoFaceTilt:
         # blurrier: the start's blur is too wide for the tilted pose)
         d = np.zeros(2)
         best = res0
-        offs = np.array([(i, j) for i in (-1, 0, 1) for j in (-1, 0, 1) if (i, j) != (0, 0)], float)
+        # the 4 axis neighbours (the 8 of a 3 x 3 square: the same estimates on the
+        # rotate-translate frames in 1.8 times the time)
+        offs = np.array([(1, 0), (-1, 0), (0, 1), (0, -1)], float)
         for _round in range(3):
             for step in self.steps_deg:
                 while np.max(np.abs(d)) <= 15.0:
