@@ -29,19 +29,16 @@ from pathlib import Path
 
 import numpy as np
 
-BASE = {"name": "bench-integrator", "seed": 1, "frames": 4, "fps": 10.0,
-        "stage": {"kind": "ramp", "start": -3.0, "end": 3.0, "duration_s": 0.4}}
-FRAME = 2
-CORES = os.cpu_count() or 1
+# the frame, scene and recommended options of bench_integrator.py (same folder)
+from bench_integrator import BASE, CORES, FAST, FRAME  # noqa: E402
 SETTINGS = [
     ("default (the presets)", 48, {}),
     ("pilot_stride 16", 52, {"pilot_stride": 16}),
     ("pilot_stride 16, rings 96", 52, {"pilot_stride": 16, "rings": 96}),
     ("rings 128", 48, {"rings": 128}),
-    ("tiles + quiet pixels", 48, {"pupil_tile": 8, "background_spp": 8}),
-    ("tiles + quiet pixels", 56, {"pupil_tile": 8, "background_spp": 8}),
-    ("tiles + quiet pixels, pilot_stride 16, rings 96", 56,
-     {"pupil_tile": 8, "background_spp": 8, "pilot_stride": 16, "rings": 96}),
+    ("tiles + quiet pixels", 48, FAST),
+    ("tiles + quiet pixels", 56, FAST),
+    ("tiles + quiet pixels, pilot_stride 16, rings 96", 56, {**FAST, "pilot_stride": 16, "rings": 96}),
 ]
 
 

@@ -116,6 +116,20 @@ def depth_calibration_from_stage(cal: LocalDepthCalibration, k: float) -> LocalD
                    success=cal.success.copy(), messages=list(cal.messages))
 
 
+def _flag(name: str, v) -> bool:
+    """A boolean option, or a ConfigError naming it."""
+    if not isinstance(v, (bool, np.bool_)):
+        raise ConfigError(name, v, "must be True or False")
+    return bool(v)
+
+
+def _positive(name: str, v, what: str = "number", unit: str = "") -> float:
+    """A finite option > 0, or a ConfigError naming it."""
+    if not (isinstance(v, (int, float, np.integer, np.floating)) and np.isfinite(v) and v > 0):
+        raise ConfigError(name, v, f"must be a finite {what} > 0{unit}")
+    return float(v)
+
+
 @dataclass
 class TrackerState:
     """What :class:`PaperTracker` carries from one frame to the next.
@@ -552,47 +566,27 @@ class PaperTracker:
             raise ConfigError("contour_bias_max_deg", contour_bias_max_deg,
                               "must be a finite angle >= 0 deg")
         self.contour_bias_max_deg = float(contour_bias_max_deg)
-        if not (np.isfinite(contour_bias_window_um) and contour_bias_window_um > 0):
-            raise ConfigError("contour_bias_window_um", contour_bias_window_um,
-                              "must be a finite distance > 0 um")
-        self.contour_bias_window_um = float(contour_bias_window_um)
+        self.contour_bias_window_um = _positive("contour_bias_window_um", contour_bias_window_um,
+                                                "distance", " um")
         self.contour_offset_curve = None
-        if not isinstance(spin_cue, (bool, np.bool_)):
-            raise ConfigError("spin_cue", spin_cue, "must be True or False")
-        self.spin_cue = bool(spin_cue)
-        for name, v in (("spin_sigma_scale_deg", spin_sigma_scale_deg),
-                        ("spin_min_amplitude", spin_min_amplitude),
-                        ("spin_max_step_deg", spin_max_step_deg)):
-            if not (np.isfinite(v) and v > 0):
-                raise ConfigError(name, v, "must be a finite number > 0")
-        self.spin_sigma_scale_deg = float(spin_sigma_scale_deg)
-        self.spin_min_amplitude = float(spin_min_amplitude)
-        self.spin_max_step_deg = float(spin_max_step_deg)
+        self.spin_cue = _flag("spin_cue", spin_cue)
+        self.spin_sigma_scale_deg = _positive("spin_sigma_scale_deg", spin_sigma_scale_deg)
+        self.spin_min_amplitude = _positive("spin_min_amplitude", spin_min_amplitude)
+        self.spin_max_step_deg = _positive("spin_max_step_deg", spin_max_step_deg)
         self._spin_order = 1
-        if not isinstance(tilt_cue, (bool, np.bool_)):
-            raise ConfigError("tilt_cue", tilt_cue, "must be True or False")
-        self.tilt_cue = bool(tilt_cue)
-        if not (np.isfinite(tilt_sigma_deg) and tilt_sigma_deg > 0):
-            raise ConfigError("tilt_sigma_deg", tilt_sigma_deg, "must be a finite angle > 0 deg")
-        self.tilt_sigma_deg = float(tilt_sigma_deg)
+        self.tilt_cue = _flag("tilt_cue", tilt_cue)
+        self.tilt_sigma_deg = _positive("tilt_sigma_deg", tilt_sigma_deg, "angle", " deg")
         self._tilt = None
-        if not isinstance(stage_fusion, (bool, np.bool_)):
-            raise ConfigError("stage_fusion", stage_fusion, "must be True or False")
-        self.stage_fusion = bool(stage_fusion)
-        for name, v in (("stage_fusion_max_gap_um", stage_fusion_max_gap_um),
-                        ("stage_fusion_floor_um", stage_fusion_floor_um)):
-            if not (np.isfinite(v) and v > 0):
-                raise ConfigError(name, v, "must be a finite distance > 0 um")
-        self.stage_fusion_max_gap_um = float(stage_fusion_max_gap_um)
-        self.stage_fusion_floor_um = float(stage_fusion_floor_um)
+        self.stage_fusion = _flag("stage_fusion", stage_fusion)
+        self.stage_fusion_max_gap_um = _positive("stage_fusion_max_gap_um", stage_fusion_max_gap_um,
+                                                 "distance", " um")
+        self.stage_fusion_floor_um = _positive("stage_fusion_floor_um", stage_fusion_floor_um,
+                                               "distance", " um")
         if position not in ("symmetry", "contour"):
             raise ConfigError("position", position, "expected 'symmetry' or 'contour'")
         self.position = position
-        for name, v in (("symmetry_window_um", symmetry_window_um), ("r_symmetry", r_symmetry)):
-            if not (np.isfinite(v) and v > 0):
-                raise ConfigError(name, v, "must be a finite number > 0")
-        self.symmetry_window_um = float(symmetry_window_um)
-        self.r_symmetry = float(r_symmetry)
+        self.symmetry_window_um = _positive("symmetry_window_um", symmetry_window_um)
+        self.r_symmetry = _positive("r_symmetry", r_symmetry)
         if not (np.isfinite(symmetry_residual_factor) and symmetry_residual_factor >= 1):
             raise ConfigError("symmetry_residual_factor", symmetry_residual_factor,
                               "must be a finite number >= 1")
@@ -1716,7 +1710,7 @@ class PaperTracker:
         else:
             # a poor mask (defocus halo, clutter): the position from the contour
             # centroid, the spin about the object's axis from the tooth harmonic
-            # (spin_cue), the tilt predicted
+            # (spin_cue), the tilt from the two faces (tilt_cue) or predicted
             sil = self._origin_silhouette(R_pred)
             big = 1e6
             if sym_uv is not None:
@@ -1726,6 +1720,7 @@ class PaperTracker:
             Rm = np.diag([r_xy ** 2, r_xy ** 2, big, big, big])
             z = np.r_[xy, kf.x[3:6]]
             a = np.array([0.0, 0.0, 1.0])          # the optical axis
+            R_spun = R_pred                        # the prediction turned by the spin, if measured
             if self.spin_cue:
                 tspin = time.perf_counter()
                 spin = measure_spin(frame, sil[0], centroid, self.microscope, self._spin_order,
@@ -1738,20 +1733,19 @@ class PaperTracker:
                 if spin.valid and abs(spin.delta_deg) <= max_step:
                     # the image turned about the optical axis: a rotation measured along
                     # z only (the rate and the tilt across it stay unmeasured)
-                    R_meas = rot_z(math.radians(spin.delta_deg)) @ R_pred
-                    z[2:5] = pose_to_measurement(R_meas, np.zeros(3), self._R_ref)[3:6]
+                    R_spun = rot_z(math.radians(spin.delta_deg)) @ R_pred
+                    z[2:5] = pose_to_measurement(R_spun, np.zeros(3), self._R_ref)[3:6]
                     sig = math.radians(spin.sigma_deg)
                     Rm[2:5, 2:5] = sig ** 2 * np.outer(a, a) + big * (np.eye(3) - np.outer(a, a))
                 else:
                     spin = replace(spin, valid=False, reason=spin.reason or (
                         f"step {spin.delta_deg:.1f} deg beyond {max_step:g} deg "
                         "(spin_max_step_deg, at most 45/N)"))
-            near = self._near_cap(R_pred) if self._tilt is not None else None
+            near = self._near_cap(R_pred)
             if near is not None:
                 tt = time.perf_counter()
                 spun = spin is not None and spin.valid
-                R0 = rot_z(math.radians(spin.delta_deg)) @ R_pred if spun else R_pred
-                tilt = self._tilt.measure(frame, R0, xy, near)
+                tilt = self._tilt.measure(frame, R_spun, xy, near)
                 timings["tilt"] = time.perf_counter() - tt
                 ta += timings["tilt"]           # (not counted twice in the Kalman line)
                 if tilt.valid:
@@ -1762,8 +1756,9 @@ class PaperTracker:
                     s_ax = math.radians(spin.sigma_deg) ** 2 if spun else big
                     Rm[2:5, 2:5] = s_ax * np.outer(a, a) + st ** 2 * (np.eye(3) - np.outer(a, a))
             kf.update(z, R=Rm)
-            # no tilt measured: stop the rotation where it is (extrapolating a noisy
-            # angular rate over many unmeasured frames drifts without bound), all but
+            # no rotation rate measured: stop the rotation where it is (extrapolating a
+            # noisy angular rate over many unmeasured frames drifts without bound, and
+            # the tilt cue measures where the tilt is, not how fast it turns), all but
             # the spin rate where the spin was measured
             kf.x = kf.x.copy()
             w = kf.x[9:12]

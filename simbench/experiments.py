@@ -236,15 +236,13 @@ def _diagnostics(result, seq_ds, cal_ds=None, est=None) -> dict:
             if right.any():
                 out["rmse_right_side"] = float(np.sqrt(np.mean((fd[right] - gt[right]) ** 2)))
         out["peak_fraction"] = float(np.mean(fd[np.isfinite(fd)] == 0.0))
-    acc = [e.get("template_accepted") for e in (result.extra or []) if "template_accepted" in e]
-    if acc:
-        out["template_accepted_fraction"] = float(np.mean([bool(a) for a in acc]))
-        spin = [bool(e.get("spin_used")) for e in result.extra if "template_accepted" in e]
-        out["spin_used_fraction"] = float(np.mean(spin))
-        tilt = [bool(e.get("tilt_used")) for e in result.extra if "template_accepted" in e]
-        out["tilt_used_fraction"] = float(np.mean(tilt))
-        src = [e.get("position_source") for e in result.extra if "template_accepted" in e]
-        out["symmetry_position_fraction"] = float(np.mean([x == "symmetry" for x in src]))
+    tracked = [e for e in (result.extra or []) if "template_accepted" in e]
+    if tracked:
+        for key, field_ in (("template_accepted_fraction", "template_accepted"),
+                            ("spin_used_fraction", "spin_used"), ("tilt_used_fraction", "tilt_used")):
+            out[key] = float(np.mean([bool(e.get(field_)) for e in tracked]))
+        out["symmetry_position_fraction"] = float(np.mean([e.get("position_source") == "symmetry"
+                                                           for e in tracked]))
     if np.isfinite(result.uv).all(axis=1).sum() > 2:
         from scenes.camera import project
         g = seq_ds.ground_truth
@@ -363,8 +361,20 @@ def _contour_offset_figure(outdir, co, seq_ds, result, plots):
     return plots.contour_offset_figure(
         outdir / "fig_contour_offset.png", co["stage_z"], co["measured_px"], curve["stage_z"],
         curve["offset_px"], seq_stage=gt.stage_z, seq_offset=true_off,
-        seq_used_stage=np.r_[gt.stage_z[0], result.stage_z[:-1]], seq_used=used,
+        seq_used_stage=_lookup_stages(gt.stage_z[0], result.stage_z), seq_used=used,
         title=f"Contour offset (calibrated curve: running median over +-{curve['window_um']:g} um)")
+
+
+def _lookup_stages(start, estimates):
+    """Per frame, the stage the tracker read its offset curves at (as
+    ``PaperTracker._lookup_stage``): the start's on the first frame, the last
+    estimate on the second, later the last estimate extrapolated by the last step."""
+    s = np.asarray(estimates, float)
+    out = np.full(len(s), float(start))
+    if len(s) > 1:
+        out[1] = s[0]
+        out[2:] = 2.0 * s[1:-1] - s[:-2]
+    return out
 
 
 def result_extra_phi(result):

@@ -189,13 +189,10 @@ def korobov_generator(n: int) -> int:
 
 def _lattice_min_dist2(m: int, g: int) -> float:
     """Squared toroidal minimum distance of the rank-1 lattice {(k/m, k g/m mod 1)}."""
-    best = 2.0
-    for k in range(1, m):
-        x = k / m
-        y = (k * g % m) / m
-        x, y = min(x, 1.0 - x), min(y, 1.0 - y)
-        best = min(best, x * x + y * y)
-    return best
+    import numpy as np
+    k = np.arange(1, m)
+    x, y = k / m, (k * g % m) / m
+    return float(np.min(np.minimum(x, 1 - x) ** 2 + np.minimum(y, 1 - y) ** 2)) if m > 1 else 2.0
 
 
 @functools.lru_cache(maxsize=256)
@@ -235,18 +232,19 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
     - ``background_spp`` (0: off; 8 recommended), ``quiet_sd`` (0.005 of the
       background radiance), ``quiet_margin`` (32 px): the quiet pixels'
       sample count and how they are found;
-
-    Defaults are kept as they were when an option is added (a changed
-    default would change the frames of every cached dataset without
-    changing its scenario key); the recommended settings are opted into with
-    ``[render.integrator_options]``.
     - ``pilot`` (bool, true), ``pilot_stride`` (8 px), ``pilot_samples``
       (128), ``rings`` (64), ``defensive`` (0.05): the per-frame pilot plan;
     - ``cone_fraction`` (0.25): share of the samples in the cone without a
       pilot (``pilot = false`` or ``spp < 4``), and half of it the least
       share the plan gives the cone.
 
-    The last plan used is kept in ``last_plan`` (n_cone, ring shares).
+    The last plan used is kept in ``last_plan`` (n_cone, ring shares), the
+    share of quiet pixels in ``last_quiet_fraction``.
+
+    Defaults are kept as they were when an option is added (a changed
+    default would change the frames of every cached dataset without
+    changing its scenario key); the recommended settings are opted into with
+    ``[render.integrator_options]``.
     """
 
     def __init__(self, props):
@@ -463,7 +461,7 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
         ss = np.bincount(key, weights=dev * dev, minlength=P * (K + 1)).reshape(P, K + 1)
         return cnt, ss / np.maximum(cnt - 1, 1)
 
-    def quiet_pixels(self, values, stratum, grid, W: int, H: int):
+    def quiet_pixels(self, values, stratum, grid, W: int, H: int, stats=None):
         """(H, W) bool: pixels whose whole neighbourhood the pilot saw without pupil variance.
 
         A pilot pixel is quiet where every stratum's within-pixel standard
@@ -474,26 +472,25 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
         halo's outskirts, where the pilot's sparse samples can miss the rare
         refracted light that reaches the cone, stay loud). Nothing of the
         image depends on this but the number of samples a pixel gets.
+        ``grid`` is the pilot's (stride, rows, cols); ``stats`` its
+        :meth:`stratum_stats` when already computed.
         """
         import numpy as np
+        from scipy.ndimage import maximum_filter
         st, rows, cols = grid
-        cnt, var = self.stratum_stats(values, stratum)
+        cnt, var = self.stratum_stats(values, stratum) if stats is None else stats
         cone = np.where(stratum == 0, values, np.nan)
         with np.errstate(all="ignore"):
             level = float(np.nanmedian(cone)) if np.isfinite(cone).any() else 0.0
         sd = np.sqrt(np.where(cnt >= 2, var, 0.0)).max(axis=1).reshape(rows, cols)
         loud = ~(sd <= self.quiet_sd * max(level, 1e-12))
         m = -(-self.quiet_margin // st)                      # in pilot cells, rounded up
-        pad = np.pad(loud, m, mode="edge")
-        near = np.zeros_like(loud)
-        for dy in range(2 * m + 1):
-            for dx in range(2 * m + 1):
-                near |= pad[dy:dy + rows, dx:dx + cols]
+        near = maximum_filter(loud, size=2 * m + 1, mode="nearest")
         ry = np.minimum(np.arange(H) // st, rows - 1)
         rx = np.minimum(np.arange(W) // st, cols - 1)
         return ~near[ry[:, None], rx[None, :]]
 
-    def plan_from_pilot(self, values, stratum, spp: int, frac_c: float):
+    def plan_from_pilot(self, values, stratum, spp: int, frac_c: float, stats=None):
         """Neyman allocation from pilot samples.
 
         ``values`` (P, M): radiance of M uniform pupil samples at P pixels;
@@ -502,11 +499,12 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
         proportional to area x within-pixel standard deviation, each ring
         keeping ``defensive`` of its uniform share (so every part of the pupil
         keeps a positive density: unbiased whatever the pilot missed).
+        ``stats``: :meth:`stratum_stats` of the pilot when already computed.
         """
         import numpy as np
         K = self.rings
         area = np.array([frac_c] + [(1.0 - frac_c) / K] * K)
-        cnt, var = self.stratum_stats(values, stratum)
+        cnt, var = self.stratum_stats(values, stratum) if stats is None else stats
         ok = cnt >= 2
         n_ok = ok.sum(axis=0)
         sd = np.sqrt(np.where(ok, var, 0.0).sum(axis=0) / np.maximum(n_ok, 1))
@@ -522,7 +520,8 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
         return n_c, [float(v) for v in q / q.sum()]
 
     def _pilot(self, scene, sensor, seed_o):
-        """Uniform pupil samples on a sparse pixel grid (the pilot of :meth:`plan_from_pilot`)."""
+        """Uniform pupil samples on a sparse pixel grid (the pilot of :meth:`plan_from_pilot`):
+        (values (P, M), strata (P, M), grid (stride, rows, cols))."""
         import numpy as np
         W, H = sensor.width, sensor.height
         M = self.pilot_samples
@@ -548,8 +547,8 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
                                  0, self.rings - 1))
         stratum = dr.select(r2 < na_c * na_c, mi.UInt32(0), ring + 1)
         dr.eval(L, stratum)
-        self.last_pilot_grid = (st, ys.shape[0], ys.shape[1])
-        return (np.asarray(L, dtype=np.float64).reshape(P, M), np.asarray(stratum).reshape(P, M))
+        return (np.asarray(L, dtype=np.float64).reshape(P, M), np.asarray(stratum).reshape(P, M),
+                (st, ys.shape[0], ys.shape[1]))
 
     def _lattice(self, n_c: int, n_a: int) -> dict:
         """Opaque lattice sizes and generators of the two pupil strata (a new plan reuses the kernel)."""
@@ -653,25 +652,22 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
         L = dr.select(dr.isfinite(L), L, 0.0)
         return dr.block_sum(wgt * L, spp) * (1.0 / spp)
 
-    def plan(self, scene, sensor, seed, spp: int, with_quiet: bool = False):
-        """The pupil plan of a frame: (n_cone, ring shares), from a pilot when enabled.
-
-        With ``with_quiet``: (plan, quiet pixel mask or None), the mask from
-        the same pilot (:meth:`quiet_pixels`; None without a pilot or with
-        ``background_spp = 0``).
+    def plan(self, scene, sensor, seed, spp: int):
+        """The pupil plan of a frame, (n_cone, ring shares), from a pilot when
+        enabled, and the quiet pixels' (H, W) mask from the same pilot
+        (:meth:`quiet_pixels`), None where no pass would use it (no pilot,
+        ``background_spp`` off or not below ``spp``): ``(plan, quiet)``.
         """
         if not self.pilot or spp < 4:
-            plan = self.default_plan(spp)
-            return (plan, None) if with_quiet else plan
+            return self.default_plan(spp), None
         seed_o = mi.UInt32(seed)
         dr.make_opaque(seed_o)
-        vals, strata = self._pilot(scene, sensor, seed_o)
-        plan = self.plan_from_pilot(vals, strata, spp, (sensor.na_c / sensor.na) ** 2)
-        if not with_quiet:
-            return plan
+        vals, strata, grid = self._pilot(scene, sensor, seed_o)
+        stats = self.stratum_stats(vals, strata)
+        plan = self.plan_from_pilot(vals, strata, spp, (sensor.na_c / sensor.na) ** 2, stats)
         quiet = None
-        if self.background_spp:
-            quiet = self.quiet_pixels(vals, strata, self.last_pilot_grid, sensor.width, sensor.height)
+        if 2 <= self.background_spp < spp:
+            quiet = self.quiet_pixels(vals, strata, grid, sensor.width, sensor.height, stats)
         return plan, quiet
 
     def render(self, scene, sensor=0, seed=0, spp=0, develop=True, evaluate=True):
@@ -683,13 +679,13 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
             return mi.SamplingIntegrator.render(self, scene, sensor, seed, spp, develop, evaluate)
         W, H = sensor.width, sensor.height
         with dr.suspend_grad():
-            plan, quiet = self.plan(scene, sensor, seed, spp, with_quiet=True)
+            plan, quiet = self.plan(scene, sensor, seed, spp)
             self.last_plan = plan
             seed_o = mi.UInt32(seed)
             dr.make_opaque(seed_o)
             spp_q = self.background_spp
             self.last_quiet_fraction = 0.0 if quiet is None else float(quiet.mean())
-            if quiet is None or not quiet.any() or not 2 <= spp_q < spp:
+            if quiet is None or not quiet.any():
                 img = self._pass(scene, sensor, seed_o, spp, plan)
             else:
                 import numpy as np

@@ -204,7 +204,7 @@ def contour_offset_figure(path, cal_stage, cal_offset, curve_stage, curve_offset
         if seq_used is not None:
             su = np.asarray(seq_used, float).reshape(-1, 2)
             a.plot(seq_used_stage, su[:, j], ".", color="tab:blue", ms=4,
-                   label="taken off (at the last stage estimate)")
+                   label="taken off (at the stage it was read at)")
         a.axhline(0, color="gray", lw=0.6)
         a.set_xlabel("stage z (um)")
         a.set_ylabel(f"{name} (px)")

@@ -61,7 +61,7 @@ well at a wrong tilt, and the gates do not catch it.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from types import SimpleNamespace
 
 import cv2
@@ -69,21 +69,14 @@ import numpy as np
 
 from scenes.camera import Microscope
 
+from .orientation import _expmap_batch
 from .silhouette import SilhouetteRenderer, projected_bbox, window_around
 
 __all__ = ["TiltResult", "TwoFaceTilt"]
 
 
-def _axis_rotations(w: np.ndarray) -> np.ndarray:
-    """exp([w]_x) for a (K, 3) batch of rotation vectors (Rodrigues)."""
-    th = np.linalg.norm(w, axis=1)
-    K = np.zeros((len(w), 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
-    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        a = np.where(th > 1e-12, np.sin(th) / th, 1.0)
-        b = np.where(th > 1e-12, (1 - np.cos(th)) / th ** 2, 0.5)
-    return np.eye(3) + a[:, None, None] * K + b[:, None, None] * (K @ K)
+def _other(face: str) -> str:
+    return "top" if face == "bottom" else "bottom"
 
 
 @dataclass(frozen=True)
@@ -118,7 +111,6 @@ class TiltResult:
     blur_px: float
     n_templates: int
     reason: str = ""
-    extra: dict = field(default_factory=dict)
 
 
 class TwoFaceTilt:
@@ -231,15 +223,15 @@ class TwoFaceTilt:
         return self._residuals(y, cols)
 
     def _cover(self, R, t_xy, near, win):
-        far = "top" if near == "bottom" else "bottom"
-        return (self._coverages(R, t_xy, near, win).copy(), self._coverages(R, t_xy, far, win))
+        """(near, far) caps' coverages of the K poses R."""
+        return self._coverages(R, t_xy, near, win), self._coverages(R, t_xy, _other(near), win)
 
     def _best_blur(self, y, R1, t_xy, near, win):
-        """(blur, residual) of one pose over the blur grid (one render)."""
+        """(blur, residual, (near, far) coverages) of one pose over the blur grid (one render)."""
         cover = self._cover(R1[None], t_xy, near, win)
         res = [float(self._fit(y, R1[None], t_xy, near, b, win, cover)[0]) for b in self.blur_grid_px]
         k = int(np.argmin(res))
-        return self.blur_grid_px[k], res[k]
+        return self.blur_grid_px[k], res[k], cover
 
     # ---------------------------------------------------------------- measure
     def measure(self, frame, R, t_xy, near: str) -> TiltResult:
@@ -277,7 +269,7 @@ class TwoFaceTilt:
         win = (int(round(r0 * self.scale)), int(round(c0 * self.scale)), h_s, w_s)
         n = 0
         # the near face's blur at the start pose
-        blur, res0 = self._best_blur(y, R, t, near, win)
+        blur, res0, _ = self._best_blur(y, R, t, near, win)
         n += len(self.blur_grid_px)
         # compass search about world x and y at the current blur, then the blur again
         # at the estimate; repeated while the blur changes (a wrong tilt looks
@@ -291,21 +283,21 @@ class TwoFaceTilt:
             for step in self.steps_deg:
                 while np.max(np.abs(d)) <= 15.0:
                     cand = d[None] + offs * step
-                    Rs = _axis_rotations(np.c_[np.radians(cand), np.zeros(len(cand))]) @ R
+                    Rs = _expmap_batch(np.c_[np.radians(cand), np.zeros(len(cand))]) @ R
                     res = self._fit(y, Rs, t, near, blur, win)
                     n += len(res)
                     k = int(np.argmin(res))
                     if res[k] >= best:
                         break
                     best, d = float(res[k]), cand[k]
-            R_best = _axis_rotations(np.r_[np.radians(d), 0.0][None])[0] @ R
-            new_blur, best = self._best_blur(y, R_best, t, near, win)
+            R_best = _expmap_batch(np.r_[np.radians(d), 0.0][None])[0] @ R
+            new_blur, best, cover = self._best_blur(y, R_best, t, near, win)
             n += len(self.blur_grid_px)
             if new_blur == blur:
                 break
             blur = new_blur
-        far = "top" if near == "bottom" else "bottom"
-        twin = float(self._fit(y, R_best[None], t, far, blur, win)[0])
+        # the twin: the same caps with the near face swapped (no new render)
+        twin = float(self._fit(y, R_best[None], t, _other(near), blur, win, cover[::-1])[0])
         n += 1
         gain = 1.0 - best / res0 if res0 > 0 else 0.0
         ratio = best / twin if twin > 0 else math.inf
@@ -316,5 +308,4 @@ class TwoFaceTilt:
             reason = f"the mirror twin fits as well (ratio {ratio:.3f} > {self.max_twin_ratio:g})"
         elif np.max(np.abs(d)) > 15.0:
             reason = f"the tilt ran off by {np.max(np.abs(d)):.1f} deg"
-        return TiltResult(not reason, R_best, d.copy(), float(gain), float(ratio), float(blur), n, reason,
-                          {"window": (r0, c0, hh, ww)})
+        return TiltResult(not reason, R_best, d.copy(), float(gain), float(ratio), float(blur), n, reason)

@@ -80,3 +80,10 @@ def test_cli_bad_input_is_one_line_and_nonzero(tmp_path, capsys):
     assert "no such dataset directory" in err
     assert main(["track", "--estimator", "estimators.paper:GlobalDepthEstimator", "--options", "[1]",
                  "--dataset", str(tmp_path), "--out", str(tmp_path)]) == 2
+
+
+def test_lookup_stages_follow_the_trackers_reading_of_its_offset_curves():
+    from simbench.experiments import _lookup_stages
+    out = _lookup_stages(5.0, [1.0, 2.0, 4.0, 4.5])
+    np.testing.assert_allclose(out, [5.0, 1.0, 3.0, 6.0])
+    np.testing.assert_allclose(_lookup_stages(5.0, [1.0]), [5.0])
