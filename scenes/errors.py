@@ -19,3 +19,41 @@ def require(cond: bool, field: str, value, reason: str) -> None:
     """Raise :class:`ConfigError` unless ``cond`` holds."""
     if not cond:
         raise ConfigError(field, value, reason)
+
+
+class ConfigErrors(ConfigError):
+    """Several invalid values found at once (a scenario file checked whole).
+
+    ``errors`` lists each :class:`ConfigError`; the message names them all,
+    separated by ``; ``, so that a user fixes a file in one pass.
+    """
+
+    def __init__(self, errors: list[ConfigError]):
+        self.errors = list(errors)
+        first = self.errors[0]
+        ValueError.__init__(self, "; ".join(str(e) for e in self.errors))
+        self.field, self.value, self.reason = first.field, first.value, first.reason
+
+    def __str__(self) -> str:
+        n = len(self.errors)
+        body = "; ".join(str(e) for e in self.errors)
+        return body if n == 1 else f"{n} errors: {body}"
+
+
+def collect(errors: list[ConfigError], fn, *args, **kw):
+    """``fn(*args, **kw)``, appending its ConfigError(s) to ``errors`` (then None)."""
+    try:
+        return fn(*args, **kw)
+    except ConfigErrors as exc:
+        errors.extend(exc.errors)
+    except ConfigError as exc:
+        errors.append(exc)
+    return None
+
+
+def raise_all(errors: list[ConfigError]) -> None:
+    """Raise the errors collected so far: one as it is, several as ConfigErrors."""
+    if len(errors) == 1:
+        raise errors[0]
+    if errors:
+        raise ConfigErrors(errors)

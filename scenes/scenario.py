@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from .camera import Camera, Microscope, Optics, project
-from .errors import ConfigError, require
+from .errors import ConfigError, collect, raise_all, require
 from .gear import GearSpec, build_gear
 from .geometry import euler_zyx_to_matrix
 from .model import ObjectModel, load_model
@@ -350,70 +350,130 @@ def _deepcopy(d):
     return copy.deepcopy(d)
 
 
+_TYPE_WORDS = {"float": "a number", "int": "an integer", "bool": "true or false",
+               "str": "a string", "tuple": "an array", "dict": "a table"}
+
+
+def _type_problem(annotation: str, v) -> str | None:
+    """Why ``v`` cannot be a value of a field annotated ``annotation`` (None: it can)."""
+    base = annotation.replace(" | None", "").strip()
+    kind = base.split("[")[0]
+    ok = {"float": lambda x: isinstance(x, (int, float)) and not isinstance(x, bool),
+          "int": _is_int, "bool": lambda x: isinstance(x, bool), "str": lambda x: isinstance(x, str),
+          "dict": lambda x: isinstance(x, dict),
+          "tuple": lambda x: isinstance(x, (list, tuple))}.get(kind)
+    if ok is None or ok(v):
+        if kind == "tuple" and "float" in base and not all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+            return "must be an array of numbers"
+        return None
+    return f"must be {_TYPE_WORDS[kind]} ({kind}), not {type(v).__name__}"
+
+
 def _build(cls, table: dict | None, name: str):
+    """``cls(**table)``, every bad key and value of the table reported at once.
+
+    Unknown keys and values of the wrong type are found before the dataclass
+    sees them; where its own checks refuse a field, the table is tried again
+    without it, so that every field at fault is named, not only the first.
+    """
+    if table is not None and not isinstance(table, dict):
+        raise ConfigError(name, table, "must be a table")
     table = dict(table or {})
-    names = {f.name for f in fields(cls)}
-    for k in table:
-        if k not in names:
-            raise ConfigError(f"{name}.{k}", table[k], f"unknown key; allowed: {', '.join(sorted(names))}")
+    types = {f.name: str(f.type) for f in fields(cls)}
+    errors: list[ConfigError] = []
     for k, v in list(table.items()):
-        if isinstance(v, list):
+        why = (f"unknown key; allowed: {', '.join(sorted(types))}" if k not in types
+               else _type_problem(types[k], v))
+        if why is not None:
+            errors.append(ConfigError(f"{name}.{k}", table.pop(k), why))
+        elif isinstance(v, list):
             table[k] = tuple(v)
-    try:
-        return cls(**table)
-    except TypeError as exc:
-        raise ConfigError(name, table, str(exc)) from exc
+    while True:
+        try:
+            obj = cls(**table)
+            break
+        except ConfigError as exc:
+            errors.append(exc)
+            at_fault = [k for k in table if exc.field == f"{name}.{k}"
+                        or exc.field.startswith(f"{name}.{k}.")]
+            if not at_fault:
+                break
+            table.pop(at_fault[0])          # and try again: the next field at fault
+        except TypeError as exc:
+            raise ConfigError(name, table, str(exc)) from exc
+    raise_all(errors)
+    return obj
+
+
+def _check_top(d: dict, errors: list) -> tuple:
+    """name, seed, frames, fps of a scenario dict (errors appended, defaults kept)."""
+    for k in d:
+        if k not in _TOP_KEYS:
+            errors.append(ConfigError(k, d[k], f"unknown key; allowed: {', '.join(sorted(_TOP_KEYS))}"))
+    name = d.get("name")
+    collect(errors, require, isinstance(name, str) and name.strip() != "", "name", name,
+            "must be a non-empty string")
+    seed = d.get("seed", 0)
+    collect(errors, require, _is_int(seed) and 0 <= seed < 2 ** 32, "seed", seed,
+            "must be an integer in [0, 2**32)")
+    frames = d.get("frames", 1)
+    collect(errors, require, _is_int(frames) and 1 <= frames <= 1_000_000, "frames", frames,
+            "must be an integer in [1, 1e6]")
+    fps = d.get("fps", 10.0)
+    collect(errors, require, _is_real(fps) and fps > 0, "fps", fps, "must be a number > 0")
+    for key in ("gear", "model", "optics", "camera", "sample", "render", "stage", "rotation",
+                "motion"):
+        if key in d and not isinstance(d[key], dict):
+            errors.append(ConfigError(key, d[key], "must be a table"))
+    return name, seed, frames, fps
+
+
+def _model(d: dict, base_dir: Path | None) -> ObjectModel:
+    if "gear" in d and "model" in d:
+        raise ConfigError("model", d["model"], "give either [gear] or [model], not both")
+    if "model" not in d:
+        return build_gear(_build(GearSpec, d.get("gear"), "gear"))
+    m = d["model"]
+    require("mesh" in m, "model.mesh", m, "is required for [model]")
+    extra = set(m) - {"mesh", "features"}
+    if extra:
+        k = sorted(extra)[0]
+        raise ConfigError(f"model.{k}", m[k], "unknown key; allowed: features, mesh")
+    mesh = Path(m["mesh"])
+    if not mesh.is_absolute() and base_dir is not None:
+        mesh = base_dir / mesh
+    feats = m.get("features")
+    if feats is not None and not Path(feats).is_absolute() and base_dir is not None:
+        feats = base_dir / feats
+    return load_model(mesh, feats)
 
 
 def scenario_from_dict(d: dict, base_dir: Path | None = None) -> Scenario:
-    """Validate a scenario dict (as parsed from TOML) and resolve it."""
+    """Validate a scenario dict (as parsed from TOML) and resolve it.
+
+    Every invalid key or value found is reported at once
+    (:class:`scenes.errors.ConfigErrors`); the programs and the view are
+    checked once the tables are valid.
+    """
     require(isinstance(d, dict), "scenario", type(d).__name__, "must be a table")
-    for k in d:
-        if k not in _TOP_KEYS:
-            raise ConfigError(k, d[k], f"unknown key; allowed: {', '.join(sorted(_TOP_KEYS))}")
-    name = d.get("name")
-    require(isinstance(name, str) and name.strip() != "", "name", name, "must be a non-empty string")
-    seed = d.get("seed", 0)
-    require(isinstance(seed, int) and not isinstance(seed, bool) and 0 <= seed < 2 ** 32, "seed", seed,
-            "must be an integer in [0, 2**32)")
-    frames = d.get("frames", 1)
-    require(isinstance(frames, int) and not isinstance(frames, bool) and 1 <= frames <= 1_000_000,
-            "frames", frames, "must be an integer in [1, 1e6]")
-    fps = d.get("fps", 10.0)
-    require(isinstance(fps, (int, float)) and not isinstance(fps, bool) and fps > 0, "fps", fps,
-            "must be > 0")
-    if "gear" in d and "model" in d:
-        raise ConfigError("model", d["model"], "give either [gear] or [model], not both")
-    if "model" in d:
-        m = d["model"]
-        require(isinstance(m, dict) and "mesh" in m, "model.mesh", m, "is required for [model]")
-        extra = set(m) - {"mesh", "features"}
-        if extra:
-            k = sorted(extra)[0]
-            raise ConfigError(f"model.{k}", m[k], "unknown key; allowed: features, mesh")
-        mesh = Path(m["mesh"])
-        if not mesh.is_absolute() and base_dir is not None:
-            mesh = base_dir / mesh
-        feats = m.get("features")
-        if feats is not None and not Path(feats).is_absolute() and base_dir is not None:
-            feats = base_dir / feats
-        model = load_model(mesh, feats)
-    else:
-        model = build_gear(_build(GearSpec, d.get("gear"), "gear"))
-    optics = _build(Optics, d.get("optics"), "optics")
-    cam_t = dict(d.get("camera") or {})
-    camera = _build(Camera, cam_t, "camera")
+    errors: list[ConfigError] = []
+    name, seed, frames, fps = _check_top(d, errors)
+    tables = lambda key: d.get(key) if isinstance(d.get(key), dict) else None
+    model = collect(errors, _model, {k: v for k, v in d.items() if k in ("gear", "model")
+                                     and isinstance(v, dict)}, base_dir)
+    optics = collect(errors, _build, Optics, tables("optics"), "optics")
+    camera = collect(errors, _build, Camera, tables("camera"), "camera")
+    sample = collect(errors, _build, SampleSettings, tables("sample"), "sample")
+    render = collect(errors, _build, RenderSettings, tables("render"), "render")
+    stage = dict(tables("stage") or {"kind": "hold", "value": 0.0})
+    collect(errors, require, "kind" in stage, "stage.kind", None, "is required")
+    rotation, motion = tables("rotation"), tables("motion")
+    for key, prog in (("rotation", rotation), ("motion", motion)):
+        if prog is not None:
+            collect(errors, require, "kind" in prog, f"{key}.kind", None, "is required")
+    raise_all(errors)
     micro = Microscope(optics=optics, camera=camera)
-    sample = _build(SampleSettings, d.get("sample"), "sample")
-    render = _build(RenderSettings, d.get("render"), "render")
-    stage = dict(d.get("stage") or {"kind": "hold", "value": 0.0})
-    require("kind" in stage, "stage.kind", None, "is required")
-    rotation = d.get("rotation")
-    if rotation is not None:
-        require(isinstance(rotation, dict) and "kind" in rotation, "rotation.kind", rotation, "is required")
-    motion = d.get("motion")
-    if motion is not None:
-        require(isinstance(motion, dict) and "kind" in motion, "motion.kind", motion, "is required")
     sc = Scenario(name=name, description=str(d.get("description", "")), seed=seed, frames=frames,
                   fps=float(fps), model=model, microscope=micro, sample=sample, render=render,
                   stage=stage, rotation=dict(rotation) if rotation else None,

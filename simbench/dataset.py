@@ -55,7 +55,8 @@ from scenes.model import ObjectModel, load_model
 
 __all__ = ["FORMAT_NAME", "FORMAT_VERSION", "DatasetError", "ChecksumError", "FrameTruth",
            "StageLog", "GroundTruth", "DatasetWriter", "Dataset", "strip_ground_truth",
-           "frame_paths", "sha256_file", "scenario_sha256", "atomic_write_bytes"]
+           "frame_paths", "sha256_file", "scenario_sha256", "atomic_write_bytes",
+           "field_differences"]
 
 log = logging.getLogger(__name__)
 
@@ -189,6 +190,31 @@ def scenario_sha256(scenario) -> str:
     canon = json.dumps(_normalise(scenario, "scenario"), sort_keys=True, separators=(",", ":"),
                        allow_nan=False)
     return sha256_bytes(canon.encode())
+
+
+def field_differences(old, new, prefix: str = "", limit: int = 6) -> list[str]:
+    """Dotted names of the fields where ``old`` and ``new`` differ, as ``name: old -> new``.
+
+    At most ``limit`` entries, then ``... (N more)``; a field present on one
+    side only shows as ``absent``.
+    """
+    out: list[str] = []
+
+    def walk(a, b, name):
+        if isinstance(a, dict) or isinstance(b, dict):
+            a = a if isinstance(a, dict) else ({} if a in (None, _ABSENT) else {"": a})
+            b = b if isinstance(b, dict) else ({} if b in (None, _ABSENT) else {"": b})
+            for k in sorted(set(a) | set(b), key=str):
+                walk(a.get(k, _ABSENT), b.get(k, _ABSENT), f"{name}.{k}" if name else str(k))
+        elif a != b:
+            show = lambda v: "absent" if v is _ABSENT else json.dumps(v, default=str)[:40]
+            out.append(f"{name}: {show(a)} -> {show(b)}")
+
+    walk(old, new, prefix)
+    return out[:limit] + ([f"... ({len(out) - limit} more)"] if len(out) > limit else [])
+
+
+_ABSENT = object()
 
 
 def sha256_file(path: str | Path) -> str:
@@ -579,13 +605,17 @@ class DatasetWriter:
         if int(old.get("format_version", -1)) != FORMAT_VERSION:
             raise DatasetError(f"{self.root} has format version {old.get('format_version')!r}; "
                                f"this writer resumes version {FORMAT_VERSION} only")
-        for key in ("scenario", "seed", "n_frames"):
-            if old.get(key) != given[key]:
-                what = ("a different scenario" if key == "scenario"
-                        else f"{key} = {old.get(key)!r}, not {given[key]!r}")
-                raise DatasetError(
-                    f"{self.root} already holds another dataset ({what}): refusing to overwrite it; "
-                    "use a new directory, or delete that one yourself")
+        for key in ("scenario", "seed", "n_frames", "renderer"):
+            if key not in given or old.get(key) == given[key]:
+                continue
+            if isinstance(given[key], dict):
+                diff = field_differences(old.get(key), given[key], key)
+                what = f"{key} differs in {', '.join(diff)}"
+            else:
+                what = f"{key} = {old.get(key)!r}, not {given[key]!r}"
+            raise DatasetError(
+                f"{self.root} already holds another dataset ({what}): refusing to overwrite it; "
+                "use a new directory, or delete that one yourself")
         if bool(old.get("keep_radiance")) != self.keep_radiance:
             raise DatasetError(f"{self.root} was started with keep_radiance="
                                f"{bool(old.get('keep_radiance'))}; resume it with the same setting")

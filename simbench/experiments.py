@@ -41,10 +41,16 @@ __all__ = ["EXPERIMENTS", "Experiment", "run_experiment", "cached_dataset", "lis
 
 
 def cached_dataset(scenario: Scenario, cache: Path, workers: int | None = None, progress: bool = True):
-    """The dataset of ``scenario`` from the cache, rendered (or resumed) if needed."""
-    from .dataset import Dataset, scenario_sha256
+    """The dataset of ``scenario`` from the cache, rendered (or resumed) if needed.
+
+    The cache key is the resolved scenario and the renderer that makes its
+    frames (:func:`simbench.provenance.dataset_key`): a change to the
+    frame-shaping code or to Mitsuba's version renders anew.
+    """
+    from .dataset import Dataset
+    from .provenance import dataset_key, renderer_fingerprint
     from .render import render_dataset
-    key = scenario_sha256(scenario.to_dict())[:12]
+    key = dataset_key(scenario.to_dict(), renderer_fingerprint())
     root = Path(cache) / "datasets" / f"{scenario.name}-{key}"
     if (root / "manifest.json").is_file():
         try:

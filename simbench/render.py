@@ -25,7 +25,7 @@ from scenes.camera import project
 from scenes.scenario import Scenario, scenario_from_dict
 
 __all__ = ["frame_seed", "frame_truth", "FrameRenderer", "render_dataset", "estimate_mc_noise",
-           "noise_pair_streams", "default_noise_pairs", "software_versions"]
+           "noise_pair_streams", "default_noise_pairs", "software_versions", "dataset_manifest"]
 
 STREAM_RENDER, STREAM_CAMERA, STREAM_NOISE_CHECK = 0, 1, 2
 #: streams from here on belong to the noise check's further seed pairs (noise_pair_streams)
@@ -243,11 +243,22 @@ def software_versions() -> dict:
             "python": platform.python_version(), "variant": variant()}
 
 
+def dataset_manifest(scenario: Scenario) -> dict:
+    """The provenance a dataset of ``scenario`` records (and is resumed by):
+    the resolved scenario, its seed and frame count, the renderer
+    (:func:`simbench.provenance.renderer_fingerprint`) and software versions."""
+    from .provenance import renderer_fingerprint
+    return {"scenario": scenario.to_dict(), "seed": scenario.seed, "n_frames": scenario.frames,
+            "renderer": renderer_fingerprint(), "software": software_versions()}
+
+
 # ------------------------------------------------------------ worker pool
 _WORKER: dict = {}
 
 
 def _init_worker(source: dict, base_dir, threads: int) -> None:
+    from .interrupt import ignore_sigint
+    ignore_sigint()
     sc = scenario_from_dict(source, base_dir=Path(base_dir) if base_dir else None)
     _WORKER["r"] = FrameRenderer(sc, threads=threads)
 
@@ -308,8 +319,7 @@ def render_dataset(scenario: Scenario, out_dir: str | Path, workers: int | None 
     from .dataset import DatasetWriter
     from tqdm import tqdm
     out_dir = Path(out_dir)
-    manifest = {"scenario": scenario.to_dict(), "seed": scenario.seed, "n_frames": scenario.frames,
-                "software": software_versions()}
+    manifest = dataset_manifest(scenario)
     writer = DatasetWriter(out_dir, manifest, scenario.microscope, scenario.model,
                            keep_radiance=scenario.render.keep_radiance)
     poses = scenario.poses()
@@ -352,6 +362,12 @@ def render_dataset(scenario: Scenario, out_dir: str | Path, workers: int | None 
                 for i, adu, rad in pool.imap_unordered(_render_in_worker, todo):
                     writer.write_frame(frame_truth(scenario, poses, i), adu, rad)
                     bar.update(1)
+    except KeyboardInterrupt:
+        # the frames written so far are in the journal, checksummed: a rerun resumes
+        from .interrupt import Stopped
+        bar.close()
+        raise Stopped(f"stopped after {len(writer.valid_frames())} of {scenario.frames} frames "
+                      f"of {scenario.name} ({out_dir}); rerun the same command to resume") from None
     finally:
         bar.close()
     elapsed = time.perf_counter() - t0

@@ -8,19 +8,23 @@ from scenes.errors import ConfigError
 from scenes.scenario import RenderSettings, list_presets, load_scenario, scenario_from_dict
 from simbench.dataset import scenario_sha256
 
-#: scenario_sha256(load_scenario(name).to_dict()) of every bundled preset, computed with the
-#: code before ``integrator_options`` existed (commit ce28517). The dataset cache is keyed by
-#: these: a change here re-renders every cached dataset. Update only on purpose.
+#: scenario_sha256(load_scenario(name).to_dict()) of every bundled preset. The dataset
+#: cache is keyed by these (and by the renderer, simbench.provenance): a change here
+#: re-renders every cached dataset. Update only on purpose: they last moved when the
+#: brightfield presets took the recommended integrator options (pupil_tile 8,
+#: background_spp 8); "smoke" (the stock path tracer, no options) kept its key from
+#: before integrator_options existed (commit ce28517).
 PRESET_SHA256 = {
-    "calibration": "48b454e23e75e1ac7a11d5d87ec5171eca325a974b53570c59c88d82e61e458b",
-    "focus-series": "29ff25d4b9c77c2f663c7023e4bf09c83f29231de14f9bca68c3d79bdaff192e",
-    "global-triangle": "8c98319dc90d44e6bca5ba6f184d5f6a6ce65de9d37ead9fb49f84d52ef96394",
-    "local-sine-tilted": "5fedd3474ffa27246a6ebbbeb8433b7bb2756b70ccc2f4e04bf9b1914cc91369",
-    "rotate-and-translate": "0783332fe3dbaac543c5e5db7de691ebf08829f041a107d47c67f72a84803a89",
+    "calibration": "fab17ba39f54e573aebafc908a6a10fe53ed0bfc06072b49a69130bf5a1593f6",
+    "focus-series": "c86c99d4be05caed4223d08aa0dce84fa67f3a9c4c693e8c0d84148113db8041",
+    "global-triangle": "e66c69ed107f1b8980399536a868d1749c91302e0c56f793ebbff19a204ec81e",
+    "local-sine-tilted": "6d0fa3143f53fab2d00c0b33155b0784ddd0fd5f038f1199a0cb8963e9743c22",
+    "rotate-and-translate": "0272b602fdfada0220a9d3205be2efec06613894482aaaecc6ef1dafc06862e6",
     "smoke": "2794f88b79fd98e7ef6fc84f2ef48f3e7da97530cbce34dde8b7e5439f7fec7d",
-    "spin-z": "fdf2fd3f36265d0747f65401f1a75f5d28eae0e585e2f4551016ff0d57a1144b",
+    "spin-z": "10b6a7799213b8065a10410eae8a3150ba878f8a35acc51609fca8af84d813a9",
 }
 OLD_RENDER_KEYS = ["camera_noise", "integrator", "keep_radiance", "max_depth", "psf", "spp", "workers"]
+RECOMMENDED = {"pupil_tile": 8, "background_spp": 8}
 
 
 def base(render):
@@ -32,14 +36,17 @@ def bf(**opts):
     return base({"integrator": "brightfield", "integrator_options": opts})
 
 
-def test_presets_without_options_keep_their_to_dict_and_cache_key():
+def test_presets_keep_their_to_dict_and_cache_key():
     assert sorted(PRESET_SHA256) == list_presets()
     for name in list_presets():
         sc = load_scenario(name)
         d = sc.to_dict()
-        assert sorted(d["render"]) == OLD_RENDER_KEYS, name
         assert scenario_sha256(d) == PRESET_SHA256[name], name
-        assert sc.render.integrator_options == {}
+        if sc.render.integrator == "brightfield":
+            assert sc.render.integrator_options == RECOMMENDED, name
+        else:       # without options the render table keeps its keys from before the field
+            assert sorted(d["render"]) == OLD_RENDER_KEYS, name
+            assert sc.render.integrator_options == {}
 
 
 def test_an_empty_table_is_the_same_as_no_table():

@@ -55,10 +55,9 @@ def test_a_killed_render_resumes_and_a_corrupt_frame_is_rerendered(tmp_path):
     full = render_dataset(sc, tmp_path / "ref", workers=1, progress=False, noise_check=False)
     # simulate a kill after two frames: write them with the writer, never finalize
     from simbench.dataset import DatasetWriter
-    from simbench.render import frame_truth, software_versions
+    from simbench.render import dataset_manifest, frame_truth
     out = tmp_path / "part"
-    w = DatasetWriter(out, {"scenario": sc.to_dict(), "seed": sc.seed, "n_frames": sc.frames,
-                            "software": software_versions()}, sc.microscope, sc.model)
+    w = DatasetWriter(out, dataset_manifest(sc), sc.microscope, sc.model)
     r = FrameRenderer(sc)
     for i in (0, 2):
         adu, _ = r.frame(i)
