@@ -21,7 +21,7 @@ from .depth import (GlobalDepthTracker, LocalDepthTracker, RigidSide, calibrate_
                     split_for_start,
                     calibrate_local, calibrate_phase_side_from_frames,
                     calibrate_window_side_from_frames,
-                    focus_offset_matched_filter, global_sharpness, local_sharpness_series,
+                    focus_offset, global_sharpness, local_sharpness_series,
                     window_mean_deviation)
 from .pose.phase import phase_side
 from .pose.registration import register_features
@@ -209,7 +209,8 @@ class LocalDepthEstimator:
         # faces' peaks are told apart even when only one face is tracked
         uv_all = project(model.feature_points, R, t, micro)
         phi_all = local_sharpness_series(run.frames, uv_all, size=self.window, code=self.focus)
-        C = focus_offset_matched_filter(phi_all, zk, (model.feature_points @ R.T)[:, 2])
+        fo = focus_offset(phi_all, zk, (model.feature_points @ R.T)[:, 2], fitted=self.idx)
+        C = fo.C
         half = self.fit_half_range if self.fit_half_range is not None else 0.5 * float(np.ptp(
             model.mesh.vertices @ R.T, axis=0)[2])
         near = np.abs(zk[:, None] - (C - zw)[None, :]) <= half
@@ -237,7 +238,7 @@ class LocalDepthEstimator:
                 "phi": np.where(np.isfinite(phi), phi, None).tolist(),
                 "a": self.calibration.a.tolist(), "b_depth": self.calibration.b.tolist(),
                 "c": self.calibration.c.tolist(), "success": self.calibration.success.tolist(),
-                "axial_scale": k, "matched_filter_C": C, "fit_half_range": half}
+                "axial_scale": k, "focus_offset": fo.to_dict(), "fit_half_range": half}
 
     def working_range(self) -> tuple[float, float]:
         """Stage range (um) over which the calibrated features' sharpness changes:

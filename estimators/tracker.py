@@ -62,7 +62,7 @@ from scenes.model import ObjectModel
 from .depth import (HELD, INVALID, OK, PEAK, UNCALIBRATED, GlobalDepthTracker,
                     LocalDepthCalibration, LocalDepthTracker, calibrate_global, calibrate_local,
                     split_for_start,
-                    focus_offset_matched_filter, RigidSide, calibrate_phase_side_from_frames,
+                    focus_offset, RigidSide, calibrate_phase_side_from_frames,
                     calibrate_window_side_from_frames,
                     local_sharpness, local_sharpness_series, window_mean_deviation)
 from .focus import get as focus_get, measure as focus_measure, measure_frames
@@ -993,13 +993,15 @@ class PaperTracker:
                 phi_all = local_sharpness_series(frames, uv_all, self.window_size,
                                                  self.local_focus, **self.local_focus_params)
                 z_all = P_all @ np.asarray(Rc, float)[2]
-                C = focus_offset_matched_filter(phi_all, k * s, z_all)
+                fo = focus_offset(phi_all, k * s, z_all,
+                                  fitted=self.model.feature_index(self._local_names))
+                C = fo.C
                 half = (0.5 * float(np.ptp(self._orient.renderer.vertices @ np.asarray(Rc)[2]))
                         if self.local_fit_half_range == "auto" else float(self.local_fit_half_range))
                 zi = self._heights(Rc)
                 near = np.abs(k * s[:, None] - (C - zi)[None, :]) <= half
                 phi_fit = np.where(near, phi_l, np.nan)
-                fit_info.update({"matched_filter_C": C, "fit_half_range": half})
+                fit_info.update({"focus_offset": fo.to_dict(), "fit_half_range": half})
             cal_s = calibrate_local(phi_fit, s, self._local_names, focus_code=self.local_focus,
                                     focus_params=self.local_focus_params,
                                     window_size=self.window_size, offset=self.local_offset)

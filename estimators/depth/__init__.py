@@ -20,9 +20,10 @@ from .global_depth import (GlobalDepthCalibration, GlobalDepthEstimate, GlobalDe
 from .local_depth import (HELD, INVALID, OK, PEAK, STATUS_NAMES, UNCALIBRATED,
                           LocalDepthCalibration, LocalDepthEstimate, LocalDepthTracker,
                           WindowShiftResult, calibrate_local, calibrate_local_from_frames,
-                          focus_offset_matched_filter, RigidSide,
+                          RigidSide,
                           feature_depths, local_sharpness, local_sharpness_series,
                           solve_local_depth, solve_window_shift, windows_inside)
+from .focus_offset import FocusOffset, focus_offset
 from .phase_side import PhaseSideCalibration, calibrate_phase_side, calibrate_phase_side_from_frames
 from .window_side import (WindowSideCue, calibrate_window_side, calibrate_window_side_from_frames,
                           window_mean_deviation)
@@ -34,7 +35,7 @@ __all__ = ["GaussianSumFit", "fit_gaussian_sum", "gaussian_sum", "gaussian_sum_d
            "LocalDepthCalibration", "LocalDepthEstimate", "LocalDepthTracker",
            "WindowShiftResult", "calibrate_local", "calibrate_local_from_frames",
            "feature_depths", "local_sharpness", "local_sharpness_series", "solve_local_depth",
-           "solve_window_shift", "windows_inside", "focus_offset_matched_filter", "RigidSide",
+           "solve_window_shift", "windows_inside", "FocusOffset", "focus_offset", "RigidSide",
            "PhaseSideCalibration", "calibrate_phase_side", "calibrate_phase_side_from_frames",
            "WindowSideCue", "calibrate_window_side", "calibrate_window_side_from_frames",
            "window_mean_deviation"]

@@ -61,7 +61,7 @@ from .gaussians import fit_gaussian_sum
 __all__ = ["feature_depths", "windows_inside", "local_sharpness", "local_sharpness_series",
            "LocalDepthCalibration", "calibrate_local", "calibrate_local_from_frames",
            "LocalDepthEstimate", "solve_local_depth", "LocalDepthTracker",
-           "WindowShiftResult", "solve_window_shift", "focus_offset_matched_filter", "RigidSide",
+           "WindowShiftResult", "solve_window_shift", "RigidSide",
            "OK", "HELD", "PEAK", "INVALID", "UNCALIBRATED", "STATUS_NAMES"]
 
 #: status codes of a feature's estimate
@@ -889,34 +889,6 @@ def solve_window_shift(phi, calibration: LocalDepthCalibration, members, offsets
                 msg, ok = "no further decrease", True
                 break
     return WindowShiftResult(x, ok, msg, it, cost, r)
-
-
-def focus_offset_matched_filter(phi, zk, zw) -> float:
-    """The common offset C of the features' focus positions k s_i = C - z_i.
-
-    The C maximising the windows' summed, normalised sharpness at k s = C - z_i.
-
-    Parameters
-    ----------
-    phi : (T, F) ndarray
-        Window sharpness of F features over a calibration scan (NaN allowed).
-    zk : (T,) ndarray
-        k times the stage positions (um).
-    zw : (F,) ndarray
-        The features' world heights at the calibration pose (um).
-    """
-    order = np.argsort(zk, kind="stable")
-    zs, p = zk[order], phi[order]
-    with np.errstate(invalid="ignore"):
-        lo, hi = np.nanmin(p, axis=0), np.nanmax(p, axis=0)
-        p = (p - lo) / np.maximum(hi - lo, 1e-300)
-    grid = np.linspace(zs[0] + zw.max(), zs[-1] + zw.min(), 400)
-    score = np.zeros(len(grid))
-    for i in range(p.shape[1]):
-        ok = np.isfinite(p[:, i])
-        if ok.sum() >= 2:
-            score += np.interp(grid - zw[i], zs[ok], p[ok, i], left=0.0, right=0.0)
-    return float(grid[int(np.argmax(score))])
 
 
 class RigidSide:

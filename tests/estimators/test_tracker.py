@@ -314,16 +314,31 @@ def test_whole_frame_global_measure(calibrated):
     assert np.sqrt(np.mean((sz - s) ** 2)) < 0.4
 
 
-def test_calibration_mirror_twin_settled_by_focus():
+@pytest.mark.parametrize("perturb", [0.0, 1e-7])
+def test_calibration_mirror_twin_settled_by_focus(perturb):
     """Top-face clicks only (coplanar): the registration cannot rule the twin out; the
-    fitted in-focus stage positions b_i can (feature heights are -k b_i + const)."""
+    fitted in-focus stage positions b_i can (feature heights are -k b_i + const).
+
+    These frames show the top face only, so the focus offset's matched filter over both
+    faces' windows has two maxima a gear height apart, tied to rounding (they differ by
+    ~1e-3 of the score): the top-face features that are fitted decide between them. The
+    frames perturbed by 1e-7 (what another CPU's kernels do to rendered frames, and
+    what flipped the tie before) give the same outcome. The margins: the right twin's
+    misfit is ~0.02 um^2 against the 0.1 bound (b_i within ~0.03 um), the wrong one's
+    ~10 um^2 (the twin's heights differ by ~1 um at the rim); 1e-3 perturbations move
+    them by under 50 %."""
     frames = np.stack([render(R_CAL, world_t(T_CAL_XY, s), s, seed=100 + i)
-                       for i, s in enumerate(S_CAL)])
+                       for i, s in enumerate(S_CAL)]).astype(float)
+    if perturb:
+        frames *= 1 + perturb * np.random.default_rng(5).standard_normal(frames.shape)
     tr = PaperTracker(**DOG)
     info = tr.calibrate(CalibrationRun(frames=frames, stage_z=S_CAL, microscope=MIC, model=GEAR,
                                        clicks=clicks_for(R_CAL, world_t(T_CAL_XY, 0.0), seed=1,
                                                          faces=("top",))))
     assert info["registration"]["ambiguous"]
+    fo = info["local_fit"]["focus_offset"]
+    assert fo["decided_by"] == "fitted features" and len(fo["candidates"]) == 2
+    assert abs(fo["C"] + TZ0) < 0.2      # k s + TZ0 + z_i = 0 at focus: C = -TZ0
     assert info["mirror"]["decided_by"].startswith("focus")
     m0, m1 = info["mirror"]["misfit_um2"]
     assert min(m0, m1) < 0.1 < 1.0 < max(m0, m1)
