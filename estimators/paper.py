@@ -27,7 +27,7 @@ from .pose.phase import phase_side
 from .pose.registration import register_features
 from .pose.silhouette import render_silhouette
 from .focus import measure as focus_measure
-from .protocol import CalibrationRun, Estimate, InitialGuess
+from .protocol import CalibrationRun, Estimate, InitialGuess, NotCalibrated
 
 __all__ = ["GlobalDepthEstimator", "LocalDepthEstimator"]
 
@@ -79,12 +79,12 @@ class GlobalDepthEstimator:
     def working_range(self) -> tuple[float, float]:
         """Stage range (um) the calibration can invert (its monotone range)."""
         if self.calibration is None:
-            raise RuntimeError("GlobalDepthEstimator.working_range: calibrate() first")
+            raise NotCalibrated("GlobalDepthEstimator.working_range: calibrate() first")
         return self.calibration.monotone_range
 
     def reset(self, guess: InitialGuess) -> None:
         if self.calibration is None:
-            raise RuntimeError("GlobalDepthEstimator.reset: calibrate() first")
+            raise NotCalibrated("GlobalDepthEstimator.reset: calibrate() first")
         cal, self.split_note = self.calibration, "dominant peak"
         if self.split == "start":
             cal, self.split_note = split_for_start(self.calibration, guess.stage_z, n_max=self.n_max)
@@ -244,7 +244,7 @@ class LocalDepthEstimator:
         """Stage range (um) over which the calibrated features' sharpness changes:
         the features' median focus position +- 2 median Gaussian widths."""
         if self.calibration is None:
-            raise RuntimeError("LocalDepthEstimator.working_range: calibrate() first")
+            raise NotCalibrated("LocalDepthEstimator.working_range: calibrate() first")
         ok = self.calibration.success
         b = float(np.median(self.calibration.b[ok])) / self.k
         c = float(np.median(self.calibration.c[ok])) / self.k
@@ -262,7 +262,7 @@ class LocalDepthEstimator:
 
     def reset(self, guess: InitialGuess) -> None:
         if self.calibration is None:
-            raise RuntimeError("LocalDepthEstimator.reset: calibrate() first")
+            raise NotCalibrated("LocalDepthEstimator.reset: calibrate() first")
         self.model, self.micro = guess.model, guess.microscope
         self.R, self.t = self._pose(guess.clicks, guess.microscope, guess.model)
         z0 = self.k * float(guess.stage_z) if guess.stage_z is not None else self.calibration.b

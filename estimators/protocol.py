@@ -31,7 +31,16 @@ from scenes.camera import Microscope
 from scenes.model import ObjectModel
 
 __all__ = ["Clicks", "CalibrationRun", "InitialGuess", "Estimate", "Estimator",
-           "load_estimator"]
+           "load_estimator", "NotCalibrated"]
+
+
+class NotCalibrated(RuntimeError):
+    """``reset`` (or a query) before ``calibrate``: the estimator needs a calibration run.
+
+    Raised by estimators that cannot work without one, so that a caller can
+    say what to give (a calibration dataset, or a recorded scan and its
+    stage log) instead of a bare "calibrate() first".
+    """
 
 
 @dataclass(frozen=True)

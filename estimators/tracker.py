@@ -74,7 +74,7 @@ from .pose.phase import phase_side
 from .pose import (KalmanFilter, TemplateOrientationEstimator, extract_contour, mirror_twin,
                    pose_constant_velocity_model, pose_to_measurement, recentre,
                    register_features, state_to_pose, symmetric_geodesic_deg)
-from .protocol import CalibrationRun, Estimate, InitialGuess
+from .protocol import CalibrationRun, Estimate, InitialGuess, NotCalibrated
 
 __all__ = ["TrackerState", "PaperTracker", "depth_calibration_from_stage"]
 
@@ -1349,7 +1349,7 @@ class PaperTracker:
             gets no frame).
         """
         if self.global_calibration is None:
-            raise RuntimeError("PaperTracker.reset: calibrate() first")
+            raise NotCalibrated("PaperTracker.reset: calibrate() first")
         self._bind(guess.microscope, guess.model)
         if guess.clicks is None or len(guess.clicks.names) < 4:
             raise ConfigError("guess.clicks", guess.clicks,

@@ -106,6 +106,8 @@ _CTX: dict = {}
 
 def _init(cal_root, seq_root, ex):
     from .dataset import Dataset
+    from .interrupt import ignore_sigint
+    ignore_sigint()
     _CTX.update(cal=Dataset(cal_root), seq=Dataset(seq_root), ex=ex)
 
 
@@ -129,9 +131,7 @@ def _run_one(args):
 def run_ablation(spec_path, out="results/ablations", cache="cache", workers: int = 2,
                  progress: bool = True) -> Path:
     """Run an ablation spec; returns the path of its Markdown table."""
-    from .experiments import EXPERIMENTS, _scenario, _centre_sequence_on, cached_dataset
-    from . import harness
-    from estimators.protocol import load_estimator
+    from .experiments import EXPERIMENTS, experiment_datasets
     from tqdm import tqdm
     spec = load_spec(spec_path)
     ex = EXPERIMENTS[spec["experiment"]]
@@ -146,30 +146,24 @@ def run_ablation(spec_path, out="results/ablations", cache="cache", workers: int
         for a, v in zip(sc_axes, sc_vals):
             cal_spec = _with(cal_spec, a[len("scenario."):], v)
             seq_spec = _with(seq_spec, a[len("scenario."):], v)
-        cal_ds = cached_dataset(_scenario(cal_spec), Path(cache), None, progress)
-        # the sequence is placed as the experiment places it: by its placement
-        # estimator if it names one, else by its own estimator at default settings
-        base = load_estimator(ex.placement or ex.estimator,
-                              **({} if ex.placement else ex.estimator_options))
-        try:
-            base.calibrate(harness.calibration_run(cal_ds, harness.simulate_clicks(cal_ds, 0, seed=1)))
-        except ConfigError:
-            base = None     # this variant's frames defeat the default setting: keep the preset's centre
-        if base is not None and callable(getattr(base, "working_range", None)):
-            lo, hi = base.working_range()
-            seq_spec = _centre_sequence_on(seq_spec, 0.5 * (lo + hi))
-        seq_ds = cached_dataset(_scenario(seq_spec), Path(cache), None, progress)
+        _, cal_ds, _, seq_ds = experiment_datasets(ex, Path(cache), None, progress,
+                                                   cal_spec=cal_spec, seq_spec=seq_spec)
         jobs = [({a[len("estimator."):]: v for a, v in zip(est_axes, ev)}, spec["metric"])
                 for ev in itertools.product(*[axes[a] for a in est_axes])]
         ctx = mp.get_context("spawn")
-        with ctx.Pool(max(1, workers), initializer=_init,
-                      initargs=(str(cal_ds.root), str(seq_ds.root), ex)) as pool:
-            for opts, v, ms, err in tqdm(pool.imap(_run_one, jobs), total=len(jobs), desc=spec["name"],
-                                         disable=not progress):
-                row = {a: opts[a[len("estimator."):]] for a in est_axes}
-                row.update({a: v2 for a, v2 in zip(sc_axes, sc_vals)})
-                row.update({spec["metric"]: v, "ms_per_frame": ms, "error": err})
-                rows.append(row)
+        try:
+            with ctx.Pool(max(1, workers), initializer=_init,
+                          initargs=(str(cal_ds.root), str(seq_ds.root), ex)) as pool:
+                for opts, v, ms, err in tqdm(pool.imap(_run_one, jobs), total=len(jobs),
+                                             desc=spec["name"], disable=not progress):
+                    row = {a: opts[a[len("estimator."):]] for a in est_axes}
+                    row.update({a: v2 for a, v2 in zip(sc_axes, sc_vals)})
+                    row.update({spec["metric"]: v, "ms_per_frame": ms, "error": err})
+                    rows.append(row)
+        except KeyboardInterrupt:
+            from .interrupt import Stopped
+            raise Stopped(f"stopped after {len(rows)} settings of {spec['name']}; nothing written "
+                          f"to {outdir} (its renders are cached: rerun the same command)") from None
     cols = est_axes + sc_axes + [spec["metric"], "ms_per_frame", "error"]
     with open(outdir / "ablation.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=cols)

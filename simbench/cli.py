@@ -8,13 +8,14 @@
     simbench track --estimator SPEC --dataset DS [--calibration DS] --out DIR
     simbench score --estimates DIR/estimates.csv --dataset DS --out DIR
     simbench report DIR --dataset DS  report.md for a track/score run
-    simbench run EXPERIMENT [--out results] [--cache cache]
+    simbench run EXPERIMENT [--out runs] [--cache cache]
     simbench experiments              list the named experiments
     simbench ablate SPEC.toml         grid over estimator and scenario settings
     simbench main                     the README's main job: the small default
                                       experiment end to end; prints its report's path
 
-Bad input ends with a non-zero exit status and a one-line reason.
+Bad input ends with exit status 2 and a one-line reason naming the field and the value;
+Ctrl-C with status 130 and a line saying how far the command got (renders resume).
 """
 from __future__ import annotations
 
@@ -36,72 +37,109 @@ def _resolution(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(f"--resolution {text!r}: expected WIDTHxHEIGHT, e.g. 640x480")
 
 
+class _Formatter(argparse.RawDescriptionHelpFormatter):
+    """Every option's help line shows its default (unless the line says it already)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if ("default" in text or action.default in (None, argparse.SUPPRESS)
+                or not action.option_strings or isinstance(action, argparse._VersionAction)):
+            if action.option_strings and action.default is None and "default" not in text \
+                    and action.nargs != 0:
+                return text + " (default: none)"
+            return text
+        return text + " (default: %(default)s)"
+
+
+class _Parser(argparse.ArgumentParser):
+    def __init__(self, *a, **kw):
+        kw.setdefault("formatter_class", _Formatter)
+        super().__init__(*a, **kw)
+
+
+#: where ``main`` and ``run`` write unless told otherwise: git-ignored, so that the
+#: committed results/ change only through an explicit --out results
+DEFAULT_OUT = Path("runs")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="simbench", description="Micro-gear microscope bench: render "
                                 "refractive micro-gears under a telecentric defocus camera, with "
-                                "exact ground truth.")
-    sub = p.add_subparsers(dest="command", required=True)
+                                "exact ground truth.", formatter_class=_Formatter)
+    from simbench import __version__
+    p.add_argument("--version", action="version", version=f"simbench {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     r = sub.add_parser("render", help="render a scenario into a dataset directory",
                        description="Render (or resume) a scenario's dataset. A killed render "
                        "resumes where it stopped; frames failing their checksum are re-rendered.")
     r.add_argument("scenario", help="scenario TOML file or bundled preset name")
     r.add_argument("--out", required=True, type=Path, help="dataset directory")
-    r.add_argument("--frames", type=int, help="override the number of frames")
-    r.add_argument("--resolution", type=_resolution, help="override WIDTHxHEIGHT")
-    r.add_argument("--spp", type=int, help="override samples per pixel")
-    r.add_argument("--workers", type=int, help="render processes (0 = one per core)")
-    r.add_argument("--seed", type=int, help="override the seed")
+    r.add_argument("--frames", type=int, help="override the number of frames (default: the scenario's)")
+    r.add_argument("--resolution", type=_resolution, help="override WIDTHxHEIGHT (default: the scenario's)")
+    r.add_argument("--spp", type=int, help="override samples per pixel (default: the scenario's)")
+    r.add_argument("--workers", type=int, help="render processes, 0 = one per core (default: the "
+                   "scenario's render.workers)")
+    r.add_argument("--seed", type=int, help="override the seed (default: the scenario's)")
     r.add_argument("--no-noise-check", action="store_true",
                    help="skip the Monte Carlo noise estimate (one extra frame render)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.add_argument("--dask", metavar="ADDRESS",
                    help="render on a Dask cluster (scheduler address, e.g. tcp://host:8786) "
-                        "instead of local processes")
-    sub.add_parser("presets", help="list bundled scenario presets")
+                        "instead of local processes (default: local)")
+    sub.add_parser("presets", help="list the bundled scenario presets: name and description",
+                   description="The scenario presets bundled with the package (scenes/presets), "
+                   "by name, each with its description; any of them is a SCENARIO argument.")
     m = sub.add_parser("main", help="the main job: the small default experiment end to end",
                        description="Render (cached), calibrate, track, score and report the 'smoke' "
                        "experiment; prints where its report is.")
-    m.add_argument("--out", type=Path, default=Path("results"), help="results root")
+    m.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results root, git-ignored "
+                   "(--out results rewrites the committed ones)")
     m.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="dataset cache")
-    m.add_argument("--workers", type=int, help="render processes (0 = one per core)")
+    m.add_argument("--workers", type=int, help="render processes, 0 = one per core (default: "
+                   "the scenario's)")
     i = sub.add_parser("info", help="summarise a dataset")
-    i.add_argument("dataset", type=Path)
+    i.add_argument("dataset", type=Path, help="dataset directory")
     c = sub.add_parser("calibrate", help="calibrate an estimator on a calibration dataset",
                        description="Run an estimator's calibrate() on a calibration dataset and write "
                        "what it reports to DIR/calibration.json.")
     c.add_argument("--estimator", required=True, help="package.module:Class")
     c.add_argument("--options", default="{}", help="estimator options as JSON")
     c.add_argument("--calibration", required=True, type=Path, help="calibration dataset")
-    c.add_argument("--out", required=True, type=Path)
+    c.add_argument("--out", required=True, type=Path, help="directory for calibration.json")
     t = sub.add_parser("track", help="run an estimator over a dataset -> estimates.csv",
                        description="Calibrate (optional), reset with simulated operator clicks, "
                        "estimate every frame; writes DIR/estimates.csv and DIR/calibration.json.")
     t.add_argument("--estimator", required=True, help="package.module:Class")
     t.add_argument("--options", default="{}", help="estimator options as JSON")
-    t.add_argument("--dataset", required=True, type=Path)
-    t.add_argument("--calibration", type=Path, help="calibration dataset")
+    t.add_argument("--dataset", required=True, type=Path, help="sequence dataset")
+    t.add_argument("--calibration", type=Path, help="calibration dataset (default: none)")
     t.add_argument("--click-sigma", type=float, default=1.0, help="click noise (px)")
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--out", required=True, type=Path)
+    t.add_argument("--seed", type=int, default=0, help="seed of the simulated clicks")
+    t.add_argument("--out", required=True, type=Path, help="directory for estimates.csv")
     sc = sub.add_parser("score", help="score estimates against a dataset's ground truth",
                         description="Writes DIR/errors.json (per frame) and DIR/scores.json.")
-    sc.add_argument("--estimates", required=True, type=Path)
-    sc.add_argument("--dataset", required=True, type=Path)
-    sc.add_argument("--period-frames", type=float, help="period of a periodic trajectory (frames)")
-    sc.add_argument("--out", required=True, type=Path)
+    sc.add_argument("--estimates", required=True, type=Path, help="an estimates.csv")
+    sc.add_argument("--dataset", required=True, type=Path, help="the dataset it estimated")
+    sc.add_argument("--period-frames", type=float, help="period of a periodic trajectory "
+                    "(frames), for per-cycle scores (default: none)")
+    sc.add_argument("--out", required=True, type=Path, help="directory for the JSON files")
     r2 = sub.add_parser("run", help="run a named experiment end to end",
                         description="Render (or reuse cached) datasets, calibrate, track, score and "
                         "write OUT/EXPERIMENT/report.md with scores and figures.")
-    r2.add_argument("experiment")
-    r2.add_argument("--out", type=Path, default=Path("results"))
-    r2.add_argument("--cache", type=Path, default=DEFAULT_CACHE)
-    r2.add_argument("--workers", type=int)
-    sub.add_parser("experiments", help="list the named experiments")
+    r2.add_argument("experiment", help="a name that 'simbench experiments' lists")
+    r2.add_argument("--out", type=Path, default=DEFAULT_OUT, help="results root, git-ignored "
+                    "(--out results rewrites the committed ones)")
+    r2.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="dataset cache")
+    r2.add_argument("--workers", type=int, help="render processes, 0 = one per core (default: "
+                    "the scenario's)")
+    sub.add_parser("experiments", help="list the named experiments: name and what each does",
+                   description="The named experiments ('simbench run NAME'), each with what it "
+                   "renders, runs and scores.")
     rp = sub.add_parser("report", help="write report.md for a track/score run directory",
                         description="Reads DIR/estimates.csv and DIR/scores.json (scores first if "
                         "missing) and draws the figures the estimates allow.")
-    rp.add_argument("run_dir", type=Path)
-    rp.add_argument("--dataset", required=True, type=Path)
+    rp.add_argument("run_dir", type=Path, help="a track/score run directory")
+    rp.add_argument("--dataset", required=True, type=Path, help="the dataset it estimated")
     tf = sub.add_parser("track-frames", help="run an estimator over recorded frames -> estimates.csv",
                         description="Frames from a real microscope (a .npy stack, a TIFF stack or a "
                         "folder of images): the scenario gives the microscope and the object model "
@@ -112,24 +150,29 @@ def build_parser() -> argparse.ArgumentParser:
     tf.add_argument("--estimator", required=True, help="package.module:Class")
     tf.add_argument("--options", default="{}", help="estimator options as JSON")
     tf.add_argument("--scenario", required=True, help="TOML file or preset: microscope and model")
-    tf.add_argument("--frames", required=True, type=Path)
+    tf.add_argument("--frames", required=True, type=Path, help="a .npy stack, a TIFF stack or a "
+                    "folder of images")
     tf.add_argument("--clicks", required=True, type=Path, help="CSV name,u,v on the first frame")
     tf.add_argument("--stage-z", type=float, help="stage position at the first frame (um)")
     tf.add_argument("--stage-log", type=Path, help="the sequence's stage log (CSV, stage_z per "
                     "frame): drawn beside the estimates; its first row is the start if --stage-z "
                     "is not given")
-    tf.add_argument("--calibration-frames", type=Path)
-    tf.add_argument("--calibration-stage", type=Path, help="CSV with a stage_z column")
-    tf.add_argument("--calibration-clicks", type=Path, help="CSV name,u,v on calibration frame 0")
-    tf.add_argument("--out", required=True, type=Path)
+    tf.add_argument("--calibration-frames", type=Path, help="frames of a calibration scan "
+                    "(default: none)")
+    tf.add_argument("--calibration-stage", type=Path, help="CSV with a stage_z column, one row per "
+                    "calibration frame (default: none)")
+    tf.add_argument("--calibration-clicks", type=Path, help="CSV name,u,v on calibration frame 0 "
+                    "(default: none)")
+    tf.add_argument("--out", required=True, type=Path, help="directory for estimates.csv/.png")
     ab = sub.add_parser("ablate", help="run an ablation grid from a TOML spec",
                         description="Grid over estimator settings (e.g. focus measure x window size) "
                         "and scenario settings (camera noise, spp, optics), renders cached, estimator "
                         "runs in parallel; writes ablation.csv, ablation.md and a heat map.")
-    ab.add_argument("spec", type=Path)
-    ab.add_argument("--out", type=Path, default=Path("results/ablations"))
-    ab.add_argument("--cache", type=Path, default=DEFAULT_CACHE)
-    ab.add_argument("--workers", type=int, default=2)
+    ab.add_argument("spec", type=Path, help="ablation TOML (see ablations/)")
+    ab.add_argument("--out", type=Path, default=DEFAULT_OUT / "ablations", help="output root, "
+                    "git-ignored (--out results/ablations rewrites the committed ones)")
+    ab.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="dataset cache")
+    ab.add_argument("--workers", type=int, default=2, help="estimator processes")
     return p
 
 
@@ -209,11 +252,23 @@ def _cmd_track(args) -> int:
     from simbench import harness
     ds = _dataset(args.dataset, "--dataset")
     cal = _dataset(args.calibration, "--calibration") if args.calibration else None
-    r = harness.track(args.estimator, ds, cal, estimator_options=_options(args.options),
-                      click_sigma_px=args.click_sigma, seed=args.seed, progress=True)
+    from estimators.protocol import NotCalibrated
+    from scenes.errors import ConfigError
+    try:
+        r = harness.track(args.estimator, ds, cal, estimator_options=_options(args.options),
+                          click_sigma_px=args.click_sigma, seed=args.seed, progress=True)
+    except NotCalibrated as exc:
+        raise ConfigError("--calibration", None, f"{args.estimator} needs a calibration ({exc}): "
+                          "give --calibration CALIBRATION_DATASET") from None
     p = _write_run(r, args.out)
-    print(f"estimates: {p} ({int(r.valid.sum())} of {len(r.valid)} frames valid)")
+    print(f"estimates: {p} ({_valid_line(r)})")
     return 0
+
+
+def _valid_line(r) -> str:
+    from simbench.harness import invalid_summary
+    bad = invalid_summary(r)
+    return f"{int(r.valid.sum())} of {len(r.valid)} frames valid" + (f"; {bad}" if bad else "")
 
 
 def _write_run(result, out: Path) -> Path:
@@ -255,14 +310,14 @@ def _cmd_track_frames(args) -> int:
     from simbench.plots import estimates_figure
     fig = estimates_figure(args.out / "estimates.png", r, title=f"{args.estimator} on {args.frames.name}",
                            stage_z=log)
-    print(f"estimates: {p} ({int(r.valid.sum())} of {len(r.valid)} frames valid); figure: {fig}")
+    print(f"estimates: {p} ({_valid_line(r)}); figure: {fig}")
     return 0
 
 
 def _cmd_score(args) -> int:
     from simbench import harness
     ds = _dataset(args.dataset, "--dataset")
-    r = harness.read_estimates(args.estimates)
+    r = harness.read_estimates(args.estimates, n_frames=len(ds))
     s = harness.score(r, ds, args.out, period_frames=args.period_frames)
     d = s.get("depth") or {}
     if d:
@@ -285,58 +340,86 @@ def _debug() -> bool:
     return bool(os.environ.get("SIMBENCH_DEBUG"))
 
 
+def _dispatch(args) -> int:
+    if args.command == "render":
+        return _cmd_render(args)
+    if args.command == "main":
+        return _cmd_run("smoke", args.out, args.cache, args.workers)
+    if args.command == "run":
+        return _cmd_run(args.experiment, args.out, args.cache, args.workers)
+    if args.command == "calibrate":
+        return _cmd_calibrate(args)
+    if args.command == "track":
+        return _cmd_track(args)
+    if args.command == "score":
+        return _cmd_score(args)
+    if args.command == "track-frames":
+        return _cmd_track_frames(args)
+    if args.command == "report":
+        from simbench.experiments import report_run
+        print(f"report: {report_run(args.run_dir, _dataset(args.dataset, '--dataset'))}")
+        return 0
+    if args.command == "ablate":
+        from simbench.ablation import run_ablation
+        print(f"ablation: {run_ablation(args.spec, out=args.out, cache=args.cache, workers=args.workers)}")
+        return 0
+    if args.command == "experiments":
+        from simbench.experiments import EXPERIMENTS
+        print("named experiments (simbench run NAME): name, then what it renders, runs and scores")
+        for name, ex in sorted(EXPERIMENTS.items()):
+            print(f"{name:20s} {ex.description}")
+        return 0
+    if args.command == "info":
+        return _cmd_info(args)
+    if args.command == "presets":
+        from scenes.scenario import list_presets, preset_path
+        import tomllib
+        print("bundled scenario presets (a SCENARIO argument of render): name, then description")
+        for name in list_presets():
+            d = tomllib.loads(preset_path(name).read_text())
+            print(f"{name:24s} {d.get('description', '')}")
+        return 0
+    return 1
+
+
+#: exit status of bad input (argparse's own for bad options too)
+EXIT_BAD_INPUT = 2
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run the CLI; returns the exit status.
+
+    Bad input (a :class:`scenes.errors.ConfigError`, a dataset, backend, file or
+    import error) ends with one line on stderr and status 2, never a
+    traceback; Ctrl-C with one line saying how far the command got and
+    status 130. ``SIMBENCH_DEBUG=1`` re-raises instead, with the traceback.
+    Anything else is a bug: one line saying so, status 1.
+    """
     args = build_parser().parse_args(argv)
     from scenes.errors import ConfigError
+    from simbench.backend import BackendError
+    from simbench.dataset import DatasetError
+    from simbench.interrupt import EXIT_INTERRUPTED
+    expected = (ConfigError, BackendError, DatasetError, FileNotFoundError, ImportError,
+                AttributeError, TypeError, NotADirectoryError, PermissionError, IsADirectoryError)
     try:
-        if args.command == "render":
-            return _cmd_render(args)
-        if args.command == "main":
-            return _cmd_run("smoke", args.out, args.cache, args.workers)
-        if args.command == "run":
-            return _cmd_run(args.experiment, args.out, args.cache, args.workers)
-        if args.command == "calibrate":
-            return _cmd_calibrate(args)
-        if args.command == "track":
-            return _cmd_track(args)
-        if args.command == "score":
-            return _cmd_score(args)
-        if args.command == "track-frames":
-            return _cmd_track_frames(args)
-        if args.command == "report":
-            from simbench.experiments import report_run
-            print(f"report: {report_run(args.run_dir, _dataset(args.dataset, '--dataset'))}")
-            return 0
-        if args.command == "ablate":
-            from simbench.ablation import run_ablation
-            print(f"ablation: {run_ablation(args.spec, out=args.out, cache=args.cache, workers=args.workers)}")
-            return 0
-        if args.command == "experiments":
-            from simbench.experiments import EXPERIMENTS
-            for name, ex in sorted(EXPERIMENTS.items()):
-                print(f"{name:20s} {ex.description}")
-            return 0
-        if args.command == "info":
-            return _cmd_info(args)
-        if args.command == "presets":
-            from scenes.scenario import list_presets, preset_path
-            import tomllib
-            for name in list_presets():
-                d = tomllib.loads(preset_path(name).read_text())
-                print(f"{name:24s} {d.get('description', '')}")
-            return 0
-    except ConfigError as exc:
-        print(f"simbench: error: {exc}", file=sys.stderr)
-        return 2
-    except Exception as exc:  # one line, never a traceback, for expected failures
-        from simbench.backend import BackendError
-        from simbench.dataset import DatasetError
-        if isinstance(exc, (BackendError, DatasetError, FileNotFoundError, ImportError,
-                            AttributeError, TypeError)) and not _debug():
-            print(f"simbench: error: {exc}", file=sys.stderr)
-            return 2
-        raise
-    return 1
+        return _dispatch(args)
+    except KeyboardInterrupt as exc:
+        if _debug():
+            raise
+        print(f"simbench: {exc or 'stopped (Ctrl-C)'}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except expected as exc:
+        if _debug():
+            raise
+        print(f"simbench: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except Exception as exc:  # a bug: still one line, the traceback on request
+        if _debug():
+            raise
+        print(f"simbench: internal error: {type(exc).__name__}: {' '.join(str(exc).split())[:300]} "
+              "(rerun with SIMBENCH_DEBUG=1 for the traceback, and report it)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -15,7 +15,8 @@ Experiments:
   the ``calibration`` scan and a triangular trajectory of 10 um range centred
   in the calibration's invertible (monotone) range around the split depth
   z_s, as an experimenter places the trajectory where the calibration holds.
-- ``smoke``: the same at 320x240 and few frames: the README's main job.
+- ``smoke``: the same at 320x240 and few frames, one render seed: the
+  README's main job (``simbench main`` writes it to ``runs/smoke/``).
 """
 from __future__ import annotations
 
@@ -37,7 +38,7 @@ _TILTED_CALIBRATION = {"preset": "calibration",
                        "sample": {"orientation_deg": [-2.2081, 2.1893, -0.6422]}}
 
 __all__ = ["EXPERIMENTS", "Experiment", "run_experiment", "cached_dataset", "list_experiments",
-           "report_run"]
+           "report_run", "experiment_datasets", "RENDER_SEED_STRIDE"]
 
 
 def cached_dataset(scenario: Scenario, cache: Path, workers: int | None = None, progress: bool = True):
@@ -75,6 +76,8 @@ class Experiment:
     floors: dict = field(default_factory=dict)
     relative_feature_depth: bool = False     # score depth changes since the first estimate
     placement: str | None = None             # estimator whose working range places the sequence
+    click_seeds: int = 5                     # runs per render seed: seeds of the simulated clicks
+    render_seeds: int = 2                    # renders of the datasets: seeds of their noise
 
 
 def _merge(base: dict, over: dict) -> dict:
@@ -139,11 +142,13 @@ EXPERIMENTS: dict[str, Experiment] = {
         floors={"rotation_deg": 1.0, "xy_px": 0.5, "depth_rmse_um": 0.5}, relative_feature_depth=True),
     "smoke": Experiment(
         name="smoke",
-        description="The global experiment in miniature (320x240, few frames): the README's main job.",
+        description="The global experiment in miniature: renders the calibration scan (53 frames) and "
+                    "the global-triangle trajectory (40 frames) at 320x240 and 16 spp, one render seed, "
+                    "five click seeds: the README's main job (simbench main).",
         estimator="estimators.paper:GlobalDepthEstimator",
         calibration={"preset": "calibration", "frames": 53, **_SMALL, "render": {"spp": 16}},
         sequence={"preset": "global-triangle", "frames": 40, "fps": 8.0, **_SMALL, "render": {"spp": 16}},
-        floors={"depth_rmse_um": 0.5}),
+        floors={"depth_rmse_um": 0.5}, render_seeds=1),     # the main job: about a minute
 }
 
 
@@ -160,51 +165,175 @@ def _centre_sequence_on(spec: dict, z_centre: float) -> dict:
     return spec
 
 
-def run_experiment(name: str, out: str | Path = "results", cache: str | Path = "cache",
-                   workers: int | None = None, progress: bool = True, seed: int = 0) -> Path:
-    """Run experiment ``name`` end to end; returns the path of its report."""
-    if name not in EXPERIMENTS:
-        raise ConfigError("experiment", name, f"unknown; known: {', '.join(list_experiments())}")
-    ex = EXPERIMENTS[name]
-    from . import harness, plots
+#: render seed index r renders a scenario with its seed + r * RENDER_SEED_STRIDE
+RENDER_SEED_STRIDE = 1000
+
+
+def _with_render_seed(sc: Scenario, render: int) -> Scenario:
+    return sc if render == 0 else sc.with_overrides(seed=sc.seed + RENDER_SEED_STRIDE * int(render))
+
+
+def experiment_datasets(ex: Experiment, cache: Path, workers=None, progress: bool = True, *,
+                        render: int = 0, cal_spec: dict | None = None, seq_spec: dict | None = None,
+                        click_seed: int = 0):
+    """The calibration and sequence datasets of ``ex`` at render seed index ``render``.
+
+    The sequence is placed as an experimenter places it: inside the range the
+    calibration holds, by the working range of the experiment's placement
+    estimator (or its own, at its options) calibrated with the clicks of
+    ``click_seed``; where that calibration fails, the preset's centre is kept.
+    ``cal_spec``/``seq_spec`` replace the experiment's (an ablation's variants).
+
+    Returns
+    -------
+    (cal_sc, cal_ds, seq_sc, seq_ds)
+    """
+    from . import harness
     from estimators.protocol import load_estimator
-    outdir = Path(out) / name
-    outdir.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    cal_sc = _scenario(ex.calibration)
+    cal_sc = _with_render_seed(_scenario(cal_spec or ex.calibration), render)
     cal_ds = cached_dataset(cal_sc, Path(cache), workers, progress)
-    est = load_estimator(ex.estimator, **ex.estimator_options)
-    cal_clicks = harness.simulate_clicks(cal_ds, 0, seed=seed + 1)
-    cal_info = est.calibrate(harness.calibration_run(cal_ds, cal_clicks))
-    seq_spec = ex.sequence
-    placer = est
-    if ex.placement is not None and ex.placement != ex.estimator:
-        placer = load_estimator(ex.placement)
-        placer.calibrate(harness.calibration_run(cal_ds, cal_clicks))
+    spec = seq_spec or ex.sequence
+    placer = load_estimator(ex.placement or ex.estimator,
+                            **({} if ex.placement else ex.estimator_options))
     if callable(getattr(placer, "working_range", None)):
-        # the experimenter places the trajectory inside the range the calibration holds
-        lo, hi = placer.working_range()
-        seq_spec = _centre_sequence_on(seq_spec, 0.5 * (lo + hi))
-    seq_sc = _scenario(seq_spec)
+        try:
+            placer.calibrate(harness.calibration_run(
+                cal_ds, harness.simulate_clicks(cal_ds, 0, seed=click_seed + 1)))
+            lo, hi = placer.working_range()
+            spec = _centre_sequence_on(spec, 0.5 * (lo + hi))
+        except ConfigError:
+            pass        # these frames defeat the placement estimator: keep the preset's centre
+    seq_sc = _with_render_seed(_scenario(spec), render)
     seq_ds = cached_dataset(seq_sc, Path(cache), workers, progress)
-    result = harness.track(est, seq_ds, calibration=None, seed=seed, progress=progress)
+    return cal_sc, cal_ds, seq_sc, seq_ds
+
+
+@dataclass
+class _Run:
+    """One run of an experiment's estimator: what its figures and report read."""
+
+    run: str
+    est: object
+    cal_info: dict
+    result: object
+    scores: dict
+    errors: dict
+    diag: dict
+
+
+def _one_run(ex: Experiment, cal_run, cal_ds, seq_sc, seq_ds, click_seed: int, run: str,
+             progress: bool) -> _Run:
+    from dataclasses import replace
+    from . import harness
+    from estimators.protocol import load_estimator
+    est = load_estimator(ex.estimator, **ex.estimator_options)
+    cal_info = est.calibrate(replace(cal_run, clicks=harness.simulate_clicks(
+        cal_ds, 0, seed=click_seed + 1)))
+    result = harness.track(est, seq_ds, calibration=None, seed=click_seed, progress=progress)
     result.calibration = cal_info
-    harness.write_estimates(result, outdir / "estimates.csv")
-    period = None
     st = seq_sc.stage
-    if st.get("kind") in ("sine", "triangle"):
-        period = st["period_s"] * seq_sc.fps
+    period = st["period_s"] * seq_sc.fps if st.get("kind") in ("sine", "triangle") else None
     in_range = None
     if callable(getattr(est, "in_range", None)):
         in_range = est.in_range(seq_ds.ground_truth.feature_depth)
-    scores = harness.score(result, seq_ds, outdir, period_frames=period, feature_in_range=in_range,
-                           feature_depth_relative=ex.relative_feature_depth)
-    (outdir / "calibration.json").write_text(json.dumps(cal_info, indent=1, default=float))
-    figs = _figures(ex, est, cal_ds, cal_info, seq_ds, result, outdir, plots)
+    scores, errors = harness.score_with_errors(result, seq_ds, None, period_frames=period,
+                                               feature_in_range=in_range,
+                                               feature_depth_relative=ex.relative_feature_depth)
     diag = _diagnostics(result, seq_ds, cal_ds, est)
-    report = _report(ex, cal_sc, seq_sc, cal_ds, seq_ds, scores, figs, outdir,
-                     time.perf_counter() - t0, diag)
-    return report
+    scores["diagnostics"] = diag
+    return _Run(run, est, cal_info, result, scores, errors, diag)
+
+
+def run_experiment(name: str, out: str | Path = "runs", cache: str | Path = "cache",
+                   workers: int | None = None, progress: bool = True, seed: int = 0,
+                   click_seeds: int | None = None, render_seeds: int | None = None) -> Path:
+    """Run experiment ``name`` end to end; returns the path of its report.
+
+    The estimator runs ``render_seeds`` x ``click_seeds`` times (default: the
+    experiment's): each render seed renders the calibration and the sequence
+    anew (other Monte Carlo and camera noise), each click seed simulates the
+    operator's clicks anew. The headline figures are the median and spread
+    over the runs (:mod:`simbench.runs`); the figures, ``estimates.csv`` and
+    ``errors.json`` are the first run's (render seed 0, click seed ``seed``);
+    ``runs.csv`` lists every run.
+    """
+    if name not in EXPERIMENTS:
+        raise ConfigError("experiment", name, f"unknown; known: {', '.join(list_experiments())}")
+    ex = EXPERIMENTS[name]
+    n_clicks = ex.click_seeds if click_seeds is None else int(click_seeds)
+    n_renders = ex.render_seeds if render_seeds is None else int(render_seeds)
+    if n_clicks < 1 or n_renders < 1:
+        raise ConfigError("seeds", (n_renders, n_clicks), "need at least one render and one click seed")
+    from . import harness, plots
+    from .interrupt import Stopped
+    from .runs import RunId, divergences, floors_met, headline, summarise
+    outdir = Path(out) / name
+    outdir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    rows, errors, first, worlds = [], {}, None, []
+    try:
+        for r in range(n_renders):
+            cal_sc, cal_ds, seq_sc, seq_ds = experiment_datasets(ex, Path(cache), workers, progress,
+                                                                 render=r, click_seed=seed)
+            worlds.append((cal_sc, cal_ds, seq_sc, seq_ds))
+            cal_run = harness.calibration_run(cal_ds)
+            for c in range(seed, seed + n_clicks):
+                run = _one_run(ex, cal_run, cal_ds, seq_sc, seq_ds, c, str(RunId(r, c)), progress)
+                rows.append({"run": run.run, "render_seed": seq_sc.seed, "click_seed": c,
+                             "calibration_dataset": cal_ds.root.name,
+                             "sequence_dataset": seq_ds.root.name, **headline(run.scores),
+                             "wrong_side_fraction": run.diag.get("wrong_side_fraction"),
+                             "divergences": divergences(run.errors, ex.floors)})
+                errors[run.run] = run.errors
+                first = first or run
+    except KeyboardInterrupt:
+        raise Stopped(f"stopped after {len(rows)} of {n_renders * n_clicks} runs of {name}; "
+                      f"nothing written to {outdir} (its renders are cached: rerun the same "
+                      "command)") from None
+    summary = {"n_runs": len(rows), "render_seeds": n_renders, "click_seeds": n_clicks,
+               "metrics": summarise(rows), "floors": floors_met(rows, ex.floors),
+               "runs": [{k: v for k, v in row.items()} for row in rows]}
+    first.scores["runs"] = summary
+    cal_sc, cal_ds, seq_sc, seq_ds = worlds[0]
+    harness.write_estimates(first.result, outdir / "estimates.csv")
+    (outdir / "errors.json").write_text(json.dumps(first.errors, indent=1, allow_nan=False))
+    (outdir / "scores.json").write_text(json.dumps(first.scores, indent=1, allow_nan=False,
+                                                   default=float))
+    (outdir / "calibration.json").write_text(json.dumps(first.cal_info, indent=1, default=float))
+    _write_runs_csv(outdir / "runs.csv", rows)
+    figs = _figures(ex, first.est, cal_ds, first.cal_info, seq_ds, first.result, outdir, plots)
+    figs.insert(0, _runs_figure(ex, errors, outdir, plots))
+    return _report(ex, cal_sc, seq_sc, cal_ds, seq_ds, first.scores, figs, outdir,
+                   time.perf_counter() - t0, first.diag, summary, worlds)
+
+
+def _write_runs_csv(path: Path, rows: list[dict]) -> None:
+    import csv
+    from .runs import HEADLINES
+    cols = ["run", "render_seed", "click_seed", *HEADLINES, "wrong_side_fraction", "diverged",
+            "calibration_dataset", "sequence_dataset"]
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(cols)
+        for r in rows:
+            div = "; ".join(f"{k}: frames {', '.join(f'{a}-{b}' if a != b else str(a) for a, b in v['spans'])}"
+                            for k, v in r["divergences"].items())
+            w.writerow([("" if r.get(c) is None else (f"{r[c]:.6g}" if isinstance(r.get(c), float)
+                                                      else r[c])) if c != "diverged" else div
+                        for c in cols])
+
+
+def _runs_figure(ex, errors: dict, outdir: Path, plots):
+    from .runs import HEADLINES, ERROR_SERIES
+    series = {key: {run: [np.nan if v is None else v for v in e[name]]
+                    for run, e in errors.items() if name in e}
+              for key, name in ERROR_SERIES.items() if key in ex.floors}
+    labels = {k: f"|error| ({HEADLINES[k][2]})" for k in series}
+    p = plots.runs_errors_figure(outdir / "fig_runs.png", series, ex.floors, labels,
+                                 title=f"{ex.name}: per-frame error of every run (bold: the first "
+                                       "run, whose figures follow)")
+    return (p.name, "Per-frame error of every run (render seed r, click seed c), against the floor "
+                    "(dashed) and twice the floor (dotted), above which a frame counts as diverged.")
 
 
 def _diagnostics(result, seq_ds, cal_ds=None, est=None) -> dict:
@@ -393,16 +522,66 @@ def _fmt(x, unit="", nd=3):
     return "n/a" if x is None else f"{x:.{nd}f}{unit}"
 
 
-def _report(ex, cal_sc, seq_sc, cal_ds, seq_ds, scores, figs, outdir, seconds, diag=None) -> Path:
+def _headline_lines(ex, summary: dict) -> list[str]:
+    """The report's first section: every headline metric over the runs, the floors' verdicts,
+    and the frames where a run diverged."""
+    from .runs import HEADLINES
+    n = summary["n_runs"]
+    lines = [f"## Headline over {n} runs", "",
+             f"{summary['render_seeds']} render seed(s) x {summary['click_seeds']} click seeds: "
+             "each render seed renders the calibration and the sequence anew (other Monte Carlo "
+             "and camera noise), each click seed simulates the operator's clicks anew. A floor is "
+             "met only where every run meets it.", "",
+             "| metric | median | min | max | runs | floor | met |", "|---|---:|---:|---:|---:|---:|---|"]
+    for key, m in summary["metrics"].items():
+        _, label, unit = HEADLINES[key]
+        f = summary["floors"].get(key)
+        verdict = "" if f is None else (f"**met** ({f['runs_met']} of {f['runs']})" if f["met"]
+                                        else f"**not met** ({f['runs_met']} of {f['runs']} runs)")
+        nd = 2 if unit in ("ms", "px") else 3
+        lines.append(f"| {label} | {m['median']:.{nd}f} {unit} | {m['min']:.{nd}f} | "
+                     f"{m['max']:.{nd}f} | {m['n']} | {'' if f is None else f['floor']} | {verdict} |")
+    ws = [r["wrong_side_fraction"] for r in summary["runs"] if r.get("wrong_side_fraction") is not None]
+    if ws:
+        lines.append(f"| per-feature estimates on the wrong side of focus | {100 * np.median(ws):.0f} % "
+                     f"| {100 * min(ws):.0f} % | {100 * max(ws):.0f} % | {len(ws)} | | |")
+    lines.append("")
+    div = [(r["run"], k, v) for r in summary["runs"] for k, v in r["divergences"].items()]
+    if div:
+        lines += ["Runs that diverged (per-frame error above twice the floor):", ""]
+        for run, key, v in div:
+            spans = ", ".join(f"{a}-{b}" if a != b else f"{a}" for a, b in v["spans"])
+            lines.append(f"- `{run}`, {HEADLINES[key][1]}: frames {spans} ({v['frames']} frames, "
+                         f"worst {v['worst']:.2f} {HEADLINES[key][2]})")
+        lines.append("")
+    elif ex.floors:
+        lines += ["No run diverged: no frame's error exceeded twice its floor.", ""]
+    return lines
+
+
+def _report(ex, cal_sc, seq_sc, cal_ds, seq_ds, scores, figs, outdir, seconds, diag=None,
+            summary=None, worlds=()) -> Path:
     m = seq_sc.microscope
     d = scores.get("depth", {})
+    keys = ", ".join(f"`{w[1].root.name}` and `{w[3].root.name}`" for w in worlds) or \
+        f"`{cal_ds.root.name}` and `{seq_ds.root.name}`"
+    renderer = (seq_ds.manifest.get("renderer") or {})
     lines = [f"# Experiment `{ex.name}`", "", ex.description, "",
              f"Estimator: `{ex.estimator}`. Calibration dataset: `{cal_sc.name}` ({cal_sc.frames} frames), "
              f"sequence: `{seq_sc.name}` ({seq_sc.frames} frames, stage program {json.dumps(seq_sc.stage)}). "
              f"Images {m.camera.width}x{m.camera.height} px at {m.um_per_px:.4f} um/px, NA "
              f"{m.optics.na_objective}, condenser NA {m.optics.na_condenser}, {seq_sc.render.spp} spp "
              f"({seq_sc.render.integrator}), camera noise {'on' if seq_sc.render.camera_noise else 'off'}. "
-             f"Run time {seconds:.0f} s.", "", "## Scores", ""]
+             f"Run time {seconds:.0f} s.", "",
+             f"Frames (cache keys, calibration and sequence per render seed): {keys}; renderer "
+             f"code `{renderer.get('code')}`, Mitsuba {renderer.get('mitsuba')}, Dr.Jit "
+             f"{renderer.get('drjit')}, `{renderer.get('variant')}`.", ""]
+    if summary is not None:
+        lines += _headline_lines(ex, summary)
+    first = summary["runs"][0]["run"] if summary else "the run"
+    lines += [f"## The first run (`{first}`) in detail", "",
+              "The scores, figures and diagnosis below are this run's; the headline above is "
+              "over every run.", ""]
     if d:
         lines += ["| depth (stage z) | value |", "|---|---:|",
                   f"| RMSE | {_fmt(d.get('rmse'), ' um')} |", f"| MAE | {_fmt(d.get('mae'), ' um')} |",
@@ -439,22 +618,8 @@ def _report(ex, cal_sc, seq_sc, cal_ds, seq_ds, scores, figs, outdir, seconds, d
                   f"{_fmt(noise.get('mc_noise_background'), '', 4)} on the background; camera shot noise "
                   f"{_fmt(noise.get('camera_shot_noise_background'), '', 4)}; the floor is set by the "
                   f"{noise.get('noise_floor_set_by')}.", ""]
-    lines += ["## Against the paper and the floors", ""]
-    measured = {   # floor key: (value, label, unit)
-        "depth_rmse_um": (d.get("rmse"), "Global depth RMSE", " um"),
-        "feature_depth_rmse_um": (pooled.get("rmse"),
-                                  "Per-feature depth RMSE within the calibrated range", " um"),
-        "rotation_deg": (rot.get("mean"), "Mean orientation error (symmetry-aware geodesic)", " deg"),
-        "xy_px": (xy.get("rmse"), "2-D position RMSE", " px"),
-    }
-    for key, floor in ex.floors.items():
-        if key not in measured:
-            continue
-        v, label, unit = measured[key]
-        ok = v is not None and v < floor
-        lines.append(f"- {label} {_fmt(v, unit)} against the floor {floor}{unit}: "
-                     f"**{'met' if ok else 'not met'}**.")
-    lines += [""] + _assessment(ex, scores, noise, pooled, diag or {}) + ["", "## Figures", ""]
+    lines += ["## Against the paper (the first run)", ""]
+    lines += _assessment(ex, scores, noise, pooled, diag or {}) + ["", "## Figures", ""]
     for fname, cap in figs:
         lines += [f"![{cap}]({fname})", "", f"*{cap}*", ""]
     path = Path(outdir) / "report.md"

@@ -30,15 +30,26 @@ import numpy as np
 
 from scenes.errors import ConfigError
 
-__all__ = ["load_frames", "load_clicks", "load_stage_log", "track_frames", "IMAGE_SUFFIXES"]
+__all__ = ["load_frames", "check_frames", "load_clicks", "load_stage_log", "track_frames",
+           "IMAGE_SUFFIXES"]
 
 IMAGE_SUFFIXES = (".png", ".tif", ".tiff", ".bmp", ".jpg", ".jpeg")
 
 
 def _read_image(path: Path) -> np.ndarray:
     if path.suffix.lower() in (".tif", ".tiff"):
+        import logging
         import tifffile
-        a = tifffile.imread(str(path))
+        log = logging.getLogger("tifffile")       # it logs a broken file's faults to stderr
+        level, log.level = log.level, logging.CRITICAL
+        try:
+            a = tifffile.imread(str(path))
+        except Exception as exc:      # TiffFileError, a truncated file's struct/OS errors
+            raise ConfigError("frames", str(path), f"not a readable TIFF file ({exc})") from None
+        finally:
+            log.setLevel(level)
+        if np.asarray(a).size == 0:
+            raise ConfigError("frames", str(path), "not a readable TIFF file (no image in it)")
     else:
         import cv2
         a = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_GRAYSCALE)
@@ -73,10 +84,14 @@ def load_frames(path) -> np.ndarray:
                 raise ConfigError("frames", str(f), f"shape {a.shape} differs from the first "
                                   f"frame's {imgs[0].shape} ({files[0].name})")
             imgs.append(a)
-        return np.stack(imgs)
+        return check_frames(np.stack(imgs), str(p))
     suffix = p.suffix.lower()
     if suffix == ".npy":
-        a = np.load(p, allow_pickle=False)
+        try:
+            a = np.load(p, allow_pickle=False)
+        except Exception as exc:       # truncated, not the .npy format, or pickled objects
+            raise ConfigError("frames", str(p), f"not a readable .npy array: {_npy_problem(exc)}") \
+                from None
     elif suffix in IMAGE_SUFFIXES:
         a = _read_image(p)
     else:
@@ -87,6 +102,39 @@ def load_frames(path) -> np.ndarray:
     if a.ndim != 3:
         raise ConfigError("frames", str(p), f"shape {a.shape}: expected (N, H, W) grey-level "
                           "frames (a colour stack is not supported)")
+    return check_frames(a, str(p))
+
+
+def _npy_problem(exc: Exception) -> str:
+    """What is wrong with a .npy file np.load refused, in the bench's words (NumPy's own
+    message for pickled data advises loading it unsafely: never repeated here)."""
+    text = str(exc)
+    if "pickle" in text.lower() or "object arrays" in text.lower():
+        return "it holds pickled Python objects, which are never loaded (save numbers: np.save)"
+    if "read all data" in text or isinstance(exc, EOFError) or "not fully written" in text:
+        return "the file is truncated (fewer bytes than its header announces)"
+    return "not NumPy's .npy format"
+
+
+def check_frames(frames, where: str = "frames") -> np.ndarray:
+    """``frames`` if an estimator can use them, else a ConfigError naming ``where``.
+
+    Grey levels are real numbers: integer or floating point, not complex,
+    boolean, text or objects; at least one frame must hold a finite pixel
+    (a single non-finite frame in a good stack is kept: the harness flags
+    it invalid, see :data:`simbench.harness.NO_FINITE_PIXEL`).
+    """
+    a = np.asarray(frames)
+    if a.dtype.kind not in "uif":
+        raise ConfigError("frames", where, f"dtype {a.dtype}: grey levels must be real numbers "
+                          "(unsigned or signed integers, or floating point)")
+    if a.size == 0:
+        raise ConfigError("frames", where, f"shape {a.shape}: no pixels")
+    if a.dtype.kind == "f":
+        finite = np.isfinite(a).reshape(len(a), -1).any(axis=1)
+        if not finite.any():
+            raise ConfigError("frames", where, f"all {len(a)} frames are entirely non-finite "
+                              "(NaN or inf): nothing to estimate")
     return a
 
 
@@ -171,19 +219,28 @@ def track_frames(estimator, frames, microscope, model, clicks, *, stage_z: float
     -------
     simbench.harness.TrackResult
     """
-    from estimators.protocol import InitialGuess, load_estimator
+    from estimators.protocol import InitialGuess, NotCalibrated, load_estimator
     from .harness import run_estimator
     frames = np.asarray(frames)
     if frames.ndim != 3 or len(frames) == 0:
         raise ConfigError("frames", frames.shape, "expected a non-empty (N, H, W) stack")
+    frames = check_frames(frames)
     H, W = microscope.camera.shape
     if frames.shape[1:] != (H, W):
         raise ConfigError("frames", frames.shape[1:], f"differ from the camera's {(H, W)} "
                           "(rows, cols): set [camera] width and height in the scenario")
     if isinstance(estimator, str):
         estimator = load_estimator(estimator, **(estimator_options or {}))
+    if calibration is not None:
+        check_frames(calibration.frames, "calibration frames")
     cal_info = estimator.calibrate(calibration) if calibration is not None else {}
     guess = InitialGuess(microscope=microscope, model=model, clicks=clicks,
                          stage_z=None if stage_z is None else float(stage_z))
-    return run_estimator(estimator, guess, frames, model.feature_names, cal_info or {},
-                         progress=progress)
+    try:
+        return run_estimator(estimator, guess, frames, model.feature_names, cal_info or {},
+                             progress=progress)
+    except NotCalibrated as exc:
+        raise ConfigError("--calibration-frames", None,
+                          f"{type(estimator).__name__} needs a calibration run ({exc}): give "
+                          "--calibration-frames and --calibration-stage (and, for a pose, "
+                          "--calibration-clicks)") from None

@@ -31,7 +31,8 @@ from . import metrics
 from .dataset import Dataset
 
 __all__ = ["simulate_clicks", "calibration_run", "TrackResult", "track", "run_estimator", "write_estimates",
-           "read_estimates", "ground_truth_fields", "score", "DEFAULT_CLICK_FEATURES"]
+           "read_estimates", "ground_truth_fields", "score", "score_with_errors", "DEFAULT_CLICK_FEATURES",
+           "invalid_summary", "NO_FINITE_PIXEL"]
 
 #: Features an operator clicks by default: tooth-tip corners of both faces.
 #: Corners of one face alone are coplanar: under parallel projection the
@@ -134,18 +135,50 @@ def track(estimator, dataset: Dataset, calibration: Dataset | None = None, *,
 def run_estimator(estimator, guess: InitialGuess, frames, feature_names, calibration: dict | None = None,
                   *, progress: bool = False, total: int | None = None) -> TrackResult:
     """Reset ``estimator`` with ``guess`` and estimate every frame of ``frames`` (an
-    iterable of (H, W) arrays), each timed; the loop of :func:`track` for any frames."""
+    iterable of (H, W) arrays), each timed; the loop of :func:`track` for any frames.
+
+    A frame without a single finite pixel (a dropped camera frame read as NaN)
+    is not handed to the estimator: it stays in the result as an invalid
+    estimate with the reason :data:`NO_FINITE_PIXEL`, so that frame numbers
+    keep their meaning. Ctrl-C raises :class:`simbench.interrupt.Stopped`
+    saying how far it got.
+    """
     estimator.reset(guess)
     ests = []
     from tqdm import tqdm
     if total is None and hasattr(frames, "__len__"):
         total = len(frames)
-    for frame in tqdm(frames, desc="track", unit="frame", disable=not progress, total=total):
-        t0 = time.perf_counter()
-        e = estimator.estimate(frame)
-        e.seconds = time.perf_counter() - t0
-        ests.append(e)
+    try:
+        for frame in tqdm(frames, desc="track", unit="frame", disable=not progress, total=total):
+            t0 = time.perf_counter()
+            a = np.asarray(frame)
+            if a.dtype.kind == "f" and not np.isfinite(a).any():
+                e = Estimate(valid=False, reason=NO_FINITE_PIXEL)
+            else:
+                e = estimator.estimate(frame)
+            e.seconds = time.perf_counter() - t0
+            ests.append(e)
+    except KeyboardInterrupt:
+        from .interrupt import Stopped
+        raise Stopped(f"stopped after {len(ests)} of {total if total is not None else '?'} "
+                      "frames; nothing written: rerun the same command") from None
     return TrackResult.from_estimates(ests, feature_names, calibration or {})
+
+
+#: the reason of a frame the harness did not hand to the estimator
+NO_FINITE_PIXEL = "frame has no finite pixel (not estimated)"
+
+
+def invalid_summary(result: "TrackResult") -> str:
+    """One line: how many frames are invalid and why (the reasons counted), or ''."""
+    from collections import Counter
+    bad = Counter(r or "no reason given" for r, ok in zip(result.reason, result.valid) if not ok)
+    if not bad:
+        return ""
+    n = sum(bad.values())
+    why = "; ".join(f"{k} ({v})" for k, v in bad.most_common(4))
+    more = f"; {len(bad) - 4} other reasons" if len(bad) > 4 else ""
+    return f"{n} invalid: {why}{more}"
 
 
 _POSE_COLS = ["stage_z", "u", "v"] + [f"R{i}{j}" for i in range(3) for j in range(3)] + ["tx", "ty", "tz"]
@@ -169,26 +202,75 @@ def write_estimates(result: TrackResult, path: str | Path) -> Path:
     return path
 
 
-def read_estimates(path: str | Path) -> TrackResult:
-    """Read ``estimates.csv`` back."""
+def read_estimates(path: str | Path, n_frames: int | None = None) -> TrackResult:
+    """Read ``estimates.csv`` back, one row per frame ``0 .. N-1``.
+
+    ``n_frames`` (e.g. the dataset's length) is the number of frames the file
+    must hold. A row with another number of fields than the header (a
+    half-written last row), a field that is not a number, and duplicated or
+    missing frames are errors naming the file, the line and the frames.
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"estimates {path}: no such file")
     with open(path, newline="") as fh:
         rows = list(csv.reader(fh))
+    if not rows:
+        raise ConfigError(str(path), "empty", "not an estimates.csv (no header)")
     head, body = rows[0], rows[1:]
     col = {h: k for k, h in enumerate(head)}
-    for c in ["frame", "valid"] + _POSE_COLS:
+    for c in ["frame", "valid", "reason", "seconds"] + _POSE_COLS:
         if c not in col:
             raise ConfigError(f"{path}", c, "column missing: not an estimates.csv")
     fnames = [h[3:] for h in head if h.startswith("fd:")]
-    A = np.array([[float(r[col[c]]) for c in _POSE_COLS] for r in body]).reshape(len(body), -1)
-    fd = np.array([[float(r[col["fd:" + n]]) for n in fnames] for r in body]).reshape(len(body), len(fnames))
-    return TrackResult(stage_z=A[:, 0], uv=A[:, 1:3], R=A[:, 3:12].reshape(-1, 3, 3), t=A[:, 12:15],
-                       feature_depth=fd, valid=np.array([r[col["valid"]] == "1" for r in body]),
-                       reason=[r[col["reason"]] for r in body],
-                       seconds=np.array([float(r[col["seconds"]]) for r in body]),
+    numeric = ["seconds"] + _POSE_COLS + ["fd:" + n for n in fnames]
+    frames, values = [], []
+    for line, r in enumerate(body, start=2):
+        if len(r) != len(head):
+            raise ConfigError(f"{path} line {line}", ",".join(r)[:60],
+                              f"{len(r)} fields, the header has {len(head)}: a half-written row? "
+                              "rerun the track that wrote it")
+        try:
+            frames.append(int(r[col["frame"]]))
+            values.append([float(r[col[c]]) for c in numeric])
+        except ValueError as exc:
+            raise ConfigError(f"{path} line {line}", ",".join(r)[:60], f"not a number: {exc}") from None
+    frames = np.asarray(frames, int)
+    uniq, counts = np.unique(frames, return_counts=True)
+    if (counts > 1).any():
+        dup = uniq[counts > 1]
+        lines = [int(i) + 2 for i in np.flatnonzero(np.isin(frames, dup))]
+        raise ConfigError(f"{path}", f"frames {_spans(dup)}",
+                          f"appear more than once (lines {_spans(lines)})")
+    n = int(n_frames) if n_frames is not None else (int(frames.max()) + 1 if len(frames) else 0)
+    extra = uniq[(uniq < 0) | (uniq >= n)]
+    if len(extra):
+        raise ConfigError(f"{path}", f"frames {_spans(extra)}", f"outside 0..{n - 1} (the dataset "
+                          f"has {n} frames)")
+    missing = np.setdiff1d(np.arange(n), uniq)
+    if len(missing):
+        raise ConfigError(f"{path}", f"frames {_spans(missing)}", f"missing (of 0..{n - 1})")
+    order = np.argsort(frames)
+    A = np.asarray(values, float).reshape(len(body), len(numeric))[order]
+    body = [body[i] for i in order]
+    P = len(_POSE_COLS)
+    return TrackResult(stage_z=A[:, 1], uv=A[:, 2:4], R=A[:, 4:13].reshape(-1, 3, 3), t=A[:, 13:16],
+                       feature_depth=A[:, 1 + P:], valid=np.array([r[col["valid"]] == "1" for r in body]),
+                       reason=[r[col["reason"]] for r in body], seconds=A[:, 0],
                        feature_names=fnames, calibration={})
+
+
+def _spans(ints, limit: int = 8) -> str:
+    """``0-3, 7, 9-10`` for a sorted list of integers (at most ``limit`` spans)."""
+    ints = sorted(int(i) for i in ints)
+    spans, start = [], None
+    for k, i in enumerate(ints):
+        if start is None:
+            start = i
+        if k + 1 == len(ints) or ints[k + 1] != i + 1:
+            spans.append(f"{start}" if start == i else f"{start}-{i}")
+            start = None
+    return ", ".join(spans[:limit]) + (f", ... ({len(spans) - limit} more)" if len(spans) > limit else "")
 
 
 def ground_truth_fields(ds: Dataset) -> dict:
@@ -244,8 +326,18 @@ def score(result: TrackResult, ds: Dataset, out_dir: str | Path | None = None, *
     ``feature_depth_relative`` scores per-feature depths as changes since each
     feature's first fresh estimate (:func:`relative_to_first`), the paper's
     Fig. 7 measure. Returns the scores dict (``scores.json``);
-    ``errors.json`` holds the per-frame error series.
+    ``errors.json`` holds the per-frame error series
+    (:func:`score_with_errors` returns both).
     """
+    return score_with_errors(result, ds, out_dir, period_frames=period_frames,
+                             feature_in_range=feature_in_range,
+                             feature_depth_relative=feature_depth_relative)[0]
+
+
+def score_with_errors(result: TrackResult, ds: Dataset, out_dir: str | Path | None = None, *,
+                      period_frames: float | None = None, feature_in_range=None,
+                      feature_depth_relative: bool = False) -> tuple[dict, dict]:
+    """:func:`score`'s scores and the per-frame error series (``errors.json``)."""
     gt = ground_truth_fields(ds)
     est = _estimated_fields(result)
     if feature_depth_relative and "feature_z" in est:
@@ -271,4 +363,4 @@ def score(result: TrackResult, ds: Dataset, out_dir: str | Path | None = None, *
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "errors.json").write_text(json.dumps(per_frame, indent=1, allow_nan=False))
         (out_dir / "scores.json").write_text(json.dumps(full, indent=1, allow_nan=False))
-    return full
+    return full, per_frame

@@ -16,7 +16,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 __all__ = ["calibration_run_figure", "global_model_figure", "trajectory_figure",
            "sharpness_series_figure", "frame_overlay_figure", "local_calibration_figure",
            "local_tracks_figure", "template_overlay_figure", "heatmap_figure", "estimates_figure",
-           "contour_offset_figure"]
+           "contour_offset_figure", "runs_errors_figure"]
 
 DPI = 90
 
@@ -259,4 +259,31 @@ def estimates_figure(path, result, title: str = "", stage_z=None):
             a.legend(fontsize=7)
     ax[0].set_title(title or "estimates per frame")
     ax[-1].set_xlabel("frame")
+    return _save(fig, path)
+
+
+def runs_errors_figure(path, series: dict, floors: dict, labels: dict, title: str = ""):
+    """Per-frame absolute error of every run, one panel per floored metric.
+
+    ``series``: metric key -> {run label: (N,) error array}; ``floors``: metric
+    key -> floor (drawn, with the divergence threshold twice above it);
+    ``labels``: metric key -> axis label. The first run (the one whose other
+    figures the report shows) is drawn bold.
+    """
+    keys = [k for k in series if series[k]]
+    fig, axes = plt.subplots(len(keys), 1, figsize=(9, 2.4 * len(keys) + 0.6), sharex=True,
+                             squeeze=False)
+    for ax, key in zip(axes[:, 0], keys):
+        for j, (run, e) in enumerate(series[key].items()):
+            e = np.abs(np.asarray(e, float))
+            ax.plot(e, "-", lw=1.6 if j == 0 else 0.7, alpha=1.0 if j == 0 else 0.6,
+                    color="black" if j == 0 else None, label=run if j < 12 else None)
+        if key in floors:
+            ax.axhline(floors[key], color="tab:green", lw=1, ls="--", label="floor")
+            ax.axhline(2 * floors[key], color="tab:red", lw=0.8, ls=":", label="2 x floor")
+        ax.set_ylabel(labels.get(key, key))
+        ax.set_ylim(bottom=0)
+    axes[0, 0].legend(fontsize=6, ncol=6, loc="upper left")
+    axes[0, 0].set_title(title)
+    axes[-1, 0].set_xlabel("frame")
     return _save(fig, path)

@@ -12,15 +12,14 @@ from simbench.dataset import scenario_sha256
 #: cache is keyed by these (and by the renderer, simbench.provenance): a change here
 #: re-renders every cached dataset. Update only on purpose: they last moved when the
 #: brightfield presets took the recommended integrator options (pupil_tile 8,
-#: background_spp 8); "smoke" (the stock path tracer, no options) kept its key from
-#: before integrator_options existed (commit ce28517).
+#: background_spp 8) and the smoke preset's description said what it renders.
 PRESET_SHA256 = {
     "calibration": "fab17ba39f54e573aebafc908a6a10fe53ed0bfc06072b49a69130bf5a1593f6",
     "focus-series": "c86c99d4be05caed4223d08aa0dce84fa67f3a9c4c693e8c0d84148113db8041",
     "global-triangle": "e66c69ed107f1b8980399536a868d1749c91302e0c56f793ebbff19a204ec81e",
     "local-sine-tilted": "6d0fa3143f53fab2d00c0b33155b0784ddd0fd5f038f1199a0cb8963e9743c22",
     "rotate-and-translate": "0272b602fdfada0220a9d3205be2efec06613894482aaaecc6ef1dafc06862e6",
-    "smoke": "2794f88b79fd98e7ef6fc84f2ef48f3e7da97530cbce34dde8b7e5439f7fec7d",
+    "smoke": "a8ae428b3a19b96e036619fc3f6bc056ff48b8f5a3c5c5138937c3db485ef196",
     "spin-z": "10b6a7799213b8065a10410eae8a3150ba878f8a35acc51609fca8af84d813a9",
 }
 OLD_RENDER_KEYS = ["camera_noise", "integrator", "keep_radiance", "max_depth", "psf", "spp", "workers"]

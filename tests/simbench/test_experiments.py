@@ -18,7 +18,8 @@ def tiny_run(tmp_path_factory):
     E.EXPERIMENTS["tiny"] = E.Experiment(
         name="tiny", description="tiny global experiment", estimator="estimators.paper:GlobalDepthEstimator",
         calibration={"preset": "calibration", "frames": 27, **SMALL},
-        sequence={"preset": "global-triangle", "frames": 12, **SMALL}, floors={"depth_rmse_um": 0.5})
+        sequence={"preset": "global-triangle", "frames": 12, **SMALL}, floors={"depth_rmse_um": 0.5},
+        click_seeds=2, render_seeds=2)
     try:
         report = E.run_experiment("tiny", out=root / "results", cache=root / "cache", workers=1,
                                   progress=False)
@@ -28,33 +29,66 @@ def tiny_run(tmp_path_factory):
 
 
 def test_experiment_writes_report_scores_and_figures(tiny_run):
+    """Plumbing: every file is written and every figure is shown in the report."""
     root, report = tiny_run
     out = report.parent
     text = report.read_text()
     assert "# Experiment `tiny`" in text and "RMSE" in text
-    for f in ("scores.json", "errors.json", "estimates.csv", "calibration.json",
-              "fig1_calibration.png", "fig2_global_model.png", "fig6_trajectory.png"):
+    for f in ("scores.json", "errors.json", "estimates.csv", "calibration.json", "runs.csv"):
         assert (out / f).is_file(), f
-        assert f in text or not f.endswith(".png")
+    for f in ("fig1_calibration.png", "fig2_global_model.png", "fig6_trajectory.png",
+              "fig_runs.png"):
+        assert (out / f).is_file() and f"]({f})" in text, f
     s = json.loads((out / "scores.json").read_text())
     assert s["depth"]["n_frames"] == 12
     # the trajectory is centred inside the calibration's invertible range
     assert '"center": ' in text
 
 
+def test_headline_is_the_median_over_every_run_and_a_floor_needs_them_all(tiny_run):
+    """2 render seeds x 2 click seeds: the headline's median, min and max are those of the
+    four runs' own scores (runs.csv), the floor is met only if all four meet it, and the
+    first run is the one whose scores.json was written."""
+    import csv
+    root, report = tiny_run
+    out = report.parent
+    s = json.loads((out / "scores.json").read_text())
+    runs = s["runs"]
+    assert runs["n_runs"] == 4 and [r["run"] for r in runs["runs"]] == ["r0-c0", "r0-c1", "r1-c0",
+                                                                         "r1-c1"]
+    vals = [r["depth_rmse_um"] for r in runs["runs"]]
+    m = runs["metrics"]["depth_rmse_um"]
+    assert m["median"] == pytest.approx(np.median(vals)) and m["max"] == max(vals)
+    assert runs["floors"]["depth_rmse_um"]["met"] == all(v < 0.5 for v in vals)
+    assert runs["floors"]["depth_rmse_um"]["runs_met"] == sum(v < 0.5 for v in vals)
+    assert s["depth"]["rmse"] == pytest.approx(vals[0])
+    # the render seeds are other frames: another calibration, another sequence
+    seeds = {(r["render_seed"], r["calibration_dataset"], r["sequence_dataset"]) for r in runs["runs"]}
+    assert len(seeds) == 2
+    with open(out / "runs.csv", newline="") as fh:
+        table = list(csv.DictReader(fh))
+    assert [float(r["depth_rmse_um"]) for r in table] == pytest.approx(vals, rel=1e-5)
+    assert f"Headline over 4 runs" in report.read_text()
+
+
 def test_experiment_reuses_its_cached_datasets(tiny_run):
     root, _ = tiny_run
     dirs = sorted(p.name for p in (root / "cache" / "datasets").iterdir())
-    assert len(dirs) == 2 and all("-" in d for d in dirs)
+    assert len(dirs) == 4 and all("-" in d for d in dirs)      # 2 render seeds x (cal, seq)
     from simbench.dataset import Dataset
     for d in dirs:
         ds = Dataset(root / "cache" / "datasets" / d)
         assert ds.is_complete
+        assert ds.manifest["renderer"]["code"] and ds.manifest["renderer"]["variant"]
 
 
 def test_cli_track_then_score(tiny_run, tmp_path, capsys):
     root, _ = tiny_run
-    cal, seq = sorted((root / "cache" / "datasets").iterdir())
+    from simbench.dataset import Dataset
+    dirs = sorted((root / "cache" / "datasets").iterdir())
+    first = [d for d in dirs if Dataset(d).manifest["seed"] < E.RENDER_SEED_STRIDE]   # render seed 0
+    cal = next(d for d in first if d.name.startswith("calibration-"))
+    seq = next(d for d in first if d.name.startswith("global-triangle-"))
     assert main(["track", "--estimator", "estimators.paper:GlobalDepthEstimator", "--dataset", str(seq),
                  "--calibration", str(cal), "--out", str(tmp_path)]) == 0
     assert (tmp_path / "estimates.csv").is_file()
