@@ -253,7 +253,9 @@ class LocalDepthEstimator:
     def in_range(self, depth: np.ndarray) -> np.ndarray:
         """(..., F) bool: a depth within 2 widths of its feature's focus (the
         calibrated range where eq. 7 is informative); False for features the
-        estimator does not track."""
+        estimator does not track and for NaN. A scorer passes the
+        estimator's own depths, so that the range is what the estimator
+        knows, never the truth."""
         d = np.asarray(depth, float)
         out = np.zeros(d.shape, bool)
         c = np.where(self.calibration.success, self.calibration.c, np.nan)

@@ -119,7 +119,7 @@ def _run_one(args):
     try:
         est = load_estimator(ex.estimator, **{**ex.estimator_options, **opts})
         r = harness.track(est, seq, calibration=cal)
-        in_range = est.in_range(seq.ground_truth.feature_depth) if callable(getattr(est, "in_range", None)) else None
+        in_range = harness.estimator_range(est, r)
         s = harness.score(r, seq, feature_in_range=in_range, feature_depth_relative=ex.relative_feature_depth)
         v = _dig(s, metric)
         ms = (s.get("timing") or {}).get("ms_per_frame_mean")

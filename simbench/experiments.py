@@ -233,9 +233,7 @@ def _one_run(ex: Experiment, cal_run, cal_ds, seq_sc, seq_ds, click_seed: int, r
     result.calibration = cal_info
     st = seq_sc.stage
     period = st["period_s"] * seq_sc.fps if st.get("kind") in ("sine", "triangle") else None
-    in_range = None
-    if callable(getattr(est, "in_range", None)):
-        in_range = est.in_range(seq_ds.ground_truth.feature_depth)
+    in_range = harness.estimator_range(est, result)
     scores, errors = harness.score_with_errors(result, seq_ds, None, period_frames=period,
                                                feature_in_range=in_range,
                                                feature_depth_relative=ex.relative_feature_depth)
@@ -594,13 +592,18 @@ def _report(ex, cal_sc, seq_sc, cal_ds, seq_ds, scores, figs, outdir, seconds, d
     fd = scores.get("feature_depth") or {}
     pooled = fd.get("overall") or fd.get("pooled") or {}
     if pooled:
-        what = ("per-feature depth change since its first estimate, in calibrated range"
-                if scores.get("feature_depth_relative") else "per-feature depth (in calibrated range)")
-        lines += [f"| {what} | value |", "|---|---:|",
-                  f"| RMSE | {_fmt(pooled.get('rmse'), ' um')} |", f"| MAE | {_fmt(pooled.get('mae'), ' um')} |",
-                  f"| bias | {_fmt(pooled.get('bias'), ' um')} |",
-                  f"| entries used / NaN (no fresh estimate) / out of range | {pooled.get('n_used')} / "
-                  f"{pooled.get('n_nan')} / {pooled.get('n_out_of_range')} |", ""]
+        every = fd.get("overall_all_finite") or {}
+        what = ("per-feature depth change since its first estimate"
+                if scores.get("feature_depth_relative") else "per-feature depth")
+        lines += [f"| {what} | in the estimator's calibrated range | every estimate |",
+                  "|---|---:|---:|",
+                  f"| RMSE | {_fmt(pooled.get('rmse'), ' um')} | {_fmt(every.get('rmse'), ' um')} |",
+                  f"| MAE | {_fmt(pooled.get('mae'), ' um')} | {_fmt(every.get('mae'), ' um')} |",
+                  f"| bias | {_fmt(pooled.get('bias'), ' um')} | {_fmt(every.get('bias'), ' um')} |",
+                  f"| entries used / NaN (no fresh estimate) / outside the range | {pooled.get('n_used')} / "
+                  f"{pooled.get('n_nan')} / {pooled.get('n_out_of_range')} | |", "",
+                  "The range is the estimator's own (its estimate within two widths of the "
+                  "feature's calibrated focus), never the truth's.", ""]
     rot = (scores.get("rotation") or {}).get("geodesic_sym_deg") or {}
     if rot:
         lines += [f"Orientation error (geodesic, symmetry-aware): mean {_fmt(rot.get('mean'), ' deg')}, "

@@ -32,7 +32,7 @@ from .dataset import Dataset
 
 __all__ = ["simulate_clicks", "calibration_run", "TrackResult", "track", "run_estimator", "write_estimates",
            "read_estimates", "ground_truth_fields", "score", "score_with_errors", "DEFAULT_CLICK_FEATURES",
-           "invalid_summary", "NO_FINITE_PIXEL"]
+           "invalid_summary", "NO_FINITE_PIXEL", "estimator_range"]
 
 #: Features an operator clicks by default: tooth-tip corners of both faces.
 #: Corners of one face alone are coplanar: under parallel projection the
@@ -318,6 +318,18 @@ def relative_to_first(est: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.n
     return est, gt
 
 
+def estimator_range(estimator, result: TrackResult):
+    """Where the estimator says its per-feature depths are in its calibrated range.
+
+    An estimator may offer ``in_range(depth) -> (..., F) bool``; it is asked
+    about its *own* estimates (``result.feature_depth``), so that a scored
+    subset is chosen by what the estimator knows, never by the truth. None
+    where the estimator offers no range (every finite entry is scored).
+    """
+    fn = getattr(estimator, "in_range", None)
+    return np.asarray(fn(result.feature_depth), bool) if callable(fn) else None
+
+
 def score(result: TrackResult, ds: Dataset, out_dir: str | Path | None = None, *,
           period_frames: float | None = None, feature_in_range=None,
           feature_depth_relative: bool = False) -> dict:
@@ -347,10 +359,8 @@ def score_with_errors(result: TrackResult, ds: Dataset, out_dir: str | Path | No
     if len(result.valid) != len(ds):
         raise ConfigError("estimates", f"{len(result.valid)} frames",
                           f"the dataset has {len(ds)} frames")
-    if feature_in_range is not None:
-        gt = {**gt, "feature_in_range": np.asarray(feature_in_range, bool)}
     full = metrics.score_trajectory(est, gt, ds.model, ds.microscope, period_frames=period_frames,
-                                    per_frame=True)
+                                    feature_in_range=feature_in_range, per_frame=True)
     per_frame = full.pop("per_frame", None)
     secs = result.seconds[np.isfinite(result.seconds)]
     full["timing"] = {"ms_per_frame_mean": float(secs.mean() * 1e3) if secs.size else None,

@@ -976,7 +976,8 @@ TRAJECTORY_FIELDS = {
     "R": "(N, 3, 3) model-to-world rotation",
     "t": "(N, 3) translation, um",
     "feature_z": "(N, F) local depth of each feature, um",
-    "feature_in_range": "(N, F) or (F,) bool, ground truth only: feature within its calibrated range",
+    "feature_in_range": "(N, F) or (F,) bool: entries the estimator places in its calibrated range "
+                        "(from its own estimates, never from the truth); scored beside every entry",
 }
 
 
@@ -1016,7 +1017,11 @@ def score_trajectory(est: Mapping, gt: Mapping, model, microscope: Microscope, *
         Periodic trajectory: adds the per-cycle depth breakdown
         (:func:`depth_errors_per_cycle`). ``phase`` may also be ``gt["phase"]``.
     feature_in_range : (N, F) or (F,) bool, optional
-        Overrides ``gt["feature_in_range"]``.
+        Overrides ``gt["feature_in_range"]``: the restricted per-feature
+        figure (``feature_depth.overall``) counts only these entries; the
+        figure over every finite estimate (``overall_all_finite``) stands
+        beside it. The mask must come from the estimator (what it knows),
+        never from the truth.
     feature_names : sequence of str, optional
         Default: ``model.feature_names`` when F matches.
     points : (P, 3) array_like, optional

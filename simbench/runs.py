@@ -26,7 +26,9 @@ __all__ = ["HEADLINES", "ERROR_SERIES", "RunId", "headline", "summarise", "floor
 HEADLINES = {
     "depth_rmse_um": (("depth", "rmse"), "stage z RMSE", "um"),
     "feature_depth_rmse_um": (("feature_depth", "overall", "rmse"),
-                              "per-feature depth RMSE", "um"),
+                              "per-feature depth RMSE in the estimator's range", "um"),
+    "feature_depth_rmse_all_um": (("feature_depth", "overall_all_finite", "rmse"),
+                                  "per-feature depth RMSE over every estimate", "um"),
     "rotation_deg": (("rotation", "geodesic_sym_deg", "mean"), "mean rotation error", "deg"),
     "xy_px": (("xy", "px", "rmse"), "2-D position RMSE", "px"),
     "ms_per_frame": (("timing", "ms_per_frame_mean"), "time per frame", "ms"),

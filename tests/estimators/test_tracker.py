@@ -296,6 +296,7 @@ def test_bad_frames_are_flagged_and_the_state_kept(calibrated):
     assert tr.state.missed == 0
 
 
+@pytest.mark.slow
 def test_whole_frame_global_measure(calibrated):
     """global_region="frame" (the paper's whole-frame GDER) also tracks the stage."""
     _, info = calibrated
@@ -398,6 +399,7 @@ def test_swollen_mask_keeps_the_predicted_orientation(calibrated):
     assert symmetric_geodesic_deg(e.R, poses[7][0], GEAR.symmetries) < 1.0
 
 
+@pytest.mark.slow
 def test_side_cues_are_calibrated_or_say_why(calibrated):
     """The window-mean cue is built at calibration; the phase-sign cue of the global
     branch needs a sign that flips over the scan: these DoG frames are even in
@@ -422,6 +424,7 @@ def test_side_cues_are_calibrated_or_say_why(calibrated):
         PaperTracker(side_cue="phase")
 
 
+@pytest.mark.slow
 def test_phase_object_with_the_default_contour():
     """The tracker's defaults (phase boundary, search gate, trust region) on frames
     of a pure phase object: the same scene with no attenuation."""
@@ -463,6 +466,7 @@ def test_phase_object_with_the_default_contour():
     assert PaperTracker(template_search_margin=None).template_search_margin is None
 
 
+@pytest.mark.slow
 def test_global_branch_from_a_phase_side_calibration():
     """``global_side_cue="phase"``: with a phase-side calibration in place, each frame's
     phase sign inside the silhouette picks the global branch the calibration says.
@@ -496,6 +500,7 @@ def test_global_branch_from_a_phase_side_calibration():
         assert (np.abs(sz - s).max() < 0.3) == (branch == 1), sz
 
 
+@pytest.mark.slow
 def test_global_split_and_the_local_cue(calibrated):
     """The sequence's global split (climbed from its start: here the only peak) and
     the branch from the local depths (``global_side_cue="local"``)."""
@@ -565,6 +570,7 @@ def test_sequence_split_and_local_stage_plumbing(calibrated):
     assert tr._last_bbox[2] - tr._last_bbox[0] > c.bbox[2] - c.bbox[0] + 2
 
 
+@pytest.mark.slow
 def test_the_template_search_stays_within_the_acceptance_step():
     """max_template_step_deg is the search's trust region: a frame rotated 1.5 deg in
     plane from the prediction moves the estimate by at most the step, accepted."""
@@ -590,6 +596,7 @@ def test_the_template_search_stays_within_the_acceptance_step():
         symmetric_geodesic_deg(R_prev, R1, GEAR.symmetries)
 
 
+@pytest.mark.slow
 def test_contour_bias_from_the_clicks_at_reset():
     """A contour that sits beside the object by a constant offset (as the defocused
     image of a tilted gear slides along its tilt): ``contour_bias="reset"`` (the
@@ -645,6 +652,7 @@ def sliding_scene():
     return dx, run, s, poses, seq, uv_true
 
 
+@pytest.mark.slow
 def test_contour_bias_calibrated_follows_the_stage(sliding_scene):
     """A contour offset that changes with the stage position (as the halo of a
     tilted gear does with defocus): ``contour_bias="calibrated"`` (the default)
@@ -685,6 +693,7 @@ def test_contour_bias_calibrated_follows_the_stage(sliding_scene):
         PaperTracker(contour_bias_max_deg=-1)
 
 
+@pytest.mark.slow
 def test_position_from_the_centre_of_symmetry(sliding_scene):
     """``position="symmetry"`` (default): the image's centre of 8-fold symmetry less
     its offset calibrated against the stage locates the object where the image
@@ -729,6 +738,7 @@ def test_position_from_the_centre_of_symmetry(sliding_scene):
         PaperTracker(position="centre")
 
 
+@pytest.mark.slow
 def test_calibration_survives_a_bad_frame():
     """A calibration frame with a NaN pixel costs that frame's contour offset, not
     the calibration (the contour refuses the frame; the offset curve skips it)."""
@@ -744,6 +754,7 @@ def test_calibration_survives_a_bad_frame():
     assert co["measured_px"][10] == [None, None] and tr.contour_offset_curve is not None
 
 
+@pytest.mark.slow
 def test_spin_from_the_tooth_harmonic_when_templates_are_rejected():
     """Every template rejected (min_template_score above 1, as a defocused phase
     mask is on rendered frames): with ``spin_cue`` (default) the rotation about
@@ -789,6 +800,7 @@ def phase_run():
                           clicks=clicks_for(R_CAL, world_t(T_CAL_XY, 0.0), seed=1))
 
 
+@pytest.mark.slow
 def test_tilt_cue_picks_the_cap_near_focus_and_reports_what_it_did(phase_run):
     """``tilt_cue``: the cap nearer to the focal plane follows the stage (each cap in
     focus at s0 - h_cap / k, the other one when the object is upside down); the cue
@@ -837,6 +849,7 @@ def test_tilt_cue_picks_the_cap_near_focus_and_reports_what_it_did(phase_run):
         PaperTracker(tilt_sigma_deg=0.0)
 
 
+@pytest.mark.slow
 def test_local_guess_settles_a_start_at_the_peak():
     """``global_side_cue="local_guess"`` (default): a sequence starting inside the
     global peak zone has a guessed branch; the first frame whose window-mean cue

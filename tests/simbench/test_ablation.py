@@ -31,6 +31,7 @@ def test_spec_validation(tmp_path):
     assert len(s["axes"]["estimator.focus"]) >= 28
 
 
+@pytest.mark.slow
 def test_tiny_grid_end_to_end(tmp_path):
     E.EXPERIMENTS["tiny-global"] = E.Experiment(
         name="tiny-global", description="", estimator="estimators.paper:GlobalDepthEstimator",

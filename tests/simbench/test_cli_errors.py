@@ -207,6 +207,7 @@ def _children(pid):
         return []
 
 
+@pytest.mark.slow
 def test_ctrl_c_in_a_render_stops_in_one_line_ends_its_workers_and_resumes(tmp_path):
     """SIGINT to the whole process group (what a terminal's Ctrl-C sends) after the first
     frame is on disk: exit 130, one line saying how many frames are done and that a rerun

@@ -28,6 +28,7 @@ def tiny_run(tmp_path_factory):
     return root, report
 
 
+@pytest.mark.slow
 def test_experiment_writes_report_scores_and_figures(tiny_run):
     """Plumbing: every file is written and every figure is shown in the report."""
     root, report = tiny_run
@@ -45,6 +46,7 @@ def test_experiment_writes_report_scores_and_figures(tiny_run):
     assert '"center": ' in text
 
 
+@pytest.mark.slow
 def test_headline_is_the_median_over_every_run_and_a_floor_needs_them_all(tiny_run):
     """2 render seeds x 2 click seeds: the headline's median, min and max are those of the
     four runs' own scores (runs.csv), the floor is met only if all four meet it, and the
@@ -71,6 +73,7 @@ def test_headline_is_the_median_over_every_run_and_a_floor_needs_them_all(tiny_r
     assert f"Headline over 4 runs" in report.read_text()
 
 
+@pytest.mark.slow
 def test_experiment_reuses_its_cached_datasets(tiny_run):
     root, _ = tiny_run
     dirs = sorted(p.name for p in (root / "cache" / "datasets").iterdir())
@@ -82,6 +85,7 @@ def test_experiment_reuses_its_cached_datasets(tiny_run):
         assert ds.manifest["renderer"]["code"] and ds.manifest["renderer"]["variant"]
 
 
+@pytest.mark.slow
 def test_cli_track_then_score(tiny_run, tmp_path, capsys):
     root, _ = tiny_run
     from simbench.dataset import Dataset
