@@ -1,4 +1,5 @@
-"""The two-face tilt cue (estimators/pose/tilt.py) on frames made by its own image model."""
+"""The two-face tilt cue (estimators/pose/tilt.py) on frames of the two-face image model,
+built independently of the cue (its own rasteriser, disk blurs where the cue fits Gaussians)."""
 import math
 
 import numpy as np
@@ -16,14 +17,44 @@ GEAR = build_gear()
 T_XY = np.array([0.4, -0.3])
 
 
+def _cap_coverage(R, face, ss=4):
+    """(480, 640) area coverage of one cap of the gear under pose (R, T_XY): its
+    triangles (normals along +-z in the model) projected and filled with OpenCV at ss x
+    resolution, then averaged down; independent of the cue's own silhouette renderer."""
+    import cv2
+    from scenes.camera import project
+    m = GEAR.mesh
+    nz = m.face_normals[:, 2]
+    tri = m.faces[(nz > 0.999) if face == "top" else (nz < -0.999)]
+    uv = project(m.vertices, R, np.r_[T_XY, 0.0], MIC)
+    H, W = MIC.camera.shape
+    img = np.zeros((H * ss, W * ss), np.uint8)
+    pts = np.round((uv[tri] + 0.5) * ss - 0.5).astype(np.int32)
+    cv2.fillPoly(img, list(pts), 1)
+    return img.reshape(H, ss, W, ss).mean(axis=(1, 3))
+
+
+def _disk_blur(img, radius_px):
+    """Geometric defocus: a uniform disk (pillbox) of the given radius, not the cue's
+    Gaussian stand-in for it."""
+    import cv2
+    r = max(float(radius_px), 0.5)
+    n = int(np.ceil(r))
+    y, x = np.mgrid[-n:n + 1, -n:n + 1]
+    k = (np.hypot(x, y) <= r).astype(np.float64)
+    return cv2.filter2D(img.astype(np.float64), -1, k / k.sum(), borderType=cv2.BORDER_REPLICATE)
+
+
 def two_face_frame(R, near, blur_px, seed=0, noise=0.01):
-    """A 640x480 frame of the model's four classes (slab, the two crescents) blurred as
-    the cue assumes: near face by blur_px, far face by blur_px + h tan(theta_c')."""
-    gen = TwoFaceTilt(GEAR, MIC, scale=1.0)
+    """A 640x480 frame of two caps' coverages each blurred by its own outline's defocus
+    (near face by blur_px, far face by blur_px + h tan(theta_c') inside the object): the
+    slab where both overlap, the two crescents where one does. Built without the cue's
+    code: its own rasteriser and a disk blur where the cue fits Gaussians."""
     far = "top" if near == "bottom" else "bottom"
-    win = (0, 0, 480, 640)
-    bn = gen._blur(gen._coverages(R[None], T_XY, near, win), blur_px)[0]
-    bf = gen._blur(gen._coverages(R[None], T_XY, far, win), blur_px + gen.far_extra_px)[0]
+    opt = MIC.optics
+    far_extra = 11.2 * math.tan(math.asin(opt.na_condenser / opt.n_object)) / MIC.um_per_px
+    bn = _disk_blur(_cap_coverage(R, near), blur_px)
+    bf = _disk_blur(_cap_coverage(R, far), blur_px + far_extra)
     img = 1.0 + 0.15 * bn * bf - 0.55 * bn * (1 - bf) - 0.35 * bf * (1 - bn)
     rng = np.random.default_rng(seed)
     return (1000 * (img + noise * rng.standard_normal(img.shape))).astype(np.float32)

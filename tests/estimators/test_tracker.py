@@ -315,6 +315,25 @@ def test_whole_frame_global_measure(calibrated):
     assert np.sqrt(np.mean((sz - s) ** 2)) < 0.4
 
 
+def test_the_global_stage_reads_gder_at_the_global_methods_width(calibrated):
+    """The tracker's global sharpness is GDER at sigma 2.5 px over its object box, the
+    global method's width (results/ablations/tracker-gder: 1 px, the measure's own
+    default, loses ~1 um of stage z on rotate-translate): the calibration's phi is that
+    measure recomputed independently, and at 1 px it would differ by far more than
+    rounding (> 5 %, where the two agree to 1e-9)."""
+    from estimators.focus import measure_frames
+    tr, info = calibrated
+    frames = np.stack([render(R_CAL, world_t(T_CAL_XY, s), s, seed=100 + i)
+                       for i, s in enumerate(S_CAL)])
+    region = tuple(info["region"])
+    phi = np.asarray(info["phi"], float)
+    np.testing.assert_allclose(phi, measure_frames("GDER", frames, region=region, sigma=2.5),
+                               rtol=1e-9)
+    other = measure_frames("GDER", frames, region=region, sigma=1.0)
+    assert np.max(np.abs(other / phi - 1)) > 0.05
+    assert tr.global_focus_params == {"sigma": 2.5}
+
+
 @pytest.mark.parametrize("perturb", [0.0, 1e-7])
 def test_calibration_mirror_twin_settled_by_focus(perturb):
     """Top-face clicks only (coplanar): the registration cannot rule the twin out; the

@@ -32,7 +32,7 @@ def test_spec_validation(tmp_path):
 
 
 @pytest.mark.slow
-def test_tiny_grid_end_to_end(tmp_path):
+def test_plumbing_tiny_grid_end_to_end(tmp_path):
     E.EXPERIMENTS["tiny-global"] = E.Experiment(
         name="tiny-global", description="", estimator="estimators.paper:GlobalDepthEstimator",
         calibration={"preset": "calibration", "frames": 27, **SMALL},
@@ -47,8 +47,12 @@ def test_tiny_grid_end_to_end(tmp_path):
     assert len(rows) == 6
     bad = [r for r in rows if r["estimator.focus"] == "NOPE"]
     assert all("unknown focus measure" in r["error"] for r in bad)
-    good = [r for r in rows if r["estimator.focus"] != "NOPE" and r["depth.rmse"]]
-    assert good and all(float(r["depth.rmse"]) >= 0 for r in good)
+    good = {(r["estimator.focus"], r["scenario.render.spp"]): float(r["depth.rmse"])
+            for r in rows if r["estimator.focus"] != "NOPE" and r["depth.rmse"]}
+    assert len(good) == 4, rows
+    # each axis reached its target: another focus measure, another render, another score
+    assert good[("GDER", "4")] != good[("GLVN", "4")] and good[("GDER", "16")] != good[("GLVN", "16")]
+    assert good[("GDER", "4")] != good[("GDER", "16")]
     assert (md.parent / "ablation_heatmap.png").is_file()
     assert "heat map" in md.read_text()
 

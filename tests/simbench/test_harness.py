@@ -94,7 +94,7 @@ def test_clicks_are_noisy_true_positions(tiny_ds):
         harness.simulate_clicks(tiny_ds, 0, pattern="nothing_like_this")
 
 
-def test_global_estimator_runs_end_to_end(tiny_ds, tmp_path):
+def test_plumbing_global_estimator_end_to_end_or_a_named_calibration_error(tiny_ds, tmp_path):
     """Pipeline plumbing only (a 64x48, 2 spp render is too noisy for accuracy):
     calibration either succeeds or says why, never a crash deep inside."""
     from scenes.errors import ConfigError

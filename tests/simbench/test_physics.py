@@ -27,36 +27,79 @@ def esf_width_10_90(x, profile):
     return x10 - x90
 
 
-def analytic_knife_width(dz, optics, n=400_000, seed=0):
-    """Exact ray-optics 10-90 % width for a black half-plane |dz| from focus."""
+def analytic_knife_width(dz, optics, n=400_000, seed=0, law="tan"):
+    """Exact ray-optics 10-90 % width for a black half-plane |dz| from focus: each ray of
+    the condenser cone (uniform in projected solid angle) shifts by |dz| tan(theta) at the
+    knife plane (``law="sin"``: |dz| sin(theta), the planted-bug neighbour)."""
     rng = np.random.default_rng(seed)
     r = optics.na_condenser * np.sqrt(rng.random(n))     # lit part of the pupil, uniform
     phi = rng.uniform(0, 2 * np.pi, n)
     s = r / optics.n_medium
-    offset = abs(dz) * s / np.sqrt(1 - s * s) * np.cos(phi)  # lateral shift at the knife plane
+    slope = s / np.sqrt(1 - s * s) if law == "tan" else s
+    offset = abs(dz) * slope * np.cos(phi)                # lateral shift at the knife plane
     q = np.quantile(offset, [0.1, 0.9])
     return q[1] - q[0]
 
 
-def test_knife_edge_blur_grows_as_dz_tan_theta():
-    um = 0.05
-    m = micro(200, 4, um, 99.5, 1.5)
+def _knife_widths(optics, dzs, um=0.05, spp=512):
+    m = micro(200, 4, um, 99.5, 1.5, optics)
     knife = {"knife": {"type": "rectangle", "bsdf": {"type": "diffuse", "reflectance": 0.0},
                        "to_world": mi.ScalarTransform4f().translate([50.0, 0.0, 0.0]).scale([50.0, 50.0, 1.0])}}
-    h = SceneHandle.build(None, m, substrate=False, spp=512, extra_shapes=knife)
+    h = SceneHandle.build(None, m, substrate=False, spp=spp, extra_shapes=knife)
     x = (np.arange(200) - 99.5) * um
-    tan_c = np.tan(OPT.condenser_half_angle)
-    widths = {}
-    for dz in (4.0, 8.0):
+    out = {}
+    for dz in dzs:
         h.set_frame(np.eye(3), np.array([0.0, 0.0, -30.0]), focal_z=-dz, start_z=-dz - 5.0)
         prof = h.render(seed=3).mean(axis=0)
-        prof = prof / prof[:20].mean()
-        widths[dz] = esf_width_10_90(x, prof)
-        expect = analytic_knife_width(dz, OPT)
-        assert widths[dz] == pytest.approx(expect, rel=0.10), (dz, widths[dz], expect)
-        # the geometric factor: a uniform disk of radius |dz| tan(theta_c) gives ~0.81 of the radius
-        assert widths[dz] / (dz * tan_c) == pytest.approx(expect / (dz * tan_c), rel=0.10)
-    assert widths[8.0] / widths[4.0] == pytest.approx(2.0, rel=0.10)
+        out[dz] = esf_width_10_90(x, prof / prof[:20].mean())
+    return out
+
+
+def test_knife_edge_blur_grows_as_dz_tan_theta():
+    """A black half-plane |dz| from focus: its edge's 10-90 % width against the exact ray
+    optics of the condenser cone, at two condenser apertures and two defocus each. The
+    tolerance, 6 %, covers the 4-row film's Monte Carlo and the 10-90 % read-off (the
+    widths land within 3.5 % of the law). At NA_c 0.35 a |dz| sin(theta) law would be 2 %
+    off, inside it; at NA_c 1.1 it would be 27 % off, so only the tan law passes both."""
+    wide = Optics(na_condenser=1.1)
+    assert analytic_knife_width(2.0, wide, law="sin") < 0.8 * analytic_knife_width(2.0, wide)
+    w35 = _knife_widths(OPT, (4.0, 8.0))
+    w110 = _knife_widths(wide, (1.0, 2.0))
+    for optics, widths in ((OPT, w35), (wide, w110)):
+        for dz, w in widths.items():
+            assert w == pytest.approx(analytic_knife_width(dz, optics), rel=0.06), (optics, dz, w)
+    assert w35[8.0] / w35[4.0] == pytest.approx(2.0, rel=0.06)
+    assert w110[2.0] / w110[1.0] == pytest.approx(2.0, rel=0.06)
+
+
+def test_an_asymmetric_target_lands_where_the_projection_puts_it():
+    """A black 6 x 2.4 um sheet off the axis, in focus, on a 120 x 64 px film whose
+    principal point is off-centre: the rendered sheet's edges (where each row and column
+    profile crosses half the background, interpolated between pixel centres: exact for
+    a pixel-integrated straight edge) fall within 0.25 px of where ``project`` puts the
+    sheet's corners. A u/v transpose anywhere between the projection and the rendered
+    array, or a flipped axis, moves them by tens of pixels."""
+    um = 0.074
+    m = micro(120, 64, um, 50.5, 35.5)
+    cx, cy, a, b = 2.0, -1.0, 3.0, 1.2
+    sheet = {"sheet": {"type": "rectangle", "bsdf": {"type": "diffuse", "reflectance": 0.0},
+                       "to_world": mi.ScalarTransform4f().translate([cx, cy, 0.0]).scale([a, b, 1.0])}}
+    h = SceneHandle.build(None, m, substrate=False, spp=64, extra_shapes=sheet)
+    h.set_frame(np.eye(3), np.array([0.0, 0.0, -30.0]), focal_z=0.0, start_z=-5.0)
+    img = h.render(seed=4)
+    img = img / np.median(img[:, :20])
+    corners = np.array([[cx - a, cy - b, 0.0], [cx + a, cy + b, 0.0]])
+    (u0, v0), (u1, v1) = project(corners, np.eye(3), np.zeros(3), m)
+
+    def crossings(profile):
+        p = np.asarray(profile, float) - 0.5
+        k = np.flatnonzero(np.sign(p[:-1]) != np.sign(p[1:]))
+        return [i + p[i] / (p[i] - p[i + 1]) for i in k]
+
+    row = int(round(0.5 * (v0 + v1)))
+    col = int(round(0.5 * (u0 + u1)))
+    assert np.allclose(crossings(img[row]), [u0, u1], atol=0.25), (crossings(img[row]), u0, u1)
+    assert np.allclose(crossings(img[:, col]), [v0, v1], atol=0.25), (crossings(img[:, col]), v0, v1)
 
 
 def test_background_level_equals_the_analytic_value():
@@ -142,21 +185,8 @@ def test_projected_features_fall_on_rendered_corners_at_focus():
 
 
 def test_no_kernel_recompilation_after_the_first_frame():
-    import drjit as dr
-    model = build_gear()
-    m = micro(40, 30, 0.3, 19.5, 14.5)
-    h = SceneHandle.build(model, m, substrate=True, spp=4)
-    dr.set_flag(dr.JitFlag.KernelHistory, True)
-    try:
-        dr.kernel_history_clear() if hasattr(dr, "kernel_history_clear") else dr.kernel_history()
-        from scenes.geometry import euler_zyx_to_matrix
-        for k in range(4):
-            h.set_frame(euler_zyx_to_matrix(3.0 * k, 1.0 * k, -0.5 * k),
-                        np.array([0.1 * k, -0.2 * k, 0.7 * k]), focal_z=-1.0 + 0.9 * k)
-            h.render(seed=k)
-            hist = dr.kernel_history()
-            if k >= 2:   # frames after the first two (the first compiles, the second warms)
-                misses = [e for e in hist if e.get("type") == dr.KernelType.JIT and not e.get("cache_hit")]
-                assert not misses, f"frame {k} compiled {len(misses)} new kernels"
-    finally:
-        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    """The stock path tracer: frames after the first two (the first compiles, the
+    second warms) reuse their kernels. Measured in a fresh interpreter
+    (recompile_probe.py)."""
+    from recompile_probe_runner import probe
+    probe({"film": [40, 30, 0.3], "spp": 4})
