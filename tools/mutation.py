@@ -31,7 +31,8 @@ MUTMUT = "mutmut==3.10.0"
 
 #: name -> (files to mutate, glob patterns; the tests that cover them)
 TARGETS = {
-    "camera": (["scenes/camera.py"], ["tests/scenes/test_camera.py", "tests/scenes/test_scenario.py"]),
+    "camera": (["scenes/camera.py"], ["tests/scenes/test_camera.py", "tests/scenes/test_camera_contract.py",
+                                      "tests/scenes/test_scenario.py"]),
     "imaging": (["simbench/imaging.py"], ["tests/simbench/test_imaging.py"]),
     "metrics": (["simbench/metrics.py"], ["tests/simbench/test_metrics.py"]),
     "focus": (["estimators/focus/*.py"], ["tests/estimators/test_focus_operators.py",
@@ -42,7 +43,8 @@ TARGETS = {
                                           "tests/estimators/test_depth_local.py",
                                           "tests/estimators/test_depth_side_cues.py",
                                           "tests/estimators/test_depth_focus_offset.py"]),
-    "kalman": (["estimators/pose/kalman.py"], ["tests/estimators/test_pose_kalman.py"]),
+    "kalman": (["estimators/pose/kalman.py"], ["tests/estimators/test_pose_kalman.py",
+                                               "tests/estimators/test_pose_kalman_contract.py"]),
 }
 
 
@@ -54,12 +56,18 @@ def _mutmut(venv_python: str, *args, cwd: Path, check=True) -> str:
 
 
 def _scratch(tmp: Path) -> Path:
-    """A worktree of HEAD with the working tree's uncommitted changes applied."""
+    """A worktree of HEAD with the working tree's uncommitted changes and new files."""
     work = tmp / "work"
     subprocess.run(["git", "worktree", "add", "-q", "--detach", str(work), "HEAD"], cwd=ROOT, check=True)
     diff = subprocess.run(["git", "diff", "HEAD", "--binary"], cwd=ROOT, capture_output=True, check=True).stdout
     if diff:
         subprocess.run(["git", "apply", "--whitespace=nowarn"], cwd=work, input=diff, check=True)
+    new = subprocess.run(["git", "ls-files", "--others", "--exclude-standard"], cwd=ROOT,
+                         capture_output=True, text=True, check=True).stdout.split()
+    for rel in new:
+        if rel.endswith(".py"):
+            (work / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(ROOT / rel, work / rel)
     return work
 
 
@@ -86,6 +94,8 @@ def run_target(name: str, out: Path, python: str) -> dict:
         subprocess.run(["git", "worktree", "remove", "--force", str(tmp / "work")], cwd=ROOT)
         shutil.rmtree(tmp, ignore_errors=True)
     covered = stats["total"] - stats["no_tests"] - stats["skipped"]
+    if stats["total"] and not (stats["killed"] or stats["survived"]):
+        raise RuntimeError(f"{name}: no mutant was run (do the tests {tests} pass?)")
     stats["kill_rate"] = stats["killed"] / covered if covered else None
     _write(out / f"{name}.md", name, files, tests, stats, diffs)
     return stats

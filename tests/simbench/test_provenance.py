@@ -1,0 +1,68 @@
+"""Dataset keys know what produced the frames (simbench.provenance)."""
+import pytest
+
+from scenes.scenario import scenario_from_dict
+from simbench import provenance as P
+
+SRC = '''"""Module docstring."""
+import numpy as np
+
+
+def psf(r):
+    """The kernel."""
+    # a comment
+    return np.exp(-r * r)
+'''
+
+
+def test_code_fingerprint_ignores_comments_docstrings_and_layout_but_not_code():
+    base = P.code_fingerprint(SRC)
+    edited = SRC.replace("# a comment", "# another comment").replace('"""The kernel."""',
+                                                                   '"""The Gaussian kernel."""')
+    assert P.code_fingerprint(edited) == base
+    assert P.code_fingerprint(SRC.replace("return np.exp(-r * r)", "return np.exp(-r*r)")) == base
+    assert P.code_fingerprint(SRC.replace("-r * r", "-2 * r * r")) != base
+    assert P.code_fingerprint(SRC.replace("def psf(r):", "def psf(r, s=1):")) != base
+
+
+def test_renderer_fingerprint_follows_the_frame_shaping_code_and_the_versions(monkeypatch):
+    a = P.renderer_fingerprint(variant="llvm_ad_mono")
+    assert set(a) == {"code", "mitsuba", "drjit", "variant"} and len(a["code"]) == 16
+    assert a["mitsuba"] != "absent" and a["drjit"] != "absent"
+    assert P.renderer_fingerprint(variant="llvm_ad_mono") == a          # stable
+    assert P.renderer_fingerprint(variant="cuda_ad_mono")["code"] == a["code"]
+    real = P._module_source
+
+    def edited(name):
+        src = real(name)
+        return src + "\nX_PLANTED = 1\n" if name == "simbench.imaging" else src
+    monkeypatch.setattr(P, "_module_source", edited)
+    assert P.renderer_fingerprint(variant="llvm_ad_mono")["code"] != a["code"]
+    assert "simbench.imaging" in P.FRAME_MODULES and "scenes.camera" in P.FRAME_MODULES
+
+
+def test_dataset_key_changes_with_the_scenario_and_with_the_renderer():
+    sc = scenario_from_dict({"name": "k", "camera": {"width": 32, "height": 24},
+                             "optics": {"magnification": 8.0}}).to_dict()
+    other = dict(sc, seed=5)
+    r = {"code": "0" * 16, "mitsuba": "3.9.1", "drjit": "1.5.0", "variant": "llvm_ad_mono"}
+    k = P.dataset_key(sc, r)
+    assert len(k) == 12 and P.dataset_key(sc, dict(r)) == k
+    assert P.dataset_key(other, r) != k
+    for field, value in (("code", "1" * 16), ("mitsuba", "3.9.2"), ("drjit", "1.6.0"),
+                         ("variant", "cuda_ad_mono")):
+        assert P.dataset_key(sc, {**r, field: value}) != k, field
+
+
+def test_a_dataset_of_another_renderer_is_not_resumed(tmp_path):
+    pytest.importorskip("mitsuba")
+    from simbench.dataset import DatasetError, DatasetWriter
+    from simbench.render import dataset_manifest
+    sc = scenario_from_dict({"name": "k", "frames": 2, "camera": {"width": 32, "height": 24},
+                             "optics": {"magnification": 8.0}})
+    m = dataset_manifest(sc)
+    DatasetWriter(tmp_path / "ds", m, sc.microscope, sc.model)
+    m2 = {**m, "renderer": {**m["renderer"], "code": "f" * 16}}
+    with pytest.raises(DatasetError, match=r"another dataset \(renderer differs in renderer\.code"):
+        DatasetWriter(tmp_path / "ds", m2, sc.microscope, sc.model)
+    DatasetWriter(tmp_path / "ds", m, sc.microscope, sc.model)           # the same one resumes
