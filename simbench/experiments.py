@@ -546,11 +546,16 @@ def _headline_lines(ex, summary: dict) -> list[str]:
     lines.append("")
     div = [(r["run"], k, v) for r in summary["runs"] for k, v in r["divergences"].items()]
     if div:
-        lines += ["Runs that diverged (per-frame error above twice the floor):", ""]
-        for run, key, v in div:
-            spans = ", ".join(f"{a}-{b}" if a != b else f"{a}" for a, b in v["spans"])
-            lines.append(f"- `{run}`, {HEADLINES[key][1]}: frames {spans} ({v['frames']} frames, "
-                         f"worst {v['worst']:.2f} {HEADLINES[key][2]})")
+        lines += ["Where runs diverged (a frame's error above twice the floor; every run's frames "
+                  "in `runs.csv`, its per-frame errors in `fig_runs.png`):", ""]
+        for key in HEADLINES:
+            rows = sorted((v["worst"], run, v) for run, k, v in div if k == key)[::-1]
+            if not rows:
+                continue
+            shown = "; ".join(f"`{run}` frames {', '.join(f'{a}-{b}' if a != b else f'{a}' for a, b in v['spans'])}"
+                              f" (worst {w:.2f} {HEADLINES[key][2]})" for w, run, v in rows[:3])
+            more = f"; {len(rows) - 3} other runs" if len(rows) > 3 else ""
+            lines.append(f"- {HEADLINES[key][1]}: {len(rows)} of {n} runs: {shown}{more}.")
         lines.append("")
     elif ex.floors:
         lines += ["No run diverged: no frame's error exceeded twice its floor.", ""]
