@@ -225,3 +225,19 @@ def test_recentring_moves_the_chart_and_keeps_the_pose_and_the_rates():
     np.testing.assert_allclose(after.R, before.R, atol=1e-12)
     np.testing.assert_array_equal(after.t, x[:3])
     assert after.t is not xc                                        # a copy
+
+
+def test_a_pose_state_without_rates_is_a_pose_and_the_prediction_picks_the_equivalent():
+    """Six entries (t, r) are enough for a pose; the symmetric equivalent is the one nearest
+    the prediction where one is given, not the chart's reference (here 40 deg apart, the
+    gear's 45 deg symmetry between)."""
+    x6 = np.r_[1.0, 2.0, 3.0, 0.0, 0.0, 0.1]
+    assert np.allclose(state_to_pose(x6, np.eye(3)).R, axis_angle_to_matrix([0, 0, 0.1]))
+    assert recentre(x6, np.eye(3)).x.shape == (6,)
+    S = build_gear().symmetries
+    R_pred = axis_angle_to_matrix([0.0, 0.0, np.radians(40.0)])
+    z = pose_to_measurement(R_pred @ S[2, :3, :3], np.zeros(3), np.eye(3), symmetries=S,
+                            R_pred=R_pred)
+    np.testing.assert_allclose(axis_angle_to_matrix(z[3:]), R_pred, atol=1e-12)
+    z0 = pose_to_measurement(R_pred @ S[2, :3, :3], np.zeros(3), np.eye(3), symmetries=S)
+    assert abs(np.degrees(z0[5])) < 22.5                 # nearest the reference instead

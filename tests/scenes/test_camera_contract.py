@@ -121,3 +121,17 @@ def test_projection_and_its_inverse_on_a_non_square_film():
     np.testing.assert_allclose(pixel_to_world_xy(uv, m), (X @ R.T + t)[:, :2], rtol=1e-13)
     np.testing.assert_allclose(project([[1, 2, 3]], np.eye(3), [0, 0, 0], m),
                                [[10 + s, 30 + 2 * s]], rtol=1e-14)
+
+
+def test_from_dict_of_json_data_and_single_points():
+    """What a dataset's camera.json gives back: lists, not tuples, and tables that may be
+    absent; a single point projects to a single (u, v)."""
+    assert Microscope.from_dict({}) == Microscope()
+    d = Microscope(camera=Camera(principal_point=(5.0, 6.0))).to_dict()
+    d["camera"]["principal_point"] = [5.0, 6.0]
+    assert Microscope.from_dict(d).camera.principal_point == (5.0, 6.0)
+    assert Microscope.from_dict({"optics": {"magnification": 40.0}}).optics.magnification == 40.0
+    m = Microscope()
+    uv = project_points(np.array([0.74, 0.0, 1.0]), m)
+    assert uv.shape == (2,) and np.allclose(uv, [319.5 + 10.0, 239.5])
+    assert pixel_to_world_xy(np.array([329.5, 239.5]), m).shape == (2,)
