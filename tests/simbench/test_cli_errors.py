@@ -18,10 +18,10 @@ import numpy as np
 import pytest
 
 from estimators.synthetic import R_CAL, S_CAL, T_CAL_XY, clicks_for, render, sequence, world_t
+from lab_recording import LAB_SCENARIO as LAB, write_clicks as _clicks_csv
 
 pytest.importorskip("mitsuba")
 
-LAB = 'name = "lab"\n[gear]\nheight = 5.0\n'          # the synthetic scene's gear and optics
 TINY = ('name = "tiny"\nseed = 7\nframes = {frames}\n[camera]\nwidth = 40\nheight = 30\n'
         '[optics]\nmagnification = 8.0\n[render]\nspp = 4\ncamera_noise = false\n'
         '[stage]\nkind = "ramp"\nstart = -2.0\nend = 2.0\nduration_s = 4.0\n')
@@ -44,14 +44,6 @@ def one_line_refusal(rc, err, *words):
     for w in words:
         assert w in lines[0], (w, lines[0])
     return lines[0]
-
-
-def _clicks_csv(path, clicks):
-    with open(path, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["name", "u", "v"])
-        for n, (u, v) in zip(clicks.names, clicks.uv):
-            w.writerow([n, f"{u:.3f}", f"{v:.3f}"])
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,6 @@ written to disk the way a microscope's software would: 16-bit PNG files in a
 folder for the calibration scan, a multi-page TIFF for the sequence, CSV
 files for the clicks and the stage log.
 """
-import csv
 
 import cv2
 import numpy as np
@@ -19,15 +18,7 @@ from estimators.synthetic import (GEAR, MIC, R_CAL, S_CAL, T_CAL_XY, clicks_for,
 from simbench import external, harness
 from simbench.cli import main
 
-SCENARIO = 'name = "lab"\n[gear]\nheight = 5.0\n'     # the synthetic scene's gear and optics
-
-
-def _write_clicks(path, clicks):
-    with open(path, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["name", "u", "v"])
-        for n, (u, v) in zip(clicks.names, clicks.uv):
-            w.writerow([n, f"{u:.3f}", f"{v:.3f}"])
+from lab_recording import LAB_SCENARIO as SCENARIO, write_clicks as _write_clicks
 
 
 @pytest.fixture(scope="module")
