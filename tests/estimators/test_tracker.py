@@ -820,14 +820,16 @@ def phase_run():
 
 
 @pytest.mark.slow
-def test_tilt_cue_picks_the_cap_near_focus_and_reports_what_it_did(phase_run):
+def test_plumbing_tilt_cue_picks_the_cap_near_focus_and_reports_what_it_did(phase_run):
     """``tilt_cue``: the cap nearer to the focal plane follows the stage (each cap in
     focus at s0 - h_cap / k, the other one when the object is upside down); the cue
     runs where the templates are rejected and reports its near cap, twin ratio and
     use; a model without two flat faces is refused. (These synthetic frames are a
     weak phase object under the transport-of-intensity equation, a regime the cue's
     geometric-optics model does not describe: it is accepted on some of them and
-    moves the tilt the wrong way, one reason it is off by default.)"""
+    moves the tilt the wrong way, one reason it is off by default. Its accuracy is the
+    rotate-translate experiment's and results/ablations/tracker-tilt-cue, on rendered
+    frames; here only its plumbing.)"""
     import trimesh
     from scenes.model import ObjectModel
     tr = PaperTracker(min_template_score=1.01, tilt_cue=True)
