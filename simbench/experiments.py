@@ -300,7 +300,9 @@ def run_experiment(name: str, out: str | Path = "runs", cache: str | Path = "cac
     (outdir / "calibration.json").write_text(json.dumps(first.cal_info, indent=1, default=float))
     _write_runs_csv(outdir / "runs.csv", rows)
     figs = _figures(ex, first.est, cal_ds, first.cal_info, seq_ds, first.result, outdir, plots)
-    figs.insert(0, _runs_figure(ex, errors, outdir, plots))
+    runs_fig = _runs_figure(ex, errors, outdir, plots)
+    if runs_fig is not None:
+        figs.insert(0, runs_fig)
     return _report(ex, cal_sc, seq_sc, cal_ds, seq_ds, first.scores, figs, outdir,
                    time.perf_counter() - t0, first.diag, summary, worlds)
 
@@ -322,10 +324,13 @@ def _write_runs_csv(path: Path, rows: list[dict]) -> None:
 
 
 def _runs_figure(ex, errors: dict, outdir: Path, plots):
-    from .runs import HEADLINES, ERROR_SERIES
-    series = {key: {run: [np.nan if v is None else v for v in e[name]]
-                    for run, e in errors.items() if name in e}
-              for key, name in ERROR_SERIES.items() if key in ex.floors}
+    """fig_runs.png (or None where no floored metric has a per-frame series)."""
+    from .runs import HEADLINES, frame_errors
+    series = {key: {run: fe for run, e in errors.items()
+                    if (fe := frame_errors(e, key)) is not None} for key in ex.floors}
+    series = {k: v for k, v in series.items() if v}
+    if not series:
+        return None
     labels = {k: f"|error| ({HEADLINES[k][2]})" for k in series}
     p = plots.runs_errors_figure(outdir / "fig_runs.png", series, ex.floors, labels,
                                  title=f"{ex.name}: per-frame error of every run (bold: the first "

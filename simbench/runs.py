@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-__all__ = ["HEADLINES", "ERROR_SERIES", "RunId", "headline", "summarise", "floors_met", "divergences",
+__all__ = ["HEADLINES", "ERROR_SERIES", "frame_errors", "RunId", "headline", "summarise", "floors_met", "divergences",
            "DIVERGENCE_FACTOR"]
 
 #: headline metric -> (path in scores.json, label, unit); the floors use these keys
@@ -37,9 +37,26 @@ HEADLINES = {
 #: a frame has diverged where its error exceeds the floor this many times
 DIVERGENCE_FACTOR = 2.0
 
-#: per-frame error series of errors.json behind each floor (absolute values taken)
+#: per-frame error series of errors.json behind each floor (absolute values taken; the
+#: per-feature depths, (N, F), as the root mean square over a frame's features)
 ERROR_SERIES = {"depth_rmse_um": "depth_error_um", "xy_px": "xy_error_px",
-                 "rotation_deg": "rotation_error_sym_deg"}
+                "rotation_deg": "rotation_error_sym_deg",
+                "feature_depth_rmse_um": "feature_depth_error_um"}
+
+
+def frame_errors(errors: dict, key: str):
+    """(N,) absolute per-frame error behind headline ``key`` (NaN where none), or None."""
+    name = ERROR_SERIES.get(key)
+    if name is None or name not in errors:
+        return None
+    e = np.asarray([[np.nan if v is None else v for v in np.atleast_1d(row)]
+                    for row in errors[name]], float)
+    if e.ndim == 2 and e.shape[1] > 1:
+        with np.errstate(invalid="ignore"):
+            n = np.isfinite(e).sum(axis=1)
+            ms = np.nansum(e ** 2, axis=1) / np.maximum(n, 1)
+        return np.where(n > 0, np.sqrt(ms), np.nan)
+    return np.abs(e.reshape(len(e)))
 
 
 class RunId(tuple):
@@ -115,10 +132,9 @@ def divergences(errors: dict, floors: dict, factor: float = DIVERGENCE_FACTOR) -
     """
     out = {}
     for key, floor in floors.items():
-        name = ERROR_SERIES.get(key)
-        if name is None or name not in errors:
+        e = frame_errors(errors, key)
+        if e is None:
             continue
-        e = np.abs(np.asarray([np.nan if v is None else v for v in errors[name]], float))
         bad = np.flatnonzero(np.isfinite(e) & (e > factor * floor))
         if len(bad):
             out[key] = {"spans": [list(s) for s in _spans(bad.tolist())],
