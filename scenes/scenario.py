@@ -357,6 +357,8 @@ _TYPE_WORDS = {"float": "a number", "int": "an integer", "bool": "true or false"
 def _type_problem(annotation: str, v) -> str | None:
     """Why ``v`` cannot be a value of a field annotated ``annotation`` (None: it can)."""
     base = annotation.replace(" | None", "").strip()
+    if v is None and "None" in annotation:
+        return None
     kind = base.split("[")[0]
     ok = {"float": lambda x: isinstance(x, (int, float)) and not isinstance(x, bool),
           "int": _is_int, "bool": lambda x: isinstance(x, bool), "str": lambda x: isinstance(x, str),

@@ -48,18 +48,24 @@ def cached_dataset(scenario: Scenario, cache: Path, workers: int | None = None, 
     frames (:func:`simbench.provenance.dataset_key`): a change to the
     frame-shaping code or to Mitsuba's version renders anew.
     """
-    from .dataset import Dataset
-    from .provenance import dataset_key, renderer_fingerprint
+    from .dataset import Dataset, DatasetError, field_differences
+    from .provenance import dataset_key, process_renderer
     from .render import render_dataset
-    key = dataset_key(scenario.to_dict(), renderer_fingerprint())
+    renderer = process_renderer()
+    key = dataset_key(scenario.to_dict(), renderer)
     root = Path(cache) / "datasets" / f"{scenario.name}-{key}"
     if (root / "manifest.json").is_file():
         try:
             ds = Dataset(root)
-            if ds.is_complete and not ds.verify():
-                return ds
         except Exception:
-            pass
+            ds = None           # unreadable: the writer below resumes or refuses it
+        if ds is not None and ds.manifest.get("renderer") != renderer:
+            raise DatasetError(
+                f"{root}: its frames were rendered by another renderer than its key says ("
+                f"{', '.join(field_differences(ds.manifest.get('renderer'), renderer, 'renderer'))}"
+                "): delete the folder to render it anew")
+        if ds is not None and ds.is_complete and not ds.verify():
+            return ds
     return render_dataset(scenario, root, workers=workers, progress=progress)
 
 

@@ -2,13 +2,15 @@
 
 A cached dataset is reused only if it was rendered from the same resolved
 scenario *by the same renderer*. The renderer is the code that shapes frames
-(the Mitsuba scene, the telecentric sensor, the integrator, the PSF and the
-camera model, the trajectories and the CAD) plus the Mitsuba and Dr.Jit
-versions and the variant (``llvm_*`` and ``cuda_*`` frames differ in their
-last bits). The code enters as a sha256 of each module's syntax tree with its
-docstrings removed, so editing a comment or a docstring keeps the caches and
-any change to the code itself renders anew. That errs on the safe side: a
-refactor that keeps every frame bit for bit also re-renders.
+(:data:`FRAME_CODE`: the Mitsuba scene, the telecentric sensor, the
+integrator, the PSF and the camera model, the frame renderer, the poses of a
+scenario, the trajectories and the CAD) plus the Mitsuba and Dr.Jit versions
+and the variant (``llvm_*`` and ``cuda_*`` frames differ in their last bits).
+The code enters as a sha256 of its syntax tree with the docstrings removed,
+so editing a comment, a docstring, a scenario file's validation or the render
+orchestration keeps the caches, and any change to the frame-shaping code
+renders anew. That errs on the safe side: a refactor of that code that keeps
+every frame bit for bit also re-renders.
 """
 from __future__ import annotations
 
@@ -19,15 +21,23 @@ import importlib.util
 import json
 from pathlib import Path
 
-__all__ = ["FRAME_MODULES", "code_fingerprint", "renderer_fingerprint", "dataset_key"]
+__all__ = ["FRAME_CODE", "FRAME_MODULES", "code_fingerprint", "renderer_fingerprint", "process_renderer",
+           "dataset_key"]
 
-#: the modules whose code shapes a rendered frame or its ground truth
-FRAME_MODULES = (
-    "simbench.backend", "simbench.scene", "simbench.sensor", "simbench.integrator",
-    "simbench.imaging", "simbench.render",
-    "scenes.gear", "scenes.model", "scenes.camera", "scenes.geometry", "scenes.trajectory",
-    "scenes.scenario",
-)
+#: the code that shapes a rendered frame or its ground truth: module -> the top-level
+#: functions and classes that do (None: the whole module). A module's top-level
+#: assignments and imports always count. The validation of a scenario file and the
+#: orchestration of a render (worker pools, resume, the CLI) do not shape frames:
+#: editing them keeps the caches.
+FRAME_CODE = {
+    "simbench.backend": None, "simbench.scene": None, "simbench.sensor": None,
+    "simbench.integrator": None, "simbench.imaging": None,
+    "simbench.render": ("frame_seed", "frame_truth", "FrameRenderer"),
+    "scenes.gear": None, "scenes.model": None, "scenes.camera": None, "scenes.geometry": None,
+    "scenes.trajectory": None,
+    "scenes.scenario": ("RenderSettings", "SampleSettings", "FramePoses", "Scenario"),
+}
+FRAME_MODULES = tuple(FRAME_CODE)
 
 
 def _strip_docstrings(tree: ast.AST) -> ast.AST:
@@ -40,9 +50,21 @@ def _strip_docstrings(tree: ast.AST) -> ast.AST:
     return tree
 
 
-def code_fingerprint(source: str) -> str:
-    """sha256 of Python ``source`` as code: comments, docstrings and layout left out."""
+_DEFS = (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)
+
+
+def code_fingerprint(source: str, names=None) -> str:
+    """sha256 of Python ``source`` as code: comments, docstrings and layout left out.
+
+    ``names``: only these top-level functions and classes (and every top-level
+    statement that is not a function or class); None: the whole module.
+    """
     tree = _strip_docstrings(ast.parse(source))
+    if names is not None:
+        missing = set(names) - {n.name for n in tree.body if isinstance(n, _DEFS)}
+        if missing:
+            raise ValueError(f"code_fingerprint: no top-level {', '.join(sorted(missing))}")
+        tree.body = [n for n in tree.body if not isinstance(n, _DEFS) or n.name in names]
     return hashlib.sha256(ast.dump(tree, annotate_fields=False).encode()).hexdigest()
 
 
@@ -60,7 +82,7 @@ def _version(dist: str) -> str:
         return "absent"
 
 
-def renderer_fingerprint(variant: str | None = None, modules=FRAME_MODULES) -> dict:
+def renderer_fingerprint(variant: str | None = None, code=None) -> dict:
     """What renders the frames, as a JSON-able dict.
 
     Parameters
@@ -68,8 +90,8 @@ def renderer_fingerprint(variant: str | None = None, modules=FRAME_MODULES) -> d
     variant : str, optional
         The Mitsuba variant (default: the one :func:`simbench.backend.init`
         chooses on this machine).
-    modules : sequence of str
-        Modules whose code shapes the frames (default :data:`FRAME_MODULES`).
+    code : dict, optional
+        The code that shapes the frames, as :data:`FRAME_CODE` (its default).
 
     Returns
     -------
@@ -81,10 +103,27 @@ def renderer_fingerprint(variant: str | None = None, modules=FRAME_MODULES) -> d
         from .backend import init
         variant = init()
     h = hashlib.sha256()
-    for name in modules:
-        h.update(f"{name}:{code_fingerprint(_module_source(name))}\n".encode())
+    for name, defs in (FRAME_CODE if code is None else code).items():
+        h.update(f"{name}:{code_fingerprint(_module_source(name), defs)}\n".encode())
     return {"code": h.hexdigest()[:16], "mitsuba": _version("mitsuba"),
             "drjit": _version("drjit"), "variant": str(variant)}
+
+
+_PROCESS: dict = {}
+
+
+def process_renderer() -> dict:
+    """:func:`renderer_fingerprint` of this process, read once, at its first use.
+
+    The code a process renders with is the code it imported, not what the
+    files hold later: an edit while a long render runs must not relabel the
+    frames. The render paths (the cache key, the manifest, each worker
+    process) use this, and a worker whose code differs from its parent's is
+    refused (:func:`simbench.render.render_dataset`).
+    """
+    if "renderer" not in _PROCESS:
+        _PROCESS["renderer"] = renderer_fingerprint()
+    return dict(_PROCESS["renderer"])
 
 
 def dataset_key(scenario: dict, renderer: dict) -> str:

@@ -247,9 +247,9 @@ def dataset_manifest(scenario: Scenario) -> dict:
     """The provenance a dataset of ``scenario`` records (and is resumed by):
     the resolved scenario, its seed and frame count, the renderer
     (:func:`simbench.provenance.renderer_fingerprint`) and software versions."""
-    from .provenance import renderer_fingerprint
+    from .provenance import process_renderer
     return {"scenario": scenario.to_dict(), "seed": scenario.seed, "n_frames": scenario.frames,
-            "renderer": renderer_fingerprint(), "software": software_versions()}
+            "renderer": process_renderer(), "software": software_versions()}
 
 
 # ------------------------------------------------------------ worker pool
@@ -261,12 +261,24 @@ def _init_worker(source: dict, base_dir, threads: int) -> None:
     ignore_sigint()
     sc = scenario_from_dict(source, base_dir=Path(base_dir) if base_dir else None)
     _WORKER["r"] = FrameRenderer(sc, threads=threads)
+    from .provenance import process_renderer
+    _WORKER["code"] = process_renderer()["code"]
 
 
 def _render_in_worker(i: int):
     r = _WORKER["r"]
     adu, rad = r.frame(i)
-    return i, adu, (rad if r.scenario.render.keep_radiance else None)
+    return i, adu, (rad if r.scenario.render.keep_radiance else None), _WORKER["code"]
+
+
+def _check_worker_code(code: str, manifest: dict, out_dir) -> None:
+    """A frame rendered by other code than the parent's (the files changed between the
+    parent's start and a worker's) is never written."""
+    from .dataset import DatasetError
+    if code != manifest["renderer"]["code"]:
+        raise DatasetError(f"{out_dir}: a render worker runs renderer code {code}, this process "
+                           f"{manifest['renderer']['code']} (the frame-shaping code changed while "
+                           "rendering): its frames are not written; rerun once the code is settled")
 
 
 def _render_on_dask_worker(source: dict, base_dir, i: int):
@@ -281,7 +293,8 @@ def _render_on_dask_worker(source: dict, base_dir, i: int):
         cache[key] = FrameRenderer(sc)
     r = cache[key]
     adu, rad = r.frame(i)
-    return i, adu, (rad if r.scenario.render.keep_radiance else None)
+    from .provenance import process_renderer
+    return i, adu, (rad if r.scenario.render.keep_radiance else None), process_renderer()["code"]
 
 
 def _workers(scenario: Scenario, workers: int | None) -> int:
@@ -339,7 +352,8 @@ def render_dataset(scenario: Scenario, out_dir: str | Path, workers: int | None 
                                       str(scenario.base_dir) if scenario.base_dir else None, i,
                                       pure=False) for i in todo]
                 for fut in as_completed(futs):
-                    i, adu, rad = fut.result()
+                    i, adu, rad, code = fut.result()
+                    _check_worker_code(code, manifest, out_dir)
                     writer.write_frame(frame_truth(scenario, poses, i), adu, rad)
                     bar.update(1)
                     fut.release()
@@ -359,7 +373,8 @@ def render_dataset(scenario: Scenario, out_dir: str | Path, workers: int | None 
             with ctx.Pool(n_workers, initializer=_init_worker,
                           initargs=(scenario.source, str(scenario.base_dir) if scenario.base_dir else None,
                                     threads)) as pool:
-                for i, adu, rad in pool.imap_unordered(_render_in_worker, todo):
+                for i, adu, rad, code in pool.imap_unordered(_render_in_worker, todo):
+                    _check_worker_code(code, manifest, out_dir)
                     writer.write_frame(frame_truth(scenario, poses, i), adu, rad)
                     bar.update(1)
     except KeyboardInterrupt:
