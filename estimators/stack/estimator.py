@@ -1,0 +1,116 @@
+"""StackEstimator: stage z and 2-D position of each frame by matching the calibration scan.
+
+Brightfield particle tracking's look-up-table method (Kovari et al., Opt.
+Express 27, 29875, 2019) brought to a transparent microrobot: the calibration
+run becomes a :class:`ReferenceStack` (the object's image as a smooth function
+of stage z), and each frame, alone, is matched against it for the stage z and
+the sub-pixel shift (:func:`refine`). The sign of defocus comes from the image
+itself: no switching rule, no history. Every estimate carries its standard
+errors (``extra["stage_z_se"]``, ``extra["uv_se"]``, ``extra["cov"]``) and
+a validity flag with its reason.
+
+What it does not do (yet): a spinning or tilting object (the reference holds
+the scan's pose only: its cost then exceeds the noise and the frame is
+flagged), per-feature depths.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from scenes.camera import project_points
+from .match import coarse_depth, crop_box, locate, refine
+from .reference import build_reference
+from ..pose.registration import register_features
+from ..protocol import CalibrationRun, Estimate, InitialGuess, NotCalibrated
+
+__all__ = ["StackEstimator"]
+
+
+class StackEstimator:
+    """Stage z and (u, v) of each frame from the calibration scan, with standard errors.
+
+    Parameters
+    ----------
+    knot_step : float, optional
+        The z model's knot spacing (um); default the scan's step.
+    margin_px : int
+        Pixels kept around the object's support (see :func:`build_reference`).
+    max_cost_sigmas : float
+        A frame whose matching cost exceeds the noise's by more than this many
+        of the scan's own cost spreads is flagged ("cost beyond noise": an
+        occlusion, debris, another object or pose); its estimate stays, with
+        its widened standard errors. > 0.
+    max_iter : int
+        Gauss-Newton iterations per frame (>= 1).
+    """
+
+    def __init__(self, knot_step: float | None = None, margin_px: int = 16,
+                 max_cost_sigmas: float = 6.0, max_iter: int = 12):
+        if not (np.isfinite(max_cost_sigmas) and max_cost_sigmas > 0):
+            raise ValueError(f"max_cost_sigmas must be > 0, got {max_cost_sigmas!r}")
+        if int(max_iter) != max_iter or max_iter < 1:
+            raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}")
+        self.knot_step, self.margin_px = knot_step, margin_px
+        self.max_cost_sigmas, self.max_iter = float(max_cost_sigmas), int(max_iter)
+        self.reference = None
+        self.uv_scan = np.full(2, np.nan)
+
+    def calibrate(self, run: CalibrationRun) -> dict:
+        self.reference = ref = build_reference(run.frames, run.stage_z, knot_step=self.knot_step,
+                                               margin_px=self.margin_px)
+        ref.grid_images()                      # once, here, not at frame 1
+        self.uv_scan = np.full(2, np.nan)
+        if run.clicks is not None and len(run.clicks.names) >= 3:
+            reg = register_features(run.model, run.clicks.names, run.clicks.uv, run.microscope)
+            self.uv_scan = project_points(reg.t[None, :], run.microscope)[0]
+        return {"method": "stack", "box": list(ref.box), "knot_step_um": ref.basis.h,
+                "knots": ref.basis.n + 1, "z_range": list(ref.z_range), "noise": list(ref.noise),
+                "noise_ratio": ref.noise_ratio, "noise_spread": ref.noise_spread,
+                "uv_scan": self.uv_scan.tolist()}
+
+    def working_range(self) -> tuple[float, float]:
+        if self.reference is None:
+            raise NotCalibrated("StackEstimator.working_range: calibrate() first")
+        return self.reference.z_range
+
+    def reset(self, guess: InitialGuess) -> None:
+        if self.reference is None:
+            raise NotCalibrated("StackEstimator.reset: calibrate() first")
+
+    def estimate(self, frame: np.ndarray) -> Estimate:
+        ref = self.reference
+        if ref is None:
+            raise NotCalibrated("StackEstimator.estimate: calibrate() first")
+        frame = np.asarray(frame, dtype=float)
+        if frame.shape != tuple(ref.frame_shape):
+            return Estimate(valid=False, reason=f"frame shape {frame.shape} differs from the "
+                                                f"calibration's {tuple(ref.frame_shape)}")
+        if not np.isfinite(frame).all():
+            return Estimate(valid=False, reason="frame holds non-finite pixels")
+        match = self._match(frame, locate(ref, frame))
+        lim = self._cost_limit()
+        reason = match.reason
+        lo, hi = ref.z_range
+        if not reason and not (lo < match.z < hi):          # at an end: the minimum lies beyond it
+            reason = f"outside the stack's range ({match.z:.2f} um, scan {lo:.2f}..{hi:.2f} um)"
+        elif not reason and match.cost_ratio > lim:
+            reason = (f"matching cost {match.cost_ratio:.2f} x the noise's (limit {lim:.2f}): "
+                      "not the scanned object as scanned")
+        elif not reason and not match.converged:
+            reason = f"no convergence in {self.max_iter} iterations"
+        se = np.sqrt(np.clip(np.diag(match.cov), 0, None))
+        uv = self.uv_scan + match.offset
+        return Estimate(stage_z=match.z, uv=uv, valid=not reason, reason=reason,
+                        extra={"stage_z_se": float(se[0]), "uv_se": se[1:].tolist(),
+                               "cov": match.cov.tolist(), "cost_ratio": match.cost_ratio,
+                               "offset_px": match.offset.tolist(), "iterations": match.iterations})
+
+    def _cost_limit(self) -> float:
+        return 1.0 + self.max_cost_sigmas * self.reference.noise_spread
+
+    def _match(self, frame, offset):
+        ref = self.reference
+        crop = crop_box(frame, ref, offset, 0)
+        if crop is None:
+            return refine(ref, frame, offset, float(np.mean(ref.z_range)), max_iter=1)
+        return refine(ref, frame, offset, coarse_depth(ref, crop), max_iter=self.max_iter)

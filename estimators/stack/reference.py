@@ -1,0 +1,272 @@
+"""The reference stack: a calibration scan as a model of the object's image in z.
+
+A calibration run records frames at logged stage positions, up and down. The
+reference fits every pixel's intensity against stage z with one cubic B-spline
+(:class:`UniformCubicBasis`, knots at the scan's step), by least squares over
+all frames of both directions, with natural end conditions. That gives:
+
+- the image at any z and its z-derivative (the matching model, continuous in z);
+- the residuals of the fit: with two frames per stage position they are the
+  scan's own noise (camera and, for a rendered scan, Monte Carlo), with its
+  spatial correlation, measured and never assumed;
+- a noise model ``var = a + b * intensity`` (EMVA 1288's photon transfer:
+  read noise plus shot noise) fitted to those residuals, for the weights;
+- the object's support: where the image changes with z beyond that noise; the
+  reference keeps a box around it with a margin, and nothing else of the frame.
+
+It needs only what a rig records (frames and the stage log): no CAD, no truth.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+from scipy.linalg import null_space
+
+from .basis import UniformCubicBasis
+
+__all__ = ["ReferenceStack", "build_reference"]
+
+
+@dataclass
+class ReferenceStack:
+    """A calibration scan fitted in z, restricted to the object's box.
+
+    Attributes
+    ----------
+    basis : UniformCubicBasis
+        The z basis; the model image at z is ``basis.values(z) @ coef``.
+    box : (r0, r1, c0, c1)
+        Rows and columns of the calibration frame the reference covers.
+    coef, coef_du, coef_dv : (K, P) ndarray
+        Coefficient images (P = box pixels, row-major) of the image and of its
+        derivatives along u (columns) and v (rows), DN and DN / px.
+    noise : (a, b)
+        Noise variance ``a + b * I`` (DN^2) at mean intensity I (DN).
+    residuals : (N, P) float32 ndarray
+        The fit's residuals on the box: samples of the scan's noise.
+    dof : int
+        N - (K - 2), the residuals' degrees of freedom (two end conditions).
+    gram_inv : (K, K) ndarray
+        ``(B^T B)^-1``: a fitted value's variance at z is ``noise * h(z)``,
+        ``h(z) = b(z) gram_inv b(z)^T``.
+    z_range : (lo, hi)
+        The stage positions the scan covers (um).
+    frame_shape : (H, W)
+    noise_ratio : float
+        The residuals' weighted mean square over its expectation under the
+        noise model (1 for a model that describes the scan's noise).
+    noise_spread : float
+        Relative standard deviation of one residual image's weighted mean
+        square: the spread a frame's matching cost has from noise alone.
+    gradient_noise : (cu, cv)
+        The noise's variance after the central differences along u and v over
+        its variance (1/2 for white noise; less where the noise is spatially
+        correlated), measured on the residuals.
+    weights : (P,) ndarray
+        The matching cost's weights: one over the noise variance at each
+        pixel's mean intensity over the scan (fixed, so that the covariance
+        below is exact at every z).
+    projections : (N, 3, K) ndarray
+        The weighted residual images projected on the coefficient images of
+        d/dz's, d/du's and d/dv's model: ``residuals @ (weights * coef_*)^T``;
+        the sandwich at any z is a combination of four of their columns.
+    """
+
+    basis: UniformCubicBasis
+    box: tuple
+    coef: np.ndarray
+    coef_du: np.ndarray
+    coef_dv: np.ndarray
+    noise: tuple
+    residuals: np.ndarray
+    dof: int
+    gram_inv: np.ndarray
+    z_range: tuple
+    frame_shape: tuple
+    noise_ratio: float
+    noise_spread: float
+    gradient_noise: tuple = (0.5, 0.5)
+    weights: np.ndarray | None = None
+    projections: np.ndarray | None = None
+
+    @property
+    def box_shape(self) -> tuple:
+        r0, r1, c0, c1 = self.box
+        return r1 - r0, c1 - c0
+
+    def image(self, z: float, derivative: int = 0, of: str = "coef") -> np.ndarray:
+        """The model image (P,) at z: ``of`` = "coef" (intensity), "coef_du" or "coef_dv"
+        (its spatial derivatives); ``derivative`` along z (0 or 1)."""
+        j, w = self.basis.local(z, derivative)
+        return w @ getattr(self, of)[j:j + 4]
+
+    def grid_images(self) -> tuple[np.ndarray, np.ndarray]:
+        """(z_grid, images): the model at the knots, (n + 1, P), computed once."""
+        if getattr(self, "_grid", None) is None:
+            zg = np.linspace(*self.basis.domain, self.basis.n + 1)
+            self._grid = (zg, self.basis.values(zg) @ self.coef)
+        return self._grid
+
+    def variance(self, intensity: np.ndarray) -> np.ndarray:
+        """The noise variance (DN^2) of a frame's pixel at mean ``intensity``."""
+        a, b = self.noise
+        return np.maximum(a + b * np.maximum(intensity, 0.0), 1e-12)
+
+    def jacobian_noise(self, z: float) -> np.ndarray:
+        """(3,): the model noise's share in each Jacobian column's squared norm, per pixel
+        and per unit of frame-noise variance: h_z(z) = b'(z) G b'(z)^T for d/dz, and
+        h(z) times the noise's gradient-to-value variance ratio for d/du and d/dv."""
+        lo, hi = self.basis.domain
+        zc = min(max(float(z), lo), hi)
+        b1 = self.basis.values(zc, 1)[0]
+        h = self.leverage(zc)
+        return np.array([float(b1 @ self.gram_inv @ b1), h * self.gradient_noise[0],
+                         h * self.gradient_noise[1]])
+
+    def leverage(self, z: float, derivative: int = 0) -> float:
+        """h(z): a fitted value's variance over the frame noise's, at z (or dh/dz)."""
+        b = self.basis.values(z)[0]
+        if derivative == 0:
+            return float(b @ self.gram_inv @ b)
+        return float(2 * self.basis.values(z, 1)[0] @ self.gram_inv @ b)
+
+
+def _knots(z: np.ndarray, knot_step: float | None) -> UniformCubicBasis:
+    lo, hi = float(z.min()), float(z.max())
+    if not hi > lo:
+        raise ValueError(f"stage_z spans no range (all {lo!r}): a reference stack needs a scan")
+    if knot_step is None:
+        u = np.unique(np.round(z, 6))
+        knot_step = float(np.median(np.diff(u)))
+    if not (np.isfinite(knot_step) and knot_step > 0):
+        raise ValueError(f"knot_step must be finite and > 0, got {knot_step!r}")
+    n = max(1, int(round((hi - lo) / knot_step)))
+    return UniformCubicBasis(z0=lo, h=(hi - lo) / n, n=n)
+
+
+def _noise_model(fitted: np.ndarray, resid: np.ndarray, shrink: float,
+                 max_samples: int = 2_000_000) -> tuple:
+    """(a, b) of ``var = a + b * I`` from the fit's residuals at their fitted intensities.
+
+    Every (frame, pixel) sample counts at its own fitted intensity I (an object's
+    rim flips contrast through focus: a pixel's mean over the scan says little
+    of its intensity in one frame). ``resid**2 / shrink`` estimates the variance
+    (``shrink`` = dof / N, the residuals' share of the noise). The fitted
+    intensities are noisy themselves (variance ``(1 - shrink) var``), which
+    would flatten an ordinary regression's slope (errors in variables): the
+    slope is ``cov(I, r^2) / (var(I) - mean noise variance of I)``. Samples
+    above 25 times the median squared residual (a misfit edge, not noise) are
+    left out.
+    """
+    x, y = fitted.ravel(), resid.ravel() ** 2 / shrink
+    if x.size > max_samples:                       # a deterministic, even subsample
+        step = int(np.ceil(x.size / max_samples))
+        x, y = x[::step], y[::step]
+    keep = y < 25 * np.median(y) / 0.45494
+    x, y = x[keep], y[keep]
+    vx = x.var() - (1 - shrink) * y.mean()
+    if vx <= 0.05 * x.var():                       # no intensity range beyond the noise
+        return float(y.mean()), 0.0
+    b = float(np.mean((x - x.mean()) * (y - y.mean())) / vx)
+    a = float(y.mean() - b * x.mean())
+    if b < 0 or a + b * x.min() <= 0:              # no shot-noise slope in these data
+        return float(y.mean()), 0.0
+    return a, b
+
+
+def build_reference(frames, stage_z, *, knot_step: float | None = None, margin_px: int = 16,
+                    support_sigmas: float = 5.0) -> ReferenceStack:
+    """Fit a calibration scan into a :class:`ReferenceStack`.
+
+    Parameters
+    ----------
+    frames : (N, H, W) array_like
+        The scan's frames (camera DN), both directions.
+    stage_z : (N,) array_like
+        Their logged stage positions (um).
+    knot_step : float, optional
+        Knot spacing of the z model (um); default the scan's step (the median
+        spacing of its distinct positions), the finest the data can support.
+    margin_px : int
+        Pixels kept around the object's support on every side (>= 0): room for
+        the defocused halo and for the shifts the matcher resamples.
+    support_sigmas : float
+        A pixel belongs to the support where its image's standard deviation
+        over z exceeds this many standard errors of a fitted value (> 0).
+    """
+    F = np.asarray(frames, dtype=float)
+    z = np.asarray(stage_z, dtype=float).ravel()
+    if F.ndim != 3:
+        raise ValueError(f"frames must be (N, H, W), got shape {F.shape}")
+    if z.size != F.shape[0]:
+        raise ValueError(f"stage_z has {z.size} entries for {F.shape[0]} frames")
+    if not (np.isfinite(z).all() and np.isfinite(F).all()):
+        raise ValueError("frames and stage_z must be finite")
+    if int(margin_px) != margin_px or margin_px < 0:
+        raise ValueError(f"margin_px must be an integer >= 0, got {margin_px!r}")
+    if not (np.isfinite(support_sigmas) and support_sigmas > 0):
+        raise ValueError(f"support_sigmas must be > 0, got {support_sigmas!r}")
+    basis = _knots(z, knot_step)
+    N, H, W = F.shape
+    K = basis.size
+    if N <= K:
+        raise ValueError(f"{N} frames cannot fit {K - 2} basis functions and leave residuals: "
+                         f"scan with two directions, or a coarser knot_step (now {basis.h:.3g} um)")
+    B = basis.values(z)
+    # natural end conditions (no curvature at the scan's ends): with knots at the scan's
+    # positions the K = n + 3 functions meet n + 1 distinct positions; the two constraints
+    # make the fit the smoothing-free natural spline through the scan, well posed
+    Z = null_space(basis.values(list(basis.domain), 2))
+    Be = B @ Z
+    flat = F.reshape(N, -1)
+    a_coef, *_ = np.linalg.lstsq(Be, flat, rcond=None)
+    coef = Z @ a_coef
+    resid = flat - B @ coef
+    dof = N - Be.shape[1]
+    if np.linalg.matrix_rank(Be) < Be.shape[1]:
+        raise ValueError(f"the scan's {np.unique(np.round(z, 6)).size} distinct positions cannot "
+                         f"determine a z model with knots {basis.h:.3g} um apart: a coarser knot_step")
+    a, b = _noise_model(flat - resid, resid, dof / N)
+    gram_inv = Z @ np.linalg.inv(Be.T @ Be) @ Z.T
+
+    # support: the fitted image's spread over the scan against a fitted value's noise
+    zg = np.linspace(*basis.domain, 2 * basis.n + 1)
+    Bg = basis.values(zg)
+    lev = np.einsum("ik,kl,il->i", Bg, gram_inv, Bg).mean()
+    spread = (Bg @ coef).std(0)
+    noise_sd = np.sqrt(np.maximum(a + b * np.maximum(flat.mean(0), 0), 1e-12) * lev)
+    mask = ndimage.binary_opening((spread > support_sigmas * noise_sd).reshape(H, W), iterations=1)
+    if not mask.any():
+        raise ValueError("no pixel of the scan changes with z beyond its noise: no object to match "
+                         f"(support_sigmas={support_sigmas})")
+    rows, cols = np.nonzero(mask.any(1))[0], np.nonzero(mask.any(0))[0]
+    m = int(margin_px)
+    box = (max(0, rows[0] - m), min(H, rows[-1] + 1 + m), max(0, cols[0] - m), min(W, cols[-1] + 1 + m))
+    r0, r1, c0, c1 = box
+    mean_box = flat.reshape(N, H, W)[:, r0:r1, c0:c1].reshape(N, -1).mean(0)
+    v = np.maximum(a + b * np.maximum(mean_box, 0), 1e-12)
+    cimg = coef.reshape(K, H, W)[:, r0:r1, c0:c1]
+    du = np.gradient(cimg, axis=2)
+    dv = np.gradient(cimg, axis=1)
+    rbox = resid.reshape(N, H, W)[:, r0:r1, c0:c1].reshape(N, -1)
+    q = (rbox ** 2 / v).mean(1)                          # per residual image, mean over pixels
+    ratio = float(q.sum() / dof)
+    # residual i's expected share: (1 - h_ii) of the noise; its spread about that share
+    hii = np.einsum("ik,kl,il->i", B, gram_inv, B)
+    share = q / (ratio * (1 - hii))
+    w = 1.0 / v
+    cflat = cimg.reshape(K, -1)
+    proj = np.stack([rbox @ (w * cflat).T, rbox @ (w * du.reshape(K, -1)).T,
+                     rbox @ (w * dv.reshape(K, -1)).T], axis=1)           # (N, 3, K)
+    rimg = rbox.reshape(N, r1 - r0, c1 - c0)
+    r2 = float((rimg ** 2).mean())
+    gnoise = (float((np.gradient(rimg, axis=2) ** 2).mean() / r2),
+              float((np.gradient(rimg, axis=1) ** 2).mean() / r2))
+    return ReferenceStack(basis=basis, box=tuple(int(x) for x in box), coef=cimg.reshape(K, -1),
+                          coef_du=du.reshape(K, -1), coef_dv=dv.reshape(K, -1), noise=(a, b),
+                          residuals=rbox.astype(np.float32), dof=int(dof), gram_inv=gram_inv,
+                          z_range=(float(z.min()), float(z.max())), frame_shape=(H, W),
+                          noise_ratio=ratio, noise_spread=float(np.std(share)),
+                          gradient_noise=gnoise, weights=w, projections=proj)

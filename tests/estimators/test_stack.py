@@ -1,0 +1,187 @@
+"""The reference-stack estimator on an analytic object whose image is known at every z.
+
+The object (``_image``), gear-like: a star outline (8 lobes, radius 40 +- 6 px)
+whose edge contrast changes sign through focus (tanh z: the sign of defocus is
+in the image, as for a phase object) and widens with defocus; a bore circle
+of 12 px in focus 2 um higher, and an off-centre spot that breaks the
+symmetry; on a background of 1000 DN. Noise: var = a + b * I (read + shot
+noise), optionally blurred (spatially correlated, as Monte Carlo noise under
+the PSF). Every expected value is computed from this closed form.
+"""
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from estimators.stack import StackEstimator, UniformCubicBasis, build_reference, coarse_depth, locate, refine
+from estimators.stack.covariance import noise_covariance
+from estimators.stack.match import crop_box
+
+SIZE = 144
+BG = 1000.0
+NOISE = (20.0, 0.1)           # DN^2: read noise variance, shot-noise slope (sd ~11 DN, as the renders)
+
+
+def _edge(dist, z):
+    """An edge's profile at signed distance ``dist`` (px) and defocus z (um)."""
+    s = np.sqrt(1.2 ** 2 + (0.5 * z) ** 2)
+    return np.tanh(z / 2.0) * np.exp(-dist ** 2 / (2 * s ** 2)) * 1.2 / s - 0.15 * np.exp(
+        -dist ** 2 / (2 * (2 * s) ** 2))
+
+
+def _image(z, du=0.0, dv=0.0, size=SIZE):
+    y, x = np.mgrid[0:size, 0:size].astype(float)
+    cx, cy = size / 2 + du, size / 2 + dv
+    r, th = np.hypot(x - cx, y - cy), np.arctan2(y - cy, x - cx)
+    star = 0.3 * _edge(r - (40 + 6 * np.cos(8 * th)), z)
+    bore = 0.2 * _edge(r - 12, z - 2.0)
+    spot = 0.2 * np.exp(-z ** 2 / 30.0) * np.exp(-((x - cx - 20) ** 2 + (y - cy + 9) ** 2) / (2 * 2.0 ** 2))
+    return BG * (1 + star + bore + spot)
+
+
+def _noisy(img, rng, corr_px=0.0):
+    n = rng.standard_normal(img.shape)
+    if corr_px:
+        n = ndimage.gaussian_filter(n, corr_px)
+        n /= n.std()
+    return img + n * np.sqrt(NOISE[0] + NOISE[1] * img)
+
+
+def _scan(rng, step=0.5, lo=-6.0, hi=6.0, corr_px=0.0):
+    up = np.arange(lo, hi + 1e-9, step)
+    z = np.concatenate([up, up[::-1]])
+    return np.stack([_noisy(_image(zz), rng, corr_px) for zz in z]), z
+
+
+@pytest.fixture(scope="module")
+def reference():
+    frames, z = _scan(np.random.default_rng(1))
+    return build_reference(frames, z, margin_px=8)
+
+
+def test_basis_sums_to_one_and_its_derivatives_are_the_finite_differences():
+    b = UniformCubicBasis(z0=-2.0, h=0.5, n=8)
+    z = np.linspace(-2, 2, 101)
+    np.testing.assert_allclose(b.values(z).sum(1), 1.0, atol=1e-12)       # partition of unity
+    np.testing.assert_allclose(b.values(z, 1).sum(1), 0.0, atol=1e-9)
+    eps = 1e-5                          # central differences: error O(eps^2) ~ 1e-10 of O(1) terms
+    zi = z[1:-1] + 0.013                # off the knots, where the 2nd derivative has its kinks
+    np.testing.assert_allclose(b.values(zi, 1), (b.values(zi + eps) - b.values(zi - eps)) / (2 * eps),
+                               atol=1e-6)
+    np.testing.assert_allclose(b.values(zi, 2), (b.values(zi + eps, 1) - b.values(zi - eps, 1)) / (2 * eps),
+                               atol=1e-4)
+    j, w = b.local(0.3)
+    np.testing.assert_array_equal(b.values(0.3)[0, j:j + 4], w)
+    assert np.count_nonzero(b.values(0.3)) == 4
+    with pytest.raises(ValueError, match="h must"):
+        UniformCubicBasis(0.0, 0.0, 3)
+
+
+def test_reference_measures_the_scan_noise_and_keeps_the_object_box(reference):
+    a, b = reference.noise
+    # 2 x 49 frames of 96 x 96 pixels: the fitted line is known to ~2 %; 15 % leaves room for
+    # the bins' median-to-mean scaling, which is exact only for Gaussian noise
+    assert b == pytest.approx(NOISE[1], rel=0.15)
+    assert a + b * BG == pytest.approx(NOISE[0] + NOISE[1] * BG, rel=0.05)
+    assert reference.noise_ratio == pytest.approx(1.0, abs=0.1)
+    r0, r1, c0, c1 = reference.box
+    # the star's tips at 46 px + their blur, plus the 8 px margin, inside the 144 px frame
+    assert r0 <= SIZE / 2 - 46 and r1 >= SIZE / 2 + 46 and c0 <= SIZE / 2 - 46 and c1 >= SIZE / 2 + 46
+    assert reference.dof == 2 * 25 - 25          # two frames per position, one natural spline
+
+
+def test_reference_refuses_a_scan_without_range_or_residuals():
+    f = np.ones((10, 8, 8))
+    with pytest.raises(ValueError, match="spans no range"):
+        build_reference(f, np.zeros(10))
+    with pytest.raises(ValueError, match="cannot fit"):
+        build_reference(f[:5], np.arange(5.0))          # one frame per position: no residuals
+    with pytest.raises(ValueError, match="10 entries for 9"):
+        build_reference(f[:9], np.arange(10.0))
+
+
+@pytest.mark.parametrize("z_true, du, dv", [(1.23, 0.3, -0.2), (-1.77, 2.6, 1.4), (0.1, -0.45, 0.05)])
+def test_frame_between_knots_is_matched_in_depth_and_shift(reference, z_true, du, dv):
+    """Both signs of defocus and a shift beyond a pixel, at a z between the knots (0.5 um
+    apart), one noisy frame: within 4 of its own standard errors (a 4-sigma miss has odds
+    of 1 in 16,000), and those below 0.05 um and 0.03 px (here 0.005-0.03 um and
+    0.008-0.02 px). A nearest-knot match would be off by 0.1-0.27 um, the wrong side of
+    focus by 2 |z|, an integer shift by 0.3-0.45 px."""
+    frame = _noisy(_image(z_true, du, dv), np.random.default_rng(11))
+    off = locate(reference, frame)
+    np.testing.assert_allclose(off, [du, dv], atol=1.0)
+    m = refine(reference, frame, off, coarse_depth(reference, crop_box(frame, reference, off, 0)))
+    assert not m.reason
+    se = np.sqrt(np.diag(m.cov))
+    assert se[0] < 0.05 and np.all(se[1:] < 0.03), se
+    assert abs(m.z - z_true) < 4 * se[0]
+    assert np.all(np.abs(m.offset - [du, dv]) < 4 * se[1:])
+
+
+def test_the_stack_noise_does_not_pull_estimates_between_its_positions(reference):
+    """An interpolating model is less noisy between the scan's positions than at them; a raw
+    squared difference prefers those midpoints (on the rendered global scan by up to 0.07 um,
+    periodic in the knot phase). Mean error over 40 frames at a quarter and three quarters of
+    a knot interval: each mean's standard error ~0.002 um; the pull left uncorrected is
+    ~0.02 um here, 0.01 um is between."""
+    rng = np.random.default_rng(5)
+    est = StackEstimator(margin_px=8)
+    est.reference = reference
+    for phase, sign in ((0.25, -1), (0.75, 1)):
+        errs = [est.estimate(_noisy(_image(1.0 + 0.5 * phase), rng)).stage_z - (1.0 + 0.5 * phase)
+                for _ in range(40)]
+        assert abs(np.mean(errs)) < 0.01, (phase, np.mean(errs))
+
+
+@pytest.mark.parametrize("corr_px", [0.0, 1.2])
+def test_95_percent_intervals_cover_the_truth(corr_px):
+    """Coverage of the 95 % intervals of z and u over 150 noisy frames at random depths and
+    shifts, white and spatially correlated noise (blurred over 1.2 px, as the PSF blurs Monte
+    Carlo noise). Binomial spread of the coverage over 150 frames: 1.8 %; the window 88-99 %
+    takes 3.5 of them below. A frame the matcher flags (no convergence within its standard
+    errors) is counted as a miss; at most 3 % may be flagged."""
+    rng = np.random.default_rng(7 + int(10 * corr_px))
+    frames, z = _scan(rng, corr_px=corr_px)
+    ref = build_reference(frames, z, margin_px=8)
+    est = StackEstimator(margin_px=8)
+    est.reference = ref
+    hits_z, hits_u, flagged = [], [], []
+    for _ in range(150):
+        zt, du, dv = rng.uniform(-5, 5), rng.uniform(-3, 3), rng.uniform(-3, 3)
+        e = est.estimate(_noisy(_image(zt, du, dv), rng, corr_px))
+        flagged.append(not e.valid)
+        hits_z.append(e.valid and abs(e.stage_z - zt) < 1.96 * e.extra["stage_z_se"])
+        hits_u.append(e.valid and abs(e.extra["offset_px"][0] - du) < 1.96 * e.extra["uv_se"][0])
+    assert np.mean(flagged) <= 0.03, np.mean(flagged)
+    assert 0.88 <= np.mean(hits_z) <= 0.99, np.mean(hits_z)
+    assert 0.88 <= np.mean(hits_u) <= 0.99, np.mean(hits_u)
+
+
+def test_covariance_from_projections_is_the_direct_sandwich(reference):
+    """The reference's stored projections give the same sandwich as the residual images
+    themselves through the Jacobian at z (the residuals are stored in float32: 1e-5 relative)."""
+    from estimators.stack.covariance import information, linearisation
+    for z in (-3.3, 2.2, 4.9):
+        _, J, w = linearisation(reference, z)
+        A = information(reference, z, J, w)
+        G = reference.residuals.astype(float) @ (J * w[:, None])
+        Ainv = np.linalg.inv(A)
+        direct = Ainv @ (G.T @ G / reference.dof) @ Ainv * (1 + reference.leverage(z))
+        np.testing.assert_allclose(noise_covariance(reference, z), direct, rtol=1e-5, atol=0)
+
+
+def test_frames_the_stack_cannot_explain_are_flagged_with_their_reason(reference):
+    est = StackEstimator(margin_px=8)
+    est.reference = reference
+    rng = np.random.default_rng(3)
+    ok = est.estimate(_noisy(_image(1.0), rng))
+    assert ok.valid, ok.reason
+    occluded = _noisy(_image(1.0), rng)
+    occluded[26:36, 68:78] = 0.7 * BG                      # debris over a lobe's rim
+    e = est.estimate(occluded)
+    assert not e.valid and "matching cost" in e.reason
+    e = est.estimate(_noisy(_image(9.0), rng))              # beyond the scan's +-6 um
+    assert not e.valid and "outside the stack's range" in e.reason
+    e = est.estimate(_noisy(_image(1.0, du=40.0), rng))     # the box would leave the frame
+    assert not e.valid and "leaves the frame" in e.reason
+    e = est.estimate(np.ones((SIZE, SIZE + 1)))
+    assert not e.valid and "frame shape" in e.reason
