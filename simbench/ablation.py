@@ -16,7 +16,9 @@ datasets are rendered (or reused from the cache); the sequence is placed as
 the experiment places it (its placement estimator, or its own estimator with
 the experiment's options), so every estimator setting is scored on
 the very same frames (where the default cannot calibrate on a variant's
-frames, the preset's own placement is kept). Estimator settings then run in parallel processes.
+frames, the preset's own placement is kept). Estimator settings then run in parallel processes,
+each once per click seed of the experiment (the simulated clicks), and the
+table gives the median over those runs with its min and max.
 Output in ``<out>/<name>/``: ``ablation.csv``, ``ablation.md`` and a heat map
 per pair of the first two axes.
 """
@@ -112,25 +114,43 @@ def _init(cal_root, seq_root, ex):
 
 
 def _run_one(args):
-    opts, metric = args
+    """One setting over the click seeds: (opts, per-seed metric or None, per-seed ms, error)."""
+    opts, metric, seeds = args
     from . import harness
     from estimators.protocol import load_estimator
     ex, cal, seq = _CTX["ex"], _CTX["cal"], _CTX["seq"]
+    values, ms = [], []
     try:
-        est = load_estimator(ex.estimator, **{**ex.estimator_options, **opts})
-        r = harness.track(est, seq, calibration=cal)
-        in_range = harness.estimator_range(est, r)
-        s = harness.score(r, seq, feature_in_range=in_range, feature_depth_relative=ex.relative_feature_depth)
-        v = _dig(s, metric)
-        ms = (s.get("timing") or {}).get("ms_per_frame_mean")
-        return opts, (None if v is None else float(v)), ms, ""
+        for seed in seeds:
+            est = load_estimator(ex.estimator, **{**ex.estimator_options, **opts})
+            r = harness.track(est, seq, calibration=cal, seed=seed)
+            in_range = harness.estimator_range(est, r)
+            s = harness.score(r, seq, feature_in_range=in_range,
+                              feature_depth_relative=ex.relative_feature_depth)
+            v = _dig(s, metric)
+            values.append(None if v is None else float(v))
+            ms.append((s.get("timing") or {}).get("ms_per_frame_mean"))
+        return opts, values, ms, ""
     except Exception as exc:  # a setting that cannot calibrate is a result, not a crash
         return opts, None, None, f"{type(exc).__name__}: {str(exc).splitlines()[0][:160]}"
 
 
+def _spread(values) -> tuple:
+    """(median, min, max) of the finite values, or Nones where a seed gave none."""
+    if not values or any(v is None or not np.isfinite(v) for v in values):
+        return None, None, None
+    return float(np.median(values)), float(min(values)), float(max(values))
+
+
 def run_ablation(spec_path, out="results/ablations", cache="cache", workers: int = 2,
-                 progress: bool = True) -> Path:
-    """Run an ablation spec; returns the path of its Markdown table."""
+                 progress: bool = True, click_seeds: int | None = None) -> Path:
+    """Run an ablation spec; returns the path of its Markdown table.
+
+    Every setting runs on the experiment's frames at render seed 0, once per
+    click seed (``click_seeds``, default the experiment's): the table gives the
+    metric's median over those runs and its range, so that a difference
+    between two settings can be read against the spread of one.
+    """
     from .experiments import EXPERIMENTS, experiment_datasets
     from tqdm import tqdm
     spec = load_spec(spec_path)
@@ -138,6 +158,10 @@ def run_ablation(spec_path, out="results/ablations", cache="cache", workers: int
     axes = spec["axes"]
     est_axes = [a for a in axes if a.startswith("estimator.")]
     sc_axes = [a for a in axes if a.startswith("scenario.")]
+    n_seeds = ex.click_seeds if click_seeds is None else int(click_seeds)
+    if n_seeds < 1:
+        raise ConfigError("click_seeds", n_seeds, "must be >= 1")
+    seeds = list(range(n_seeds))
     outdir = Path(out) / spec["name"]
     outdir.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -148,7 +172,7 @@ def run_ablation(spec_path, out="results/ablations", cache="cache", workers: int
             seq_spec = _with(seq_spec, a[len("scenario."):], v)
         _, cal_ds, _, seq_ds = experiment_datasets(ex, Path(cache), None, progress,
                                                    cal_spec=cal_spec, seq_spec=seq_spec)
-        jobs = [({a[len("estimator."):]: v for a, v in zip(est_axes, ev)}, spec["metric"])
+        jobs = [({a[len("estimator."):]: v for a, v in zip(est_axes, ev)}, spec["metric"], seeds)
                 for ev in itertools.product(*[axes[a] for a in est_axes])]
         ctx = mp.get_context("spawn")
         try:
@@ -158,20 +182,26 @@ def run_ablation(spec_path, out="results/ablations", cache="cache", workers: int
                                              desc=spec["name"], disable=not progress):
                     row = {a: opts[a[len("estimator."):]] for a in est_axes}
                     row.update({a: v2 for a, v2 in zip(sc_axes, sc_vals)})
-                    row.update({spec["metric"]: v, "ms_per_frame": ms, "error": err})
+                    med, lo, hi = _spread(v)
+                    ms_ok = [m for m in (ms or []) if m is not None]
+                    row.update({spec["metric"]: med, "min": lo, "max": hi, "runs": len(v or []),
+                                "ms_per_frame": float(np.median(ms_ok)) if ms_ok else None,
+                                "error": err})
                     rows.append(row)
         except KeyboardInterrupt:
             from .interrupt import Stopped
             raise Stopped(f"stopped after {len(rows)} settings of {spec['name']}; nothing written "
                           f"to {outdir} (its renders are cached: rerun the same command)") from None
-    cols = est_axes + sc_axes + [spec["metric"], "ms_per_frame", "error"]
+    cols = est_axes + sc_axes + [spec["metric"], "min", "max", "runs", "ms_per_frame", "error"]
     with open(outdir / "ablation.csv", "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=cols)
         w.writeheader()
         w.writerows(rows)
     md = [f"# Ablation `{spec['name']}`", "", spec.get("description", ""), "",
           f"Experiment `{spec['experiment']}` (estimator `{ex.estimator}`), metric `{spec['metric']}` "
-          "(lower is better; empty where the setting failed, reason in the CSV). ms_per_frame: "
+          f"(lower is better; empty where the setting failed, reason in the CSV): the median over "
+          f"{n_seeds} runs, one per click seed (simulated clicks) on the frames of render seed 0, "
+          "with their min and max. ms_per_frame: "
           f"inside one of {max(1, workers)} worker processes sharing the machine's cores, so "
           "compare it within a table only; the benchmarks time the estimators alone.", "",
           "| " + " | ".join(c.split(".", 1)[-1] for c in cols[:-1]) + " |",

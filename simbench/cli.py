@@ -173,6 +173,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "git-ignored (--out results/ablations rewrites the committed ones)")
     ab.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="dataset cache")
     ab.add_argument("--workers", type=int, default=2, help="estimator processes")
+    ab.add_argument("--click-seeds", type=int, default=None, help="runs per setting, one per "
+                    "seed of the simulated clicks (default: the experiment's click seeds)")
     return p
 
 
@@ -361,7 +363,9 @@ def _dispatch(args) -> int:
         return 0
     if args.command == "ablate":
         from simbench.ablation import run_ablation
-        print(f"ablation: {run_ablation(args.spec, out=args.out, cache=args.cache, workers=args.workers)}")
+        path = run_ablation(args.spec, out=args.out, cache=args.cache, workers=args.workers,
+                            click_seeds=args.click_seeds)
+        print(f"ablation: {path}")
         return 0
     if args.command == "experiments":
         from simbench.experiments import EXPERIMENTS

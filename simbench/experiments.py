@@ -565,7 +565,8 @@ def _headline_lines(ex, summary: dict) -> list[str]:
                 continue
             shown = "; ".join(f"`{run}` frames {', '.join(f'{a}-{b}' if a != b else f'{a}' for a, b in v['spans'])}"
                               f" (worst {w:.2f} {HEADLINES[key][2]})" for w, run, v in rows[:3])
-            more = f"; {len(rows) - 3} other runs" if len(rows) > 3 else ""
+            more = (f"; {len(rows) - 3} other run{'s' if len(rows) > 4 else ''}"
+                    if len(rows) > 3 else "")
             lines.append(f"- {HEADLINES[key][1]}: {len(rows)} of {n} runs: {shown}{more}.")
         lines.append("")
     elif ex.floors:

@@ -40,7 +40,8 @@ def test_plumbing_tiny_grid_end_to_end(tmp_path):
     try:
         spec = write(tmp_path, 'name = "g"\nexperiment = "tiny-global"\nmetric = "depth.rmse"\n[grid]\n'
                                '"estimator.focus" = ["GDER", "GLVN", "NOPE"]\n"scenario.render.spp" = [4, 16]\n')
-        md = run_ablation(spec, out=tmp_path / "out", cache=tmp_path / "cache", workers=2, progress=False)
+        md = run_ablation(spec, out=tmp_path / "out", cache=tmp_path / "cache", workers=2, progress=False,
+                          click_seeds=2)
     finally:
         E.EXPERIMENTS.pop("tiny-global")
     rows = list(csv.DictReader(open(md.parent / "ablation.csv")))
@@ -50,6 +51,10 @@ def test_plumbing_tiny_grid_end_to_end(tmp_path):
     good = {(r["estimator.focus"], r["scenario.render.spp"]): float(r["depth.rmse"])
             for r in rows if r["estimator.focus"] != "NOPE" and r["depth.rmse"]}
     assert len(good) == 4, rows
+    for r in rows:                       # each setting ran once per click seed; the median sits in its range
+        if r["depth.rmse"]:
+            assert r["runs"] == "2" and float(r["min"]) <= float(r["depth.rmse"]) <= float(r["max"])
+    assert "median over 2 runs" in md.read_text()
     # each axis reached its target: another focus measure, another render, another score
     assert good[("GDER", "4")] != good[("GLVN", "4")] and good[("GDER", "16")] != good[("GLVN", "16")]
     assert good[("GDER", "4")] != good[("GDER", "16")]
@@ -81,3 +86,11 @@ def test_overrides_merge_tables_at_every_depth():
     assert out == {"render": {"spp": 48, "integrator_options": {"rings": 128, "pilot_stride": 16}},
                    "seed": 2}
     assert base["render"]["integrator_options"]["rings"] == 96          # not modified
+
+
+def test_spread_is_the_median_and_range_and_refuses_a_missing_run():
+    from simbench.ablation import _spread
+    assert _spread([0.3, 0.1, 0.2, 0.5]) == (0.25, 0.1, 0.5)
+    assert _spread([0.2, None]) == (None, None, None)       # a seed with no value: no median of the rest
+    assert _spread([0.2, float("nan")]) == (None, None, None)
+    assert _spread([]) == (None, None, None)
