@@ -292,6 +292,15 @@ def _estimated_fields(r: TrackResult) -> dict:
             continue
         a[bad] = np.nan
         out[key] = a
+    # standard errors the estimator recorded (extra["stage_z_se"], extra["uv_se"])
+    for key, name, width in (("z_se", "stage_z_se", None), ("uv_se", "uv_se", 2)):
+        vals = [(e or {}).get(name) for e in (r.extra or [])]
+        if not any(v is not None for v in vals):
+            continue
+        blank = np.nan if width is None else [np.nan] * width
+        a = np.array([blank if v is None else v for v in vals], dtype=float)
+        a[bad] = np.nan
+        out[key] = a
     return out
 
 

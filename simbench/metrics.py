@@ -69,7 +69,7 @@ __all__ = [
     "summarize_errors", "recall", "average_recall", "mssd_thresholds",
     "mspd_thresholds", "add_thresholds",
     # trajectory
-    "TRAJECTORY_FIELDS", "score_trajectory",
+    "TRAJECTORY_FIELDS", "score_trajectory", "interval_coverage",
 ]
 
 #: BOP 2019/2020 MSSD correctness thresholds, as fractions of the object
@@ -266,6 +266,48 @@ def depth_bias(z_est, z_gt, nan_policy: str = "raise") -> float:
     """
     r = _depth_residuals(z_est, z_gt, nan_policy)
     return float(np.mean(r)) if r.size else math.nan
+
+
+def interval_coverage(err, se, level: float = 0.95) -> dict:
+    """How often the estimator's own intervals hold the truth.
+
+    Parameters
+    ----------
+    err : (N,) or (N, D) array_like
+        Estimate minus truth; NaN marks a frame without an estimate.
+    se : array_like, the shape of ``err``
+        The estimator's standard error of each estimate (> 0); NaN where it
+        gave none.
+    level : float
+        The intervals' nominal coverage, in (0, 1): ``+- z se`` with z the
+        normal quantile (1.96 at 0.95).
+
+    Returns
+    -------
+    dict
+        ``level``, ``coverage`` (the fraction of entries with both finite whose
+        interval holds the truth; NaN if none), ``n`` (those entries),
+        ``rms_normalised`` (the root mean square of err / se: 1 for honest
+        standard errors) and ``median_se``.
+    """
+    from scipy.stats import norm
+    if not (0 < level < 1):
+        raise ConfigError("level", level, "must be in (0, 1)")
+    e = np.asarray(err, dtype=float)
+    s_ = np.asarray(se, dtype=float)
+    if e.shape != s_.shape:
+        raise ConfigError("se", f"shape {s_.shape}", f"must match err's {e.shape}")
+    if (s_[np.isfinite(s_)] <= 0).any():
+        raise ConfigError("se", "a value <= 0", "standard errors must be > 0 (NaN where none)")
+    ok = np.isfinite(e) & np.isfinite(s_)
+    n = int(ok.sum())
+    if not n:
+        return {"level": level, "coverage": math.nan, "n": 0, "rms_normalised": math.nan,
+                "median_se": math.nan}
+    q = float(norm.ppf(0.5 + level / 2))
+    ratio = e[ok] / s_[ok]
+    return {"level": level, "coverage": float(np.mean(np.abs(ratio) <= q)), "n": n,
+            "rms_normalised": float(np.sqrt(np.mean(ratio ** 2))), "median_se": float(np.median(s_[ok]))}
 
 
 def depth_errors(z_est, z_gt) -> dict:
@@ -976,6 +1018,8 @@ TRAJECTORY_FIELDS = {
     "R": "(N, 3, 3) model-to-world rotation",
     "t": "(N, 3) translation, um",
     "feature_z": "(N, F) local depth of each feature, um",
+    "z_se": "(N,) est only: the estimator's standard error of z, um (scored as interval coverage)",
+    "uv_se": "(N, 2) est only: the estimator's standard errors of u and v, px",
     "feature_in_range": "(N, F) or (F,) bool: entries the estimator places in its calibrated range "
                         "(from its own estimates, never from the truth); scored beside every entry",
 }
@@ -1042,8 +1086,8 @@ def score_trajectory(est: Mapping, gt: Mapping, model, microscope: Microscope, *
     """
     if not isinstance(microscope, Microscope):
         raise ConfigError("microscope", type(microscope).__name__, "must be a scenes.camera.Microscope")
-    known_est = {"z", "uv", "R", "t", "feature_z"}
-    known_gt = known_est | {"feature_in_range", "phase"}
+    known_est = {"z", "uv", "R", "t", "feature_z", "z_se", "uv_se"}
+    known_gt = {"z", "uv", "R", "t", "feature_z", "feature_in_range", "phase"}
     ignored = sorted([f"est.{k}" for k in est if k not in known_est]
                      + [f"gt.{k}" for k in gt if k not in known_gt])
     arrays = {}
@@ -1078,6 +1122,8 @@ def score_trajectory(est: Mapping, gt: Mapping, model, microscope: Microscope, *
             out["depth"]["per_cycle"] = depth_errors_per_cycle(ze, zg, period_frames=period_frames,
                                                                phase=ph)
         series["depth_error_um"] = ze - zg
+        if "z_se" in est:
+            out["depth"]["interval"] = interval_coverage(ze - zg, _as_series(est["z_se"], "est.z_se"))
 
     # image position: uv where given, else the projection of t (the model origin)
     def uv_of(side):
@@ -1101,6 +1147,8 @@ def score_trajectory(est: Mapping, gt: Mapping, model, microscope: Microscope, *
             out["notes"].append(f"xy error of {src_e} against {src_g}; a t is taken as the "
                                 "projection of the model origin")
         series["xy_error_px"] = e_px
+        if "uv_se" in est and src_e == "est.uv":
+            out["xy"]["interval"] = interval_coverage(d, _as_frames(est["uv_se"], "est.uv_se", (2,))[0])
         out["skipped"] = [k for k in out["skipped"] if not k.startswith("uv:")]
 
     syms = model.symmetries

@@ -71,6 +71,22 @@ def test_an_offset_estimate_scores_its_offset(tiny_ds):
     assert s["depth"]["bias"] == pytest.approx(0.5)
 
 
+def test_recorded_standard_errors_are_scored_as_interval_coverage(tiny_ds):
+    """An estimate 0.5 um off with a standard error of 0.2 um (2.5 se) misses its 95 %
+    interval, one with 0.3 um (1.7 se) holds it; frames without a standard error or flagged
+    invalid are not counted."""
+    o = Oracle(tiny_ds.root)
+    o.micro = tiny_ds.microscope
+    r = harness.track(o, tiny_ds)
+    r.stage_z = r.stage_z + 0.5
+    r.extra = [{"stage_z_se": 0.2, "uv_se": [0.1, 0.1]}, {"stage_z_se": 0.3, "uv_se": [0.1, 0.1]},
+               {}, {"stage_z_se": 0.3, "uv_se": [0.1, 0.1]}]
+    r.valid = np.array([True, True, True, False])
+    s = harness.score(r, tiny_ds)
+    assert s["depth"]["interval"]["n"] == 2 and s["depth"]["interval"]["coverage"] == pytest.approx(0.5)
+    assert s["xy"]["interval"]["n"] == 4 and s["xy"]["interval"]["coverage"] == 1.0
+
+
 def test_estimates_csv_round_trip(tiny_ds, tmp_path):
     o = Oracle(tiny_ds.root)
     o.micro = tiny_ds.microscope
