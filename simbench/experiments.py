@@ -146,6 +146,16 @@ EXPERIMENTS: dict[str, Experiment] = {
         # is what neither the templates nor the spin cue measure on these frames
         estimator_options={"tilt_cue": True},
         floors={"rotation_deg": 1.0, "xy_px": 0.5, "depth_rmse_um": 0.5}, relative_feature_depth=True),
+    "stack-global": Experiment(
+        name="stack-global",
+        description="The global experiment's frames matched against the calibration scan (ours, "
+                    "estimators.stack, issue 13): stage z and 2-D position of each frame alone, with "
+                    "standard errors scored as interval coverage.",
+        estimator="estimators.stack:StackEstimator",
+        calibration={"preset": "calibration"},
+        sequence={"preset": "global-triangle"},
+        placement="estimators.paper:GlobalDepthEstimator",     # the global experiment's frames
+        floors={"depth_rmse_um": 0.5, "xy_px": 0.5}),
     "smoke": Experiment(
         name="smoke",
         description="The global experiment in miniature: renders the calibration scan (53 frames) and "
@@ -156,6 +166,15 @@ EXPERIMENTS: dict[str, Experiment] = {
         sequence={"preset": "global-triangle", "frames": 40, "fps": 8.0, **_SMALL, "render": {"spp": 16}},
         floors={"depth_rmse_um": 0.5}, render_seeds=1),     # the main job: about a minute
 }
+
+
+def _interval_rows(iv, unit: str) -> list[str]:
+    """Table rows of the estimator's own intervals (``metrics.interval_coverage``), if any."""
+    if not iv or not iv.get("n"):
+        return []
+    return [f"| its 95 % intervals holding the truth | {100 * iv['coverage']:.0f} % of {iv['n']} |",
+            f"| its median standard error | {_fmt(iv.get('median_se'), ' ' + unit)} |",
+            f"| rms of error / standard error (1 if honest) | {iv['rms_normalised']:.2f} |"]
 
 
 def list_experiments() -> list[str]:
@@ -600,7 +619,8 @@ def _report(ex, cal_sc, seq_sc, cal_ds, seq_ds, scores, figs, outdir, seconds, d
         lines += ["| depth (stage z) | value |", "|---|---:|",
                   f"| RMSE | {_fmt(d.get('rmse'), ' um')} |", f"| MAE | {_fmt(d.get('mae'), ' um')} |",
                   f"| max abs | {_fmt(d.get('max_abs'), ' um')} |", f"| bias | {_fmt(d.get('bias'), ' um')} |",
-                  f"| invalid frames | {d.get('n_invalid')} of {d.get('n_frames')} |", ""]
+                  f"| invalid frames | {d.get('n_invalid')} of {d.get('n_frames')} |"]
+        lines += _interval_rows(d.get("interval"), "um") + [""]
         cyc = d.get("per_cycle") or scores.get("depth_per_cycle")
         if isinstance(cyc, dict) and cyc.get("cycles"):
             lines += ["Per period of the trajectory: " + ", ".join(
@@ -627,6 +647,11 @@ def _report(ex, cal_sc, seq_sc, cal_ds, seq_ds, scores, figs, outdir, seconds, d
     xy = (scores.get("xy") or {}).get("px") or {}
     if xy:
         lines += [f"2-D position error: RMSE {_fmt(xy.get('rmse'), ' px')}, max {_fmt(xy.get('max'), ' px')}.", ""]
+        iv = (scores.get("xy") or {}).get("interval") or {}
+        if iv.get("n"):
+            lines += [f"Its 95 % intervals of u and v hold the truth on {100 * iv['coverage']:.0f} % of "
+                      f"{iv['n']} (median standard error {_fmt(iv.get('median_se'), ' px')}, rms of "
+                      f"error / standard error {iv['rms_normalised']:.2f}).", ""]
     t = scores.get("timing", {})
     lines += [f"Speed: {_fmt(t.get('ms_per_frame_mean'), ' ms', 2)} per frame "
               f"({_fmt(t.get('frames_per_second'), ' fps', 1)}) on this machine.", ""]

@@ -7,7 +7,10 @@ of stage z), and each frame, alone, is matched against it for the stage z and
 the sub-pixel shift (:func:`refine`). The sign of defocus comes from the image
 itself: no switching rule, no history. Every estimate carries its standard
 errors (``extra["stage_z_se"]``, ``extra["uv_se"]``, ``extra["cov"]``) and
-a validity flag with its reason.
+a validity flag with its reason. The position is the shift from the scan
+added to the model origin's place in the scan, which the calibration clicks
+give (registration, eq. 8): its standard error adds that of the clicks'
+mean (sigma / sqrt(K)), the same for every frame of a calibration.
 
 What it does not do (yet): a spinning or tilting object (the reference holds
 the scan's pose only: its cost then exceeds the noise and the frame is
@@ -53,20 +56,22 @@ class StackEstimator:
         self.knot_step, self.margin_px = knot_step, margin_px
         self.max_cost_sigmas, self.max_iter = float(max_cost_sigmas), int(max_iter)
         self.reference = None
-        self.uv_scan = np.full(2, np.nan)
+        self.uv_scan, self.uv_scan_var = np.full(2, np.nan), np.nan
 
     def calibrate(self, run: CalibrationRun) -> dict:
         self.reference = ref = build_reference(run.frames, run.stage_z, knot_step=self.knot_step,
                                                margin_px=self.margin_px)
         ref.grid_images()                      # once, here, not at frame 1
-        self.uv_scan = np.full(2, np.nan)
+        self.uv_scan, self.uv_scan_var = np.full(2, np.nan), np.nan
         if run.clicks is not None and len(run.clicks.names) >= 3:
             reg = register_features(run.model, run.clicks.names, run.clicks.uv, run.microscope)
             self.uv_scan = project_points(reg.t[None, :], run.microscope)[0]
+            # the origin's place from K clicks of noise sigma: the mean's variance, sigma^2 / K
+            self.uv_scan_var = float(reg.sigma_px) ** 2 / len(run.clicks.names)
         return {"method": "stack", "box": list(ref.box), "knot_step_um": ref.basis.h,
                 "knots": ref.basis.n + 1, "z_range": list(ref.z_range), "noise": list(ref.noise),
                 "noise_ratio": ref.noise_ratio, "noise_spread": ref.noise_spread,
-                "uv_scan": self.uv_scan.tolist()}
+                "uv_scan": self.uv_scan.tolist(), "uv_scan_se": float(np.sqrt(self.uv_scan_var))}
 
     def working_range(self) -> tuple[float, float]:
         if self.reference is None:
@@ -98,11 +103,15 @@ class StackEstimator:
                       "not the scanned object as scanned")
         elif not reason and not match.converged:
             reason = f"no convergence in {self.max_iter} iterations"
-        se = np.sqrt(np.clip(np.diag(match.cov), 0, None))
+        cov = match.cov.copy()
+        cov[1, 1] += self.uv_scan_var              # the scan's origin, from its clicks: NaN without
+        cov[2, 2] += self.uv_scan_var
+        se = np.sqrt(np.clip(np.diag(cov), 0, None))
         uv = self.uv_scan + match.offset
         return Estimate(stage_z=match.z, uv=uv, valid=not reason, reason=reason,
                         extra={"stage_z_se": float(se[0]), "uv_se": se[1:].tolist(),
-                               "cov": match.cov.tolist(), "cost_ratio": match.cost_ratio,
+                               "offset_se": np.sqrt(np.clip(np.diag(match.cov)[1:], 0, None)).tolist(),
+                               "cov": cov.tolist(), "cost_ratio": match.cost_ratio,
                                "offset_px": match.offset.tolist(), "iterations": match.iterations})
 
     def _cost_limit(self) -> float:

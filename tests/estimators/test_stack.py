@@ -150,7 +150,7 @@ def test_95_percent_intervals_cover_the_truth(corr_px):
         e = est.estimate(_noisy(_image(zt, du, dv), rng, corr_px))
         flagged.append(not e.valid)
         hits_z.append(e.valid and abs(e.stage_z - zt) < 1.96 * e.extra["stage_z_se"])
-        hits_u.append(e.valid and abs(e.extra["offset_px"][0] - du) < 1.96 * e.extra["uv_se"][0])
+        hits_u.append(e.valid and abs(e.extra["offset_px"][0] - du) < 1.96 * e.extra["offset_se"][0])
     assert np.mean(flagged) <= 0.03, np.mean(flagged)
     assert 0.88 <= np.mean(hits_z) <= 0.99, np.mean(hits_z)
     assert 0.88 <= np.mean(hits_u) <= 0.99, np.mean(hits_u)
@@ -185,3 +185,28 @@ def test_frames_the_stack_cannot_explain_are_flagged_with_their_reason(reference
     assert not e.valid and "leaves the frame" in e.reason
     e = est.estimate(np.ones((SIZE, SIZE + 1)))
     assert not e.valid and "frame shape" in e.reason
+
+
+def test_the_position_adds_the_clicks_uncertainty_to_the_shift(reference):
+    """Through the protocol with calibration clicks: u, v is the clicked origin's place plus
+    the shift, its variance the shift's plus sigma^2 / K of the clicks' mean (the registration
+    estimates sigma from the clicks' own residuals)."""
+    from estimators.protocol import CalibrationRun, Clicks, InitialGuess
+    from scenes.camera import Camera, Microscope, project
+    from scenes.gear import build_gear
+    rng = np.random.default_rng(9)
+    frames, z = _scan(rng)
+    model, mic = build_gear(), Microscope(camera=Camera(width=SIZE, height=SIZE))
+    names = model.feature_names[::5]             # around the gear, both faces (no mirror twin)
+    R, t = np.eye(3), np.array([1.5, -2.0, 0.0])
+    uv = project(model.feature_points[model.feature_index(names)], R, t, mic)
+    clicks = Clicks(names, uv + rng.normal(0, 0.5, uv.shape))
+    est = StackEstimator(margin_px=8)
+    info = est.calibrate(CalibrationRun(frames, z, mic, model, clicks))
+    est.reset(InitialGuess(mic, model))
+    e = est.estimate(_noisy(_image(0.7, 1.2, -0.4), rng))
+    origin = project(np.zeros((1, 3)), R, t, mic)[0]
+    np.testing.assert_allclose(e.uv, origin + [1.2, -0.4], atol=1.0)      # 0.5 px clicks: 4 se
+    assert 0.05 < info["uv_scan_se"] < 0.5
+    np.testing.assert_allclose(np.square(e.extra["uv_se"]),
+                               np.square(e.extra["offset_se"]) + info["uv_scan_se"] ** 2, rtol=1e-9)
