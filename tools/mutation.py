@@ -11,8 +11,9 @@ constants, arguments, return values), runs the tests that cover each mutated fun
 and counts the mutant killed when one fails. Per target it writes ``DIR/<name>.md``:
 the counts, the kill rate (killed / mutants with a covering test), and every survivor
 with its diff, for the write-up in ``DIR/README.md`` of why each is acceptable (an
-equivalent mutant) or was killed since. Not part of CI: a documented command (about
-a minute per hundred mutants on 2 cores). Installs mutmut into the environment it
+equivalent mutant) or was killed since. Not part of CI: a documented command (on 2
+cores from a minute per hundred mutants, camera's, to 11, metrics', whose tests score
+whole trajectories: metrics' 2336 mutants take about four hours). Installs mutmut into the environment it
 runs from if absent.
 """
 from __future__ import annotations
