@@ -27,6 +27,7 @@ from scipy import ndimage
 from scipy.signal import fftconvolve
 
 from .covariance import information, linearisation, noise_covariance
+from .model_error import model_error_variance
 from .reference import ReferenceStack
 
 __all__ = ["Match", "locate", "crop_box", "coarse_depth", "refine"]
@@ -234,5 +235,7 @@ def refine(ref: ReferenceStack, frame: np.ndarray, offset, z0: float, *, max_ite
     lev = ref.leverage(min(max(z, lo), hi))
     cost_ratio = float(np.mean(w * r ** 2) / (ref.noise_ratio * (1.0 + lev)))
     cov = noise_covariance(ref, z, information(ref, min(max(z, lo), hi), J, w)) * max(1.0, cost_ratio)
+    if ref.model_error is not None:          # the z model's own error between the scan's positions
+        cov[np.diag_indices(3)] += model_error_variance(ref.model_error, z)
     return Match(z=z, offset=base + d, cov=cov, cost_ratio=cost_ratio, iterations=it,
                  converged=converged, extra={"leverage": lev})

@@ -72,6 +72,9 @@ class ReferenceStack:
         The weighted residual images projected on the coefficient images of
         d/dz's, d/du's and d/dv's model: ``residuals @ (weights * coef_*)^T``;
         the sandwich at any z is a combination of four of their columns.
+    model_error : dict
+        The z model's error between the scan's positions, measured on the
+        scan (:func:`estimators.stack.model_error.interpolation_error`).
     """
 
     basis: UniformCubicBasis
@@ -90,6 +93,7 @@ class ReferenceStack:
     gradient_noise: tuple = (0.5, 0.5)
     weights: np.ndarray | None = None
     projections: np.ndarray | None = None
+    model_error: dict | None = None
 
     @property
     def box_shape(self) -> tuple:
@@ -264,9 +268,13 @@ def build_reference(frames, stage_z, *, knot_step: float | None = None, margin_p
     r2 = float((rimg ** 2).mean())
     gnoise = (float((np.gradient(rimg, axis=2) ** 2).mean() / r2),
               float((np.gradient(rimg, axis=1) ** 2).mean() / r2))
-    return ReferenceStack(basis=basis, box=tuple(int(x) for x in box), coef=cimg.reshape(K, -1),
+    ref = ReferenceStack(basis=basis, box=tuple(int(x) for x in box), coef=cimg.reshape(K, -1),
                           coef_du=du.reshape(K, -1), coef_dv=dv.reshape(K, -1), noise=(a, b),
                           residuals=rbox.astype(np.float32), dof=int(dof), gram_inv=gram_inv,
                           z_range=(float(z.min()), float(z.max())), frame_shape=(H, W),
                           noise_ratio=ratio, noise_spread=float(np.std(share)),
                           gradient_noise=gnoise, weights=w, projections=proj)
+    from .model_error import interpolation_error
+    fbox = flat.reshape(N, H, W)[:, r0:r1, c0:c1].reshape(N, -1)
+    ref.model_error = interpolation_error(ref, fbox, z)
+    return ref

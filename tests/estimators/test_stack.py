@@ -210,3 +210,30 @@ def test_the_position_adds_the_clicks_uncertainty_to_the_shift(reference):
     assert 0.05 < info["uv_scan_se"] < 0.5
     np.testing.assert_allclose(np.square(e.extra["uv_se"]),
                                np.square(e.extra["offset_se"]) + info["uv_scan_se"] ** 2, rtol=1e-9)
+
+
+def test_model_error_is_zero_at_the_scan_positions_and_largest_between():
+    from estimators.stack.model_error import model_error_variance
+    table = {"z": np.array([0.25, 0.75, 1.25]), "variance": np.array([[1.0, 0, 0], [4.0, 0, 0], [9.0, 0, 0]])}
+    assert model_error_variance(table, 0.5)[0] == pytest.approx(0.0)          # a scan position
+    assert model_error_variance(table, 0.75)[0] == pytest.approx(4.0)         # a midpoint
+    assert model_error_variance(table, 0.625)[0] == pytest.approx(4.0 * 0.75 ** 2)
+    assert model_error_variance(table, 1.0)[0] == pytest.approx(0.0)
+
+
+def test_intervals_cover_where_the_scan_is_too_coarse_for_its_spline():
+    """A scan 1.5 um apart, coarse for the star's edges that sharpen over ~1 um: the spline
+    errs between the positions by far more than the noise explains, and noise-only intervals
+    cover 60 % of 100 frames. With the model error measured on the scan they cover at least
+    90 % (the estimate is conservative where the scan is this coarse: it extrapolates the
+    error from twice and four times the step)."""
+    rng = np.random.default_rng(3)
+    frames, z = _scan(rng, step=1.5)
+    est = StackEstimator(margin_px=8)
+    est.reference = build_reference(frames, z, margin_px=8)
+    hits = []
+    for _ in range(100):
+        zt = rng.uniform(-5, 5)
+        e = est.estimate(_noisy(_image(zt, 0.2, 0.1), rng))
+        hits.append(e.valid and abs(e.stage_z - zt) < 1.96 * e.extra["stage_z_se"])
+    assert np.mean(hits) >= 0.9, np.mean(hits)
