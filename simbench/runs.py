@@ -32,6 +32,11 @@ HEADLINES = {
     "rotation_deg": (("rotation", "geodesic_sym_deg", "mean"), "mean rotation error", "deg"),
     "xy_px": (("xy", "px", "rmse"), "2-D position RMSE", "px"),
     "ms_per_frame": (("timing", "ms_per_frame_mean"), "time per frame", "ms"),
+    # where the estimator records standard errors: how often its 95 % intervals hold the truth
+    "depth_interval_coverage": (("depth", "interval", "coverage"),
+                                "stage z: share of its 95 % intervals holding the truth", "of 1"),
+    "xy_interval_coverage": (("xy", "interval", "coverage"),
+                             "2-D position: share of its 95 % intervals holding the truth", "of 1"),
 }
 
 #: a frame has diverged where its error exceeds the floor this many times
