@@ -156,6 +156,16 @@ EXPERIMENTS: dict[str, Experiment] = {
         sequence={"preset": "global-triangle"},
         placement="estimators.paper:GlobalDepthEstimator",     # the global experiment's frames
         floors={"depth_rmse_um": 0.5, "xy_px": 0.5}),
+    "stack-orientation": Experiment(
+        name="stack-orientation",
+        description="The orientation experiment's frames (the tilted gear, a sine stage trajectory) "
+                    "matched against its calibration scan by estimators.stack (ours, issue 13): "
+                    "stage z and 2-D position of each frame alone, with standard errors.",
+        estimator="estimators.stack:StackEstimator",
+        calibration=_TILTED_CALIBRATION,
+        sequence={"preset": "local-sine-tilted"},
+        placement="estimators.paper:LocalDepthEstimator",     # the orientation experiment's frames
+        floors={"depth_rmse_um": 0.5, "xy_px": 0.5}),
     "smoke": Experiment(
         name="smoke",
         description="The global experiment in miniature: renders the calibration scan (53 frames) and "

@@ -13,7 +13,7 @@ py=.venv/bin/python
 sb=.venv/bin/simbench
 what="${1:-all}"
 if [ "$what" = all ] || [ "$what" = experiments ]; then
-  for e in smoke global local orientation rotate-translate stack-global; do
+  for e in smoke global local orientation rotate-translate stack-global stack-orientation; do
     $sb run "$e" --out results
   done
 fi
