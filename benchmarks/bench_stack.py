@@ -4,8 +4,9 @@ A calibration scan of the synthetic gear (:func:`estimators.synthetic.render`,
 640 x 480, noise 2 DN, stage -6..6 um in 0.5 um steps, up and down: 50 frames), then
 frames at random stage positions and sub-pixel shifts. Timed: building the
 reference (once), and per frame the whole-frame search (:func:`locate`), the
-refinement (:func:`refine`) and one :meth:`StackEstimator.estimate` call (both
-and the flags). Target (issue 13): 100 frames per second on one core.
+refinement (:func:`refine`) and :meth:`StackEstimator.estimate` on a sequence
+(the stage sweeping, the object drifting by up to 2 px: the search starts at
+the last position). Target (issue 13): 100 frames per second on one core.
 
 Usage::
 
@@ -53,12 +54,12 @@ def main(argv=None):
     ref, ms_build = _timed(lambda: build_reference(scan, zs))
     est = StackEstimator()
     est.reference = ref
-    rng = np.random.default_rng(0)
-    rows = {"locate (whole-frame search)": [], "refine (Gauss-Newton)": [], "estimate (all of it)": []}
+    rows = {"locate (whole-frame search)": [], "refine (Gauss-Newton)": [],
+            "estimate, a sequence (search from the last position)": []}
     errs = []
-    for k in range(args.frames):
-        s = rng.uniform(-5, 5)
-        shift = rng.uniform(-2, 2, 2)
+    for k in range(args.frames):            # a sequence: the stage and the object drift
+        s = -5 + 10 * k / max(1, args.frames - 1)
+        shift = np.array([2.0 * np.sin(0.3 * k), 1.5 * np.cos(0.2 * k)])
         frame = syn.render(R, np.array([*shift * syn.MIC.um_per_px, 0.0]), s, seed=1000 + k, noise=2.0)
         off, ms = _timed(lambda: locate(ref, frame))
         rows["locate (whole-frame search)"].append(ms)
@@ -66,7 +67,7 @@ def main(argv=None):
         _, ms = _timed(lambda: refine(ref, frame, off, z0))
         rows["refine (Gauss-Newton)"].append(ms)
         e, ms = _timed(lambda: est.estimate(frame))
-        rows["estimate (all of it)"].append(ms)
+        rows["estimate, a sequence (search from the last position)"].append(ms)
         errs.append(e.stage_z - s)
     machine = (f"{platform.processor() or platform.machine()}, {os.cpu_count()} logical CPUs, "
                f"Python {platform.python_version()}, numpy {np.__version__}, "
@@ -87,14 +88,13 @@ def main(argv=None):
         med, best = statistics.median(v), min(v)
         print(f"  {k:<34s} {med:9.2f} ms  (best {best:8.2f})")
         lines.append(f"| {k} | {med:.2f} | {best:.2f} |")
-    med = statistics.median(rows["estimate (all of it)"])
-    share = {k: statistics.median(v) / med for k, v in rows.items() if not k.startswith("estimate")}
-    verdict = ["", f"Per frame: {med:.1f} ms median, {1e3 / med:.1f} frames per second: "
-               + ("meets" if med <= 10 else "misses") + " the target. "
-               + ", ".join(f"{k} {100 * v:.0f} %" for k, v in share.items())
-               + " of it. The search (every knot's image at every placement, FFT on 4x4 bins, "
-               "then full resolution around the best) runs on every frame; the refinement "
-               "shifts the frame by FFT at every iteration."]
+    med = statistics.median(rows["estimate, a sequence (search from the last position)"])
+    verdict = ["", f"Per frame of a sequence: {med:.1f} ms median, {1e3 / med:.1f} frames per second: "
+               + ("meets" if med <= 10 else "misses") + " the target. The whole-frame search (every "
+               "knot's image at every placement, FFT on 4x4 bins, then full resolution around the "
+               "best) runs only where the match at the last position fails; the refinement shifts "
+               "the frame by FFT at every iteration, and the first frame's search is most of a "
+               "frame's cost where it runs."]
     print("\n".join(verdict))
     write_report(args.out, "stack.md", lines + verdict)
 

@@ -5,7 +5,9 @@ Express 27, 29875, 2019) brought to a transparent microrobot: the calibration
 run becomes a :class:`ReferenceStack` (the object's image as a smooth function
 of stage z), and each frame, alone, is matched against it for the stage z and
 the sub-pixel shift (:func:`refine`). The sign of defocus comes from the image
-itself: no switching rule, no history. Every estimate carries its standard
+itself: no switching rule, no history (the last position only says where to
+search first; where the match there fails, the whole frame is searched).
+Every estimate carries its standard
 errors (``extra["stage_z_se"]``, ``extra["uv_se"]``, ``extra["cov"]``) and
 a validity flag with its reason. The position is the shift from the scan
 added to the model origin's place in the scan, which the calibration clicks
@@ -57,6 +59,7 @@ class StackEstimator:
         self.max_cost_sigmas, self.max_iter = float(max_cost_sigmas), int(max_iter)
         self.reference = None
         self.uv_scan, self.uv_scan_var = np.full(2, np.nan), np.nan
+        self._last = None
 
     def calibrate(self, run: CalibrationRun) -> dict:
         self.reference = ref = build_reference(run.frames, run.stage_z, knot_step=self.knot_step,
@@ -81,6 +84,7 @@ class StackEstimator:
     def reset(self, guess: InitialGuess) -> None:
         if self.reference is None:
             raise NotCalibrated("StackEstimator.reset: calibrate() first")
+        self._last = None
 
     def estimate(self, frame: np.ndarray) -> Estimate:
         ref = self.reference
@@ -92,7 +96,18 @@ class StackEstimator:
                                                 f"calibration's {tuple(ref.frame_shape)}")
         if not np.isfinite(frame).all():
             return Estimate(valid=False, reason="frame holds non-finite pixels")
-        match = self._match(frame, locate(ref, frame))
+        # the last position only says where to search first: where the match there does not
+        # settle or costs more than the noise explains, the whole frame is searched
+        match = None
+        if self._last is not None:
+            m = self._match(frame, self._last)
+            if not m.reason and m.converged and m.cost_ratio <= self._cost_limit():
+                match = m
+        searched = match is None
+        if searched:
+            match = self._match(frame, locate(ref, frame))
+        if not match.reason:
+            self._last = np.round(match.offset)
         lim = self._cost_limit()
         reason = match.reason
         lo, hi = ref.z_range
@@ -112,7 +127,8 @@ class StackEstimator:
                         extra={"stage_z_se": float(se[0]), "uv_se": se[1:].tolist(),
                                "offset_se": np.sqrt(np.clip(np.diag(match.cov)[1:], 0, None)).tolist(),
                                "cov": cov.tolist(), "cost_ratio": match.cost_ratio,
-                               "offset_px": match.offset.tolist(), "iterations": match.iterations})
+                               "offset_px": match.offset.tolist(), "iterations": match.iterations,
+                               "searched_frame": searched})
 
     def _cost_limit(self) -> float:
         return 1.0 + self.max_cost_sigmas * self.reference.noise_spread

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import ndimage
+from scipy.fft import next_fast_len
 from scipy.signal import fftconvolve
 
 from .covariance import information, linearisation, noise_covariance
@@ -142,12 +143,15 @@ class _Frame:
     A Fourier shift is all-pass: the frame's noise keeps its variance at every
     shift. An interpolating kernel (a cubic spline, say) smooths the noise by
     an amount that depends on the fractional shift, and the matching cost then
-    prefers half-pixel shifts (pixel locking). The crop is extended by mirror
-    images so that its periodic continuation has no edge to ring at; it is
-    re-cropped when the shift passes 1.5 px.
+    prefers half-pixel shifts (pixel locking). The crop is extended by
+    ``mirror`` px of its mirror image on every side (to a fast FFT length), so
+    that the seam of its periodic continuation, where a step between opposite
+    borders rings, lies that far from the box; it is re-cropped when the shift
+    passes 1.5 px.
     """
 
     pad = 4
+    mirror = 16
 
     def __init__(self, frame, ref, offset):
         self.frame, self.ref = frame, ref
@@ -158,7 +162,9 @@ class _Frame:
         crop = crop_box(self.frame, self.ref, self.base, self.pad)
         self.spec = None
         if crop is not None:
-            ext = np.pad(crop, ((0, crop.shape[0]), (0, crop.shape[1])), mode="symmetric")
+            m = self.mirror
+            ext = np.pad(crop, [(m, next_fast_len(n + 2 * m, real=True) - n - m) for n in crop.shape],
+                         mode="symmetric")
             self.shape = ext.shape
             self.spec = np.fft.rfft2(ext)
             self.fv = np.fft.fftfreq(ext.shape[0])[:, None]
@@ -173,7 +179,7 @@ class _Frame:
         if self.spec is None:
             return self.base, d, None
         h, w = self.ref.box_shape
-        p = self.pad
+        p = self.pad + self.mirror
         phase = np.exp(2j * np.pi * (self.fu * d[0] + self.fv * d[1]))
         g = np.fft.irfft2(self.spec * phase, s=self.shape)
         return self.base, d, g[p:p + h, p:p + w].ravel()

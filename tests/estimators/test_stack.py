@@ -237,3 +237,22 @@ def test_intervals_cover_where_the_scan_is_too_coarse_for_its_spline():
         e = est.estimate(_noisy(_image(zt, 0.2, 0.1), rng))
         hits.append(e.valid and abs(e.stage_z - zt) < 1.96 * e.extra["stage_z_se"])
     assert np.mean(hits) >= 0.9, np.mean(hits)
+
+
+def test_an_object_that_jumps_is_found_by_the_whole_frame_search(reference):
+    """The last position is only where the search starts: a frame whose object moved 6 px
+    since the last one fails the match there (its cost far beyond the noise) and is found by
+    the whole-frame search; the estimate is the one a fresh estimator gives (to 1e-6)."""
+    rng = np.random.default_rng(21)
+    est = StackEstimator(margin_px=8)
+    est.reference = reference
+    first = est.estimate(_noisy(_image(0.8, 0.3, 0.2), rng))
+    assert first.valid
+    frame = _noisy(_image(1.4, 6.3, -4.8), rng)
+    jumped = est.estimate(frame)
+    fresh = StackEstimator(margin_px=8)
+    fresh.reference = reference
+    alone = fresh.estimate(frame)
+    assert jumped.valid and alone.valid
+    np.testing.assert_allclose(jumped.extra["offset_px"], [6.3, -4.8], atol=0.1)
+    assert jumped.stage_z == pytest.approx(alone.stage_z, abs=1e-6)
