@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -146,26 +146,6 @@ EXPERIMENTS: dict[str, Experiment] = {
         # is what neither the templates nor the spin cue measure on these frames
         estimator_options={"tilt_cue": True},
         floors={"rotation_deg": 1.0, "xy_px": 0.5, "depth_rmse_um": 0.5}, relative_feature_depth=True),
-    "stack-global": Experiment(
-        name="stack-global",
-        description="The global experiment's frames matched against the calibration scan (ours, "
-                    "estimators.stack, issue 13): stage z and 2-D position of each frame alone, with "
-                    "standard errors scored as interval coverage.",
-        estimator="estimators.stack:StackEstimator",
-        calibration={"preset": "calibration"},
-        sequence={"preset": "global-triangle"},
-        placement="estimators.paper:GlobalDepthEstimator",     # the global experiment's frames
-        floors={"depth_rmse_um": 0.5, "xy_px": 0.5}),
-    "stack-orientation": Experiment(
-        name="stack-orientation",
-        description="The orientation experiment's frames (the tilted gear, a sine stage trajectory) "
-                    "matched against its calibration scan by estimators.stack (ours, issue 13): "
-                    "stage z and 2-D position of each frame alone, with standard errors.",
-        estimator="estimators.stack:StackEstimator",
-        calibration=_TILTED_CALIBRATION,
-        sequence={"preset": "local-sine-tilted"},
-        placement="estimators.paper:LocalDepthEstimator",     # the orientation experiment's frames
-        floors={"depth_rmse_um": 0.5, "xy_px": 0.5}),
     "smoke": Experiment(
         name="smoke",
         description="The global experiment in miniature: renders the calibration scan (53 frames) and "
@@ -176,6 +156,27 @@ EXPERIMENTS: dict[str, Experiment] = {
         sequence={"preset": "global-triangle", "frames": 40, "fps": 8.0, **_SMALL, "render": {"spp": 16}},
         floors={"depth_rmse_um": 0.5}, render_seeds=1),     # the main job: about a minute
 }
+
+
+def _on_frames_of(base: Experiment, name: str, estimator: str, description: str,
+                  floors: dict) -> Experiment:
+    """Another estimator on ``base``'s very frames: its scenarios, and its sequence placed
+    as ``base`` places it (its placement estimator, or its own at its options)."""
+    return replace(base, name=name, description=description, estimator=estimator,
+                   estimator_options={}, floors=floors, relative_feature_depth=False,
+                   placement=base.placement or base.estimator)
+
+
+EXPERIMENTS["stack-global"] = _on_frames_of(
+    EXPERIMENTS["global"], "stack-global", "estimators.stack:StackEstimator",
+    "The global experiment's frames matched against the calibration scan (ours, estimators.stack, "
+    "issue 13): stage z and 2-D position of each frame alone, with standard errors scored as "
+    "interval coverage.", floors={"depth_rmse_um": 0.5, "xy_px": 0.5})
+EXPERIMENTS["stack-orientation"] = _on_frames_of(
+    EXPERIMENTS["orientation"], "stack-orientation", "estimators.stack:StackEstimator",
+    "The orientation experiment's frames (the tilted gear, a sine stage trajectory) matched against "
+    "its calibration scan by estimators.stack (ours, issue 13): stage z and 2-D position of each "
+    "frame alone, with standard errors.", floors={"depth_rmse_um": 0.5, "xy_px": 0.5})
 
 
 def _interval_rows(iv, unit: str) -> list[str]:

@@ -12,8 +12,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import null_space
 
-__all__ = ["UniformCubicBasis"]
+__all__ = ["UniformCubicBasis", "natural_fit"]
 
 
 @dataclass(frozen=True)
@@ -84,3 +85,24 @@ class UniformCubicBasis:
         rows = np.arange(z.size)[:, None]
         B[rows, j[:, None] + np.arange(4)] = w
         return B
+
+
+def natural_fit(basis: UniformCubicBasis, z, Y) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares coefficients of ``Y`` (N, P) against z under natural end conditions.
+
+    With knots at the scan's positions the K = n + 3 functions meet n + 1
+    distinct positions; requiring no curvature at the domain's two ends makes
+    the fit well posed (the natural spline through the scan). Returns
+    ``(coef (K, P), G (K, K))``, G the coefficients' covariance per unit
+    noise of an entry of Y, so that a fitted value's variance at z is
+    ``noise * b(z) G b(z)^T``. Raises ValueError where the positions cannot
+    determine the coefficients.
+    """
+    Z = null_space(basis.values(list(basis.domain), 2))
+    Be = basis.values(z) @ Z
+    if np.linalg.matrix_rank(Be) < Be.shape[1]:
+        raise ValueError(f"the scan's {np.unique(np.round(np.asarray(z, float), 6)).size} distinct "
+                         f"positions cannot determine a z model with knots {basis.h:.3g} um apart: "
+                         "a coarser knot_step")
+    Ginv = np.linalg.inv(Be.T @ Be)
+    return Z @ (Ginv @ (Be.T @ Y)), Z @ Ginv @ Z.T

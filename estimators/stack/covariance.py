@@ -25,8 +25,7 @@ __all__ = ["linearisation", "information", "noise_covariance"]
 
 def linearisation(ref, z: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(m, J, w) at z (clamped to the domain): model image (P,), Jacobian (P, 3), weights (P,)."""
-    lo, hi = ref.basis.domain
-    zc = min(max(float(z), lo), hi)
+    zc = ref.clamp(z)
     m = ref.image(zc)
     J = np.stack([-ref.image(zc, 1), ref.image(zc, of="coef_du"), ref.image(zc, of="coef_dv")], axis=1)
     return m, J, ref.weights
@@ -55,8 +54,7 @@ def noise_covariance(ref, z: float, A: np.ndarray | None = None) -> np.ndarray:
     functions' columns at z), so no pass over the pixels is needed; ``A``
     (:func:`information`) is computed if not given.
     """
-    lo, hi = ref.basis.domain
-    zc = min(max(float(z), lo), hi)
+    zc = ref.clamp(z)
     if A is None:
         _, J, w = linearisation(ref, zc)
         A = information(ref, zc, J, w)

@@ -64,7 +64,6 @@ class StackEstimator:
     def calibrate(self, run: CalibrationRun) -> dict:
         self.reference = ref = build_reference(run.frames, run.stage_z, knot_step=self.knot_step,
                                                margin_px=self.margin_px)
-        ref.grid_images()                      # once, here, not at frame 1
         self.uv_scan, self.uv_scan_var = np.full(2, np.nan), np.nan
         if run.clicks is not None and len(run.clicks.names) >= 3:
             reg = register_features(run.model, run.clicks.names, run.clicks.uv, run.microscope)
@@ -108,8 +107,7 @@ class StackEstimator:
             match = self._match(frame, locate(ref, frame))
         if not match.reason:
             self._last = np.round(match.offset)
-        lim = self._cost_limit()
-        reason = match.reason
+        reason, lim = match.reason, self._cost_limit()
         lo, hi = ref.z_range
         if not reason and not (lo < match.z < hi):          # at an end: the minimum lies beyond it
             reason = f"outside the stack's range ({match.z:.2f} um, scan {lo:.2f}..{hi:.2f} um)"
@@ -122,10 +120,11 @@ class StackEstimator:
         cov[1, 1] += self.uv_scan_var              # the scan's origin, from its clicks: NaN without
         cov[2, 2] += self.uv_scan_var
         se = np.sqrt(np.clip(np.diag(cov), 0, None))
+        shift_se = np.sqrt(np.clip(np.diag(match.cov)[1:], 0, None))
         uv = self.uv_scan + match.offset
         return Estimate(stage_z=match.z, uv=uv, valid=not reason, reason=reason,
                         extra={"stage_z_se": float(se[0]), "uv_se": se[1:].tolist(),
-                               "offset_se": np.sqrt(np.clip(np.diag(match.cov)[1:], 0, None)).tolist(),
+                               "offset_se": shift_se.tolist(),
                                "cov": cov.tolist(), "cost_ratio": match.cost_ratio,
                                "offset_px": match.offset.tolist(), "iterations": match.iterations,
                                "searched_frame": searched})
@@ -134,8 +133,9 @@ class StackEstimator:
         return 1.0 + self.max_cost_sigmas * self.reference.noise_spread
 
     def _match(self, frame, offset):
+        """refine() from ``offset`` and the nearest knot there (refine itself reports a box
+        that leaves the frame)."""
         ref = self.reference
         crop = crop_box(frame, ref, offset, 0)
-        if crop is None:
-            return refine(ref, frame, offset, float(np.mean(ref.z_range)), max_iter=1)
-        return refine(ref, frame, offset, coarse_depth(ref, crop), max_iter=self.max_iter)
+        z0 = ref.z_range[0] if crop is None else coarse_depth(ref, crop)
+        return refine(ref, frame, offset, z0, max_iter=self.max_iter)

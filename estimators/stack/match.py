@@ -6,8 +6,8 @@ Pure functions on a :class:`ReferenceStack` and a frame:
   difference against every knot's image at every placement (binned, FFT);
 - :func:`coarse_depth`: the scan position whose model image is nearest;
 - :func:`refine`: Gauss-Newton on (z, du, dv) of the weighted squared
-  difference between the frame, resampled at the shift (cubic spline), and
-  the model image at z; the shift's Jacobian is the model's spatial gradient
+  difference between the frame, shifted in Fourier space, and the model
+  image at z; the shift's Jacobian is the model's spatial gradient
   (inverse-compositional), the depth's the model's z-derivative.
 
 The covariance of (z, du, dv) propagates the scan's own residual images
@@ -20,10 +20,9 @@ scan's own spread of costs, flags the frame.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 from scipy.fft import next_fast_len
 from scipy.signal import fftconvolve
 
@@ -62,7 +61,6 @@ class Match:
     iterations: int
     converged: bool
     reason: str = ""
-    extra: dict = field(default_factory=dict)
 
 
 def _bin(a: np.ndarray, k: int) -> np.ndarray:
@@ -86,8 +84,8 @@ def locate(ref: ReferenceStack, frame: np.ndarray) -> np.ndarray:
     r0, r1, c0, c1 = ref.box
     bh, bw = ref.box_shape
     k = max(1, min(bh, bw) // 40)
-    zg, M = ref.grid_images()
-    Mb = _bin(M.reshape(len(zg), bh, bw), k)
+    M = ref.grid
+    Mb = _bin(M.reshape(len(M), bh, bw), k)
     fb = _bin(frame, k)
     hb, wb = Mb.shape[1:]
     if fb.shape[0] < hb or fb.shape[1] < wb:
@@ -99,18 +97,15 @@ def locate(ref: ReferenceStack, frame: np.ndarray) -> np.ndarray:
     f2 = fftconvolve(fb ** 2, np.ones((hb, wb)), mode="valid")
     ssd = f2[None] - 2 * corr + (Mb ** 2).sum(axis=(1, 2))[:, None, None]
     j, rb, cb = np.unravel_index(int(np.argmin(ssd)), ssd.shape)
-    # full resolution around the binned optimum, at that knot's image
+    # full resolution within +-k px of the binned optimum, at that knot's image: the same
+    # squared difference at every placement of the window, by FFT
     m = M[j].reshape(bh, bw)
-    best, arg = np.inf, (cb * k - c0, rb * k - r0)
-    for dv in range(rb * k - r0 - k, rb * k - r0 + k + 1):
-        for du in range(cb * k - c0 - k, cb * k - c0 + k + 1):
-            crop = crop_box(frame, ref, (du, dv), 0)
-            if crop is None:
-                continue
-            c = float(((crop - m) ** 2).sum())
-            if c < best:
-                best, arg = c, (du, dv)
-    return np.array(arg, dtype=float)
+    R0, C0 = max(0, rb * k - k), max(0, cb * k - k)
+    win = frame[R0:min(frame.shape[0], rb * k + k + bh), C0:min(frame.shape[1], cb * k + k + bw)]
+    local = (fftconvolve(win ** 2, np.ones((bh, bw)), mode="valid")
+             - 2 * fftconvolve(win, m[::-1, ::-1], mode="valid"))
+    rr, cc = np.unravel_index(int(np.argmin(local)), local.shape)
+    return np.array([C0 + cc - c0, R0 + rr - r0], dtype=float)
 
 
 def crop_box(frame: np.ndarray, ref: ReferenceStack, offset, pad: int):
@@ -125,7 +120,7 @@ def crop_box(frame: np.ndarray, ref: ReferenceStack, offset, pad: int):
 
 def coarse_depth(ref: ReferenceStack, crop: np.ndarray) -> float:
     """The knot position of least weighted squared difference, refined by a parabola."""
-    zg, M = ref.grid_images()
+    zg, M = ref.grid_z, ref.grid
     g = crop.ravel()
     cost = ((g - M) ** 2) @ ref.weights
     j = int(np.argmin(cost))
@@ -187,10 +182,9 @@ class _Frame:
 
 def _cost(ref, g, z):
     """(cost, r, J, w): weighted squared residual less the model noise's expected share."""
-    lo, hi = ref.basis.domain
     m, J, w = linearisation(ref, z)
     r = g - m
-    return float(w @ r ** 2) - w.size * ref.noise_ratio * ref.leverage(min(max(z, lo), hi)), r, J, w
+    return float(w @ r ** 2) - w.size * ref.noise_ratio * ref.leverage(ref.clamp(z)), r, J, w
 
 
 def refine(ref: ReferenceStack, frame: np.ndarray, offset, z0: float, *, max_iter: int = 12,
@@ -205,7 +199,6 @@ def refine(ref: ReferenceStack, frame: np.ndarray, offset, z0: float, *, max_ite
     step below ``tol`` of each parameter's standard error (:func:`noise_covariance`):
     a search finer than the estimate's own uncertainty gains nothing.
     """
-    lo, hi = ref.basis.domain
     src = _Frame(np.asarray(frame, dtype=float), ref, offset)
     d, z = np.zeros(2), float(z0)
     base, d, g = src.sample(d)
@@ -216,7 +209,7 @@ def refine(ref: ReferenceStack, frame: np.ndarray, offset, z0: float, *, max_ite
     for it in range(1, max_iter + 1):
         A = information(ref, z, J, w)
         grad = J.T @ (w * r)
-        grad[0] -= 0.5 * w.size * ref.noise_ratio * ref.leverage(min(max(z, lo), hi), 1)
+        grad[0] -= 0.5 * w.size * ref.noise_ratio * ref.leverage(ref.clamp(z), 1)
         try:
             delta = -np.linalg.solve(A, grad)
         except np.linalg.LinAlgError:
@@ -238,10 +231,10 @@ def refine(ref: ReferenceStack, frame: np.ndarray, offset, z0: float, *, max_ite
         if np.all(np.abs(delta) < tol * np.sqrt(np.abs(np.diag(noise_covariance(ref, z, A))))):
             converged = True
             break
-    lev = ref.leverage(min(max(z, lo), hi))
+    lev = ref.leverage(ref.clamp(z))
     cost_ratio = float(np.mean(w * r ** 2) / (ref.noise_ratio * (1.0 + lev)))
-    cov = noise_covariance(ref, z, information(ref, min(max(z, lo), hi), J, w)) * max(1.0, cost_ratio)
+    cov = noise_covariance(ref, z, information(ref, ref.clamp(z), J, w)) * max(1.0, cost_ratio)
     if ref.model_error is not None:          # the z model's own error between the scan's positions
         cov[np.diag_indices(3)] += model_error_variance(ref.model_error, z)
     return Match(z=z, offset=base + d, cov=cov, cost_ratio=cost_ratio, iterations=it,
-                 converged=converged, extra={"leverage": lev})
+                 converged=converged)

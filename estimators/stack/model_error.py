@@ -21,9 +21,8 @@ scan's positions, full at the midpoints between them).
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import null_space
 
-from .basis import UniformCubicBasis
+from .basis import UniformCubicBasis, natural_fit
 from .covariance import information, linearisation, noise_covariance
 
 __all__ = ["interpolation_error", "model_error_variance"]
@@ -37,11 +36,7 @@ def _skip_errors(ref, u, Y, counts, step):
         return np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3))
     keep = np.arange(0, n * step + 1, step)
     basis = UniformCubicBasis(z0=float(u[0]), h=float(u[keep[1]] - u[0]), n=n)
-    B = basis.values(u[keep])
-    Z = null_space(basis.values(list(basis.domain), 2))
-    Be = B @ Z
-    coef = Z @ np.linalg.solve(Be.T @ Be, Be.T @ Y[keep])
-    G = Z @ np.linalg.inv(Be.T @ Be) @ Z.T                # per unit noise of a kept mean
+    coef, G = natural_fit(basis, u[keep], Y[keep])       # G: per unit noise of a kept mean
     skip = np.setdiff1d(np.arange(keep[-1] + 1), keep)
     zs, ds, vs = [], [], []
     for j in skip:

@@ -22,9 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
-from scipy.linalg import null_space
 
-from .basis import UniformCubicBasis
+from .basis import UniformCubicBasis, natural_fit
 
 __all__ = ["ReferenceStack", "build_reference"]
 
@@ -49,7 +48,8 @@ class ReferenceStack:
     dof : int
         N - (K - 2), the residuals' degrees of freedom (two end conditions).
     gram_inv : (K, K) ndarray
-        ``(B^T B)^-1``: a fitted value's variance at z is ``noise * h(z)``,
+        The coefficients' covariance per unit noise (:func:`natural_fit`): a
+        fitted value's variance at z is ``noise * h(z)``,
         ``h(z) = b(z) gram_inv b(z)^T``.
     z_range : (lo, hi)
         The stage positions the scan covers (um).
@@ -75,6 +75,8 @@ class ReferenceStack:
     model_error : dict
         The z model's error between the scan's positions, measured on the
         scan (:func:`estimators.stack.model_error.interpolation_error`).
+    grid_z, grid : (n + 1,), (n + 1, P) ndarray
+        The model at the knots (the searches' candidates).
     """
 
     basis: UniformCubicBasis
@@ -94,6 +96,8 @@ class ReferenceStack:
     weights: np.ndarray | None = None
     projections: np.ndarray | None = None
     model_error: dict | None = None
+    grid_z: np.ndarray | None = None
+    grid: np.ndarray | None = None
 
     @property
     def box_shape(self) -> tuple:
@@ -106,24 +110,16 @@ class ReferenceStack:
         j, w = self.basis.local(z, derivative)
         return w @ getattr(self, of)[j:j + 4]
 
-    def grid_images(self) -> tuple[np.ndarray, np.ndarray]:
-        """(z_grid, images): the model at the knots, (n + 1, P), computed once."""
-        if getattr(self, "_grid", None) is None:
-            zg = np.linspace(*self.basis.domain, self.basis.n + 1)
-            self._grid = (zg, self.basis.values(zg) @ self.coef)
-        return self._grid
-
-    def variance(self, intensity: np.ndarray) -> np.ndarray:
-        """The noise variance (DN^2) of a frame's pixel at mean ``intensity``."""
-        a, b = self.noise
-        return np.maximum(a + b * np.maximum(intensity, 0.0), 1e-12)
+    def clamp(self, z: float) -> float:
+        """z held inside the model's domain (the basis extrapolates beyond it)."""
+        lo, hi = self.basis.domain
+        return min(max(float(z), lo), hi)
 
     def jacobian_noise(self, z: float) -> np.ndarray:
         """(3,): the model noise's share in each Jacobian column's squared norm, per pixel
         and per unit of frame-noise variance: h_z(z) = b'(z) G b'(z)^T for d/dz, and
         h(z) times the noise's gradient-to-value variance ratio for d/du and d/dv."""
-        lo, hi = self.basis.domain
-        zc = min(max(float(z), lo), hi)
+        zc = self.clamp(z)
         b1 = self.basis.values(zc, 1)[0]
         h = self.leverage(zc)
         return np.array([float(b1 @ self.gram_inv @ b1), h * self.gradient_noise[0],
@@ -148,6 +144,12 @@ def _knots(z: np.ndarray, knot_step: float | None) -> UniformCubicBasis:
         raise ValueError(f"knot_step must be finite and > 0, got {knot_step!r}")
     n = max(1, int(round((hi - lo) / knot_step)))
     return UniformCubicBasis(z0=lo, h=(hi - lo) / n, n=n)
+
+
+def _variance(noise: tuple, intensity: np.ndarray) -> np.ndarray:
+    """The noise variance (DN^2) ``a + b * I`` of a pixel at mean intensity I (DN)."""
+    a, b = noise
+    return np.maximum(a + b * np.maximum(intensity, 0.0), 1e-12)
 
 
 def _noise_model(fitted: np.ndarray, resid: np.ndarray, shrink: float,
@@ -219,28 +221,18 @@ def build_reference(frames, stage_z, *, knot_step: float | None = None, margin_p
         raise ValueError(f"{N} frames cannot fit {K - 2} basis functions and leave residuals: "
                          f"scan with two directions, or a coarser knot_step (now {basis.h:.3g} um)")
     B = basis.values(z)
-    # natural end conditions (no curvature at the scan's ends): with knots at the scan's
-    # positions the K = n + 3 functions meet n + 1 distinct positions; the two constraints
-    # make the fit the smoothing-free natural spline through the scan, well posed
-    Z = null_space(basis.values(list(basis.domain), 2))
-    Be = B @ Z
     flat = F.reshape(N, -1)
-    a_coef, *_ = np.linalg.lstsq(Be, flat, rcond=None)
-    coef = Z @ a_coef
+    coef, gram_inv = natural_fit(basis, z, flat)
     resid = flat - B @ coef
-    dof = N - Be.shape[1]
-    if np.linalg.matrix_rank(Be) < Be.shape[1]:
-        raise ValueError(f"the scan's {np.unique(np.round(z, 6)).size} distinct positions cannot "
-                         f"determine a z model with knots {basis.h:.3g} um apart: a coarser knot_step")
-    a, b = _noise_model(flat - resid, resid, dof / N)
-    gram_inv = Z @ np.linalg.inv(Be.T @ Be) @ Z.T
+    dof = N - (K - 2)
+    noise = _noise_model(flat - resid, resid, dof / N)
 
     # support: the fitted image's spread over the scan against a fitted value's noise
     zg = np.linspace(*basis.domain, 2 * basis.n + 1)
     Bg = basis.values(zg)
     lev = np.einsum("ik,kl,il->i", Bg, gram_inv, Bg).mean()
     spread = (Bg @ coef).std(0)
-    noise_sd = np.sqrt(np.maximum(a + b * np.maximum(flat.mean(0), 0), 1e-12) * lev)
+    noise_sd = np.sqrt(_variance(noise, flat.mean(0)) * lev)
     mask = ndimage.binary_opening((spread > support_sigmas * noise_sd).reshape(H, W), iterations=1)
     if not mask.any():
         raise ValueError("no pixel of the scan changes with z beyond its noise: no object to match "
@@ -249,8 +241,8 @@ def build_reference(frames, stage_z, *, knot_step: float | None = None, margin_p
     m = int(margin_px)
     box = (max(0, rows[0] - m), min(H, rows[-1] + 1 + m), max(0, cols[0] - m), min(W, cols[-1] + 1 + m))
     r0, r1, c0, c1 = box
-    mean_box = flat.reshape(N, H, W)[:, r0:r1, c0:c1].reshape(N, -1).mean(0)
-    v = np.maximum(a + b * np.maximum(mean_box, 0), 1e-12)
+    fbox = flat.reshape(N, H, W)[:, r0:r1, c0:c1].reshape(N, -1)
+    v = _variance(noise, fbox.mean(0))
     cimg = coef.reshape(K, H, W)[:, r0:r1, c0:c1]
     du = np.gradient(cimg, axis=2)
     dv = np.gradient(cimg, axis=1)
@@ -269,12 +261,13 @@ def build_reference(frames, stage_z, *, knot_step: float | None = None, margin_p
     gnoise = (float((np.gradient(rimg, axis=2) ** 2).mean() / r2),
               float((np.gradient(rimg, axis=1) ** 2).mean() / r2))
     ref = ReferenceStack(basis=basis, box=tuple(int(x) for x in box), coef=cimg.reshape(K, -1),
-                          coef_du=du.reshape(K, -1), coef_dv=dv.reshape(K, -1), noise=(a, b),
+                          coef_du=du.reshape(K, -1), coef_dv=dv.reshape(K, -1), noise=noise,
                           residuals=rbox.astype(np.float32), dof=int(dof), gram_inv=gram_inv,
                           z_range=(float(z.min()), float(z.max())), frame_shape=(H, W),
                           noise_ratio=ratio, noise_spread=float(np.std(share)),
-                          gradient_noise=gnoise, weights=w, projections=proj)
+                          gradient_noise=gnoise, weights=w, projections=proj,
+                          grid_z=np.linspace(*basis.domain, basis.n + 1))
+    ref.grid = basis.values(ref.grid_z) @ ref.coef
     from .model_error import interpolation_error
-    fbox = flat.reshape(N, H, W)[:, r0:r1, c0:c1].reshape(N, -1)
     ref.model_error = interpolation_error(ref, fbox, z)
     return ref
