@@ -21,7 +21,7 @@ import importlib.util
 import json
 from pathlib import Path
 
-__all__ = ["FRAME_CODE", "FRAME_MODULES", "code_fingerprint", "renderer_fingerprint", "process_renderer",
+__all__ = ["FRAME_CODE", "code_fingerprint", "renderer_fingerprint", "process_renderer",
            "dataset_key"]
 
 #: the code that shapes a rendered frame or its ground truth: module -> the top-level
@@ -37,7 +37,6 @@ FRAME_CODE = {
     "scenes.trajectory": None,
     "scenes.scenario": ("RenderSettings", "SampleSettings", "FramePoses", "Scenario"),
 }
-FRAME_MODULES = tuple(FRAME_CODE)
 
 
 def _strip_docstrings(tree: ast.AST) -> ast.AST:
@@ -71,7 +70,7 @@ def code_fingerprint(source: str, names=None) -> str:
 def _module_source(name: str) -> str:
     spec = importlib.util.find_spec(name)
     if spec is None or not spec.origin:
-        raise ImportError(f"module {name} (one of simbench.provenance.FRAME_MODULES) not found")
+        raise ImportError(f"module {name} (one of simbench.provenance.FRAME_CODE) not found")
     return Path(spec.origin).read_text(encoding="utf-8")
 
 

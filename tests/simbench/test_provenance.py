@@ -38,7 +38,7 @@ def test_renderer_fingerprint_follows_the_frame_shaping_code_and_the_versions(mo
         return src + "\nX_PLANTED = 1\n" if name == "simbench.imaging" else src
     monkeypatch.setattr(P, "_module_source", edited)
     assert P.renderer_fingerprint(variant="llvm_ad_mono")["code"] != a["code"]
-    assert "simbench.imaging" in P.FRAME_MODULES and "scenes.camera" in P.FRAME_MODULES
+    assert "simbench.imaging" in P.FRAME_CODE and "scenes.camera" in P.FRAME_CODE
 
     def validation_edited(name):     # not frame-shaping code: the key stays
         src = real(name)
