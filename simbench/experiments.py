@@ -172,6 +172,13 @@ EXPERIMENTS["stack-global"] = _on_frames_of(
     "The global experiment's frames matched against the calibration scan (ours, estimators.stack, "
     "issue 13): stage z and 2-D position of each frame alone, with standard errors scored as "
     "interval coverage.", floors={"depth_rmse_um": 0.5, "xy_px": 0.5})
+EXPERIMENTS["stack-rotate-translate"] = _on_frames_of(
+    EXPERIMENTS["rotate-translate"], "stack-rotate-translate", "estimators.stack:StackEstimator",
+    "The rotate-translate experiment's frames (a trapped gear translating, spinning up to 20 deg "
+    "and tilting up to 8 deg) matched against its calibration scan by estimators.stack (ours, issue "
+    "13): stage z, 2-D position and the spin about the optical axis of each frame alone; the tilt "
+    "is not modelled (its frames cost beyond the noise and are flagged).",
+    floors={"rotation_deg": 1.0, "xy_px": 0.5, "depth_rmse_um": 0.5})
 EXPERIMENTS["stack-orientation"] = _on_frames_of(
     EXPERIMENTS["orientation"], "stack-orientation", "estimators.stack:StackEstimator",
     "The orientation experiment's frames (the tilted gear, a sine stage trajectory) matched against "
@@ -654,8 +661,10 @@ def _report(ex, cal_sc, seq_sc, cal_ds, seq_ds, scores, figs, outdir, seconds, d
                   "feature's calibrated focus), never the truth's.", ""]
     rot = (scores.get("rotation") or {}).get("geodesic_sym_deg") or {}
     if rot:
+        spin = (scores.get("rotation") or {}).get("spin_sym_deg") or {}
         lines += [f"Orientation error (geodesic, symmetry-aware): mean {_fmt(rot.get('mean'), ' deg')}, "
-                  f"max {_fmt(rot.get('max'), ' deg')}.", ""]
+                  f"max {_fmt(rot.get('max'), ' deg')}; of it, the spin about the optical axis: "
+                  f"RMSE {_fmt(spin.get('rmse'), ' deg')}, max {_fmt(spin.get('max'), ' deg')}.", ""]
     xy = (scores.get("xy") or {}).get("px") or {}
     if xy:
         lines += [f"2-D position error: RMSE {_fmt(xy.get('rmse'), ' px')}, max {_fmt(xy.get('max'), ' px')}.", ""]

@@ -59,7 +59,7 @@ __all__ = [
     "depth_rmse", "depth_mae", "depth_max_abs", "depth_bias", "depth_errors",
     "cycle_index", "depth_errors_per_cycle",
     # image position, rotation, translation
-    "xy_error_px", "xy_error_um", "rotation_error_deg", "rotation_error_sym_deg",
+    "xy_error_px", "xy_error_um", "rotation_error_deg", "rotation_error_sym_deg", "spin_error_deg",
     "translation_error",
     # local (per-feature) depth
     "feature_depth_errors",
@@ -547,6 +547,46 @@ def rotation_error_deg(R_est, R_gt):
     _check_rotations(Re, "R_est", ok)
     e = np.full(len(Re), np.nan)
     e[ok] = np.degrees(_geodesic_rad(Re[ok], Rg[ok]))
+    return _out(e, single)
+
+
+def _twist_rad(Q: np.ndarray) -> np.ndarray:
+    """Signed angle (rad) of the twist about the world z axis in the swing-twist
+    decomposition of Q (..., 3, 3): ``2 atan2(q_z, q_w)`` of its quaternion, which is
+    ``atan2(Q10 - Q01, Q00 + Q11)``, in (-pi, pi]."""
+    return np.arctan2(Q[..., 1, 0] - Q[..., 0, 1], Q[..., 0, 0] + Q[..., 1, 1])
+
+
+def spin_error_deg(R_est, R_gt, symmetries=None):
+    """Spin error in degrees: the twist about the optical (world z) axis of ``R_est R_gt^T``.
+
+    The part of the rotation error that turns the image in its plane (what
+    a matcher of the image against a turned reference measures), apart from
+    the tilt. With ``symmetries`` (rotation parts of the model's discrete
+    symmetries, identity included) the least over the equivalent truths
+    ``R_gt S``, so a gear's spin is scored modulo its tooth angle.
+
+    Parameters
+    ----------
+    R_est, R_gt : (3, 3) or (N, 3, 3) array_like
+        Estimated and true model-to-world rotations.
+    symmetries : (S, 4, 4) array_like, optional
+        As :func:`rotation_error_sym_deg` takes them (``model.symmetries``).
+
+    Returns
+    -------
+    float or (N,) ndarray
+        |twist| in [0, 180] deg; NaN where the estimate is not finite.
+    """
+    Re, Rg, single = _pair(R_est, R_gt, "R", (3, 3))
+    _check_rotations(Rg, "R_gt")
+    ok = _frame_valid(Re)
+    _check_rotations(Re, "R_est", ok)
+    S = np.eye(3)[None] if symmetries is None else _as_symmetries(symmetries)[:, :3, :3]
+    e = np.full(len(Re), np.nan)
+    if ok.any():
+        Q = Re[ok][:, None] @ np.swapaxes(S, -1, -2)[None] @ np.swapaxes(Rg[ok], -1, -2)[:, None]
+        e[ok] = np.degrees(np.abs(_twist_rad(Q)).min(axis=1))
     return _out(e, single)
 
 
@@ -1155,9 +1195,12 @@ def score_trajectory(est: Mapping, gt: Mapping, model, microscope: Microscope, *
     if both("R"):
         re_ = rotation_error_deg(arrays["est.R"], arrays["gt.R"])
         rs_ = rotation_error_sym_deg(arrays["est.R"], arrays["gt.R"], syms)
+        sp_ = spin_error_deg(arrays["est.R"], arrays["gt.R"], syms)
         out["rotation"] = {"geodesic_deg": summarize_errors(re_),
                            "geodesic_sym_deg": summarize_errors(rs_),
+                           "spin_sym_deg": summarize_errors(sp_),
                            "n_symmetries": int(len(syms))}
+        series["spin_error_sym_deg"] = sp_
         series["rotation_error_deg"] = re_
         series["rotation_error_sym_deg"] = rs_
 

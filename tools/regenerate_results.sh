@@ -13,7 +13,7 @@ py=.venv/bin/python
 sb=.venv/bin/simbench
 what="${1:-all}"
 if [ "$what" = all ] || [ "$what" = experiments ]; then
-  for e in smoke global local orientation rotate-translate stack-global stack-orientation; do
+  for e in smoke global local orientation rotate-translate stack-global stack-orientation stack-rotate-translate; do
     $sb run "$e" --out results
   done
 fi

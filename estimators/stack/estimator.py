@@ -14,16 +14,23 @@ added to the model origin's place in the scan, which the calibration clicks
 give (registration, eq. 8): its standard error adds that of the clicks'
 mean (sigma / sqrt(K)), the same for every frame of a calibration.
 
-What it does not do (yet): a spinning or tilting object (the reference holds
-the scan's pose only: its cost then exceeds the noise and the frame is
-flagged), per-feature depths.
+With ``spin`` (the default) it also matches the object's rotation about the
+optical axis: under telecentric projection and Koehler illumination a spin
+rotates the image about the spin axis's image point, so the reference is
+rotated instead of re-recorded (the frame is, by three Fourier shears). The
+spin axis's point is the registered origin where the calibration has clicks;
+the orientation is the registered one turned by the spin about the optical
+axis.
+
+What it does not do (yet): an object that tilts out of the scan's plane (its
+cost then exceeds the noise and the frame is flagged), per-feature depths.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from scenes.camera import project_points
-from .match import coarse_depth, crop_box, locate, refine
+from .match import coarse_spin, locate, refine, rotation_matrix
 from .reference import build_reference
 from ..pose.registration import register_features
 from ..protocol import CalibrationRun, Estimate, InitialGuess, NotCalibrated
@@ -47,30 +54,53 @@ class StackEstimator:
         its widened standard errors. > 0.
     max_iter : int
         Gauss-Newton iterations per frame (>= 1).
+    spin : bool
+        Match the rotation about the optical axis too (a fourth parameter,
+        ``extra["spin_deg"]`` with its standard error). Off, the reference
+        holds the scan's orientation only.
+    spin_search_deg : float
+        Where the match from the last position and spin does not settle (and
+        on a first frame), the spins within this many degrees of the last are
+        searched on a grid (:func:`coarse_spin`);
+        > 0. Half the angle between an object's identical parts (20 deg for
+        a 9-tooth gear) is the most that can be told apart.
     """
 
     def __init__(self, knot_step: float | None = None, margin_px: int = 16,
-                 max_cost_sigmas: float = 6.0, max_iter: int = 12):
+                 max_cost_sigmas: float = 6.0, max_iter: int = 12, spin: bool = True,
+                 spin_search_deg: float = 15.0):
         if not (np.isfinite(max_cost_sigmas) and max_cost_sigmas > 0):
             raise ValueError(f"max_cost_sigmas must be > 0, got {max_cost_sigmas!r}")
         if int(max_iter) != max_iter or max_iter < 1:
             raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}")
         self.knot_step, self.margin_px = knot_step, margin_px
+        if not isinstance(spin, (bool, np.bool_)):
+            raise ValueError(f"spin must be True or False, got {spin!r}")
+        if not (np.isfinite(spin_search_deg) and 0 < spin_search_deg <= 180):
+            raise ValueError(f"spin_search_deg must be in (0, 180], got {spin_search_deg!r}")
+        self.spin_search_deg = float(spin_search_deg)
         self.max_cost_sigmas, self.max_iter = float(max_cost_sigmas), int(max_iter)
+        self.spin = bool(spin)
         self.reference = None
         self.uv_scan, self.uv_scan_var = np.full(2, np.nan), np.nan
-        self._last = None
+        self.R_scan = np.full((3, 3), np.nan)
+        self._last = None                      # (integer offset, spin) of the last match
 
     def calibrate(self, run: CalibrationRun) -> dict:
-        self.reference = ref = build_reference(run.frames, run.stage_z, knot_step=self.knot_step,
-                                               margin_px=self.margin_px)
         self.uv_scan, self.uv_scan_var = np.full(2, np.nan), np.nan
+        self.R_scan = np.full((3, 3), np.nan)
         if run.clicks is not None and len(run.clicks.names) >= 3:
             reg = register_features(run.model, run.clicks.names, run.clicks.uv, run.microscope)
             self.uv_scan = project_points(reg.t[None, :], run.microscope)[0]
+            self.R_scan = np.asarray(reg.R, dtype=float)
             # the origin's place from K clicks of noise sigma: the mean's variance, sigma^2 / K
             self.uv_scan_var = float(reg.sigma_px) ** 2 / len(run.clicks.names)
-        return {"method": "stack", "box": list(ref.box), "knot_step_um": ref.basis.h,
+        centre = self.uv_scan if self.spin and np.isfinite(self.uv_scan).all() else None
+        self.reference = ref = build_reference(run.frames, run.stage_z, knot_step=self.knot_step,
+                                               margin_px=self.margin_px, spin=self.spin,
+                                               centre=centre)
+        return {"spin": self.spin, "spin_centre": None if ref.centre is None else list(ref.centre),
+                "method": "stack", "box": list(ref.box), "knot_step_um": ref.basis.h,
                 "knots": ref.basis.n + 1, "z_range": list(ref.z_range), "noise": list(ref.noise),
                 "noise_ratio": ref.noise_ratio, "noise_spread": ref.noise_spread,
                 "uv_scan": self.uv_scan.tolist(), "uv_scan_se": float(np.sqrt(self.uv_scan_var))}
@@ -97,16 +127,31 @@ class StackEstimator:
             return Estimate(valid=False, reason="frame holds non-finite pixels")
         # the last position only says where to search first: where the match there does not
         # settle or costs more than the noise explains, the whole frame is searched
-        match = None
+        match, last, phi0 = None, None, 0.0
         if self._last is not None:
-            m = self._match(frame, self._last)
-            if not m.reason and m.converged and m.cost_ratio <= self._cost_limit():
-                match = m
+            last = self._match(frame, *self._last)
+            if self._settled(last):
+                match = last
+            phi0 = self._last[1]
         searched = match is None
         if searched:
-            match = self._match(frame, locate(ref, frame))
+            offset = locate(ref, frame)
+            if last is not None and self._converged(last) and np.all(
+                    np.abs(offset - last.offset) <= 1.0):
+                match = last            # the whole frame puts the object where the match is
+            else:
+                if ref.n_params == 4:
+                    # near focus the spin's basin is narrow: a binned grid over the spin finds it
+                    phi_c, z_c = coarse_spin(ref, frame, offset, phi0,
+                                             np.radians(self.spin_search_deg))
+                    match = refine(ref, frame, offset, z_c, phi0=phi_c, max_iter=self.max_iter)
+                else:
+                    match = self._match(frame, offset, phi0)
+                if last is not None and self._converged(last) and (
+                        not self._converged(match) or last.cost_ratio < match.cost_ratio):
+                    match = last        # the search found no better match than the last's
         if not match.reason:
-            self._last = np.round(match.offset)
+            self._last = (np.round(match.offset), match.spin)
         reason, lim = match.reason, self._cost_limit()
         lo, hi = ref.z_range
         if not reason and not (lo < match.z < hi):          # at an end: the minimum lies beyond it
@@ -120,22 +165,40 @@ class StackEstimator:
         cov[1, 1] += self.uv_scan_var              # the scan's origin, from its clicks: NaN without
         cov[2, 2] += self.uv_scan_var
         se = np.sqrt(np.clip(np.diag(cov), 0, None))
-        shift_se = np.sqrt(np.clip(np.diag(match.cov)[1:], 0, None))
-        uv = self.uv_scan + match.offset
-        return Estimate(stage_z=match.z, uv=uv, valid=not reason, reason=reason,
-                        extra={"stage_z_se": float(se[0]), "uv_se": se[1:].tolist(),
-                               "offset_se": shift_se.tolist(),
-                               "cov": cov.tolist(), "cost_ratio": match.cost_ratio,
-                               "offset_px": match.offset.tolist(), "iterations": match.iterations,
-                               "searched_frame": searched})
+        shift_se = np.sqrt(np.clip(np.diag(match.cov)[1:3], 0, None))
+        # the scan's origin moved by the match: centre + offset + R(spin) (origin - centre)
+        centre = self.uv_scan if ref.centre is None else np.asarray(ref.centre)
+        uv = centre + match.offset + rotation_matrix(match.spin) @ (self.uv_scan - centre)
+        extra = {"stage_z_se": float(se[0]), "uv_se": se[1:3].tolist(),
+                 "offset_se": shift_se.tolist(), "cov": cov.tolist(),
+                 "cost_ratio": match.cost_ratio, "offset_px": match.offset.tolist(),
+                 "iterations": match.iterations, "searched_frame": searched}
+        R = np.full((3, 3), np.nan)
+        if ref.n_params == 4:
+            extra["spin_deg"] = float(np.degrees(match.spin))
+            extra["spin_se_deg"] = float(np.degrees(se[3]))
+            # the image turns with the world about the optical axis (u, v along x, y)
+            R = _about_optical_axis(match.spin) @ self.R_scan
+        return Estimate(stage_z=match.z, uv=uv, R=R, valid=not reason, reason=reason, extra=extra)
+
+    def _converged(self, m) -> bool:
+        """A match that converged inside the stack's range (at whatever cost)."""
+        lo, hi = self.reference.z_range
+        return not m.reason and m.converged and lo < m.z < hi
+
+    def _settled(self, m) -> bool:
+        """A match that converged inside the range at a cost the noise explains."""
+        return self._converged(m) and m.cost_ratio <= self._cost_limit()
 
     def _cost_limit(self) -> float:
         return 1.0 + self.max_cost_sigmas * self.reference.noise_spread
 
-    def _match(self, frame, offset):
-        """refine() from ``offset`` and the nearest knot there (refine itself reports a box
-        that leaves the frame)."""
-        ref = self.reference
-        crop = crop_box(frame, ref, offset, 0)
-        z0 = ref.z_range[0] if crop is None else coarse_depth(ref, crop)
-        return refine(ref, frame, offset, z0, max_iter=self.max_iter)
+    def _match(self, frame, offset, phi0):
+        """refine() from ``offset``, the spin ``phi0`` and the nearest knot there."""
+        return refine(self.reference, frame, offset, phi0=phi0, max_iter=self.max_iter)
+
+
+def _about_optical_axis(phi: float) -> np.ndarray:
+    """The world rotation by ``phi`` (rad) about the optical axis (z)."""
+    c, s = np.cos(phi), np.sin(phi)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

@@ -29,11 +29,11 @@ __all__ = ["interpolation_error", "model_error_variance"]
 
 
 def _skip_errors(ref, u, Y, counts, step):
-    """(z, delta (M, 3), noise variance (M, 3)) of a natural spline through every
+    """(z, delta (M, n), noise variance (M, n)) of a natural spline through every
     ``step``-th position predicting the others, as errors of (z, du, dv)."""
     n = (len(u) - 1) // step
     if n < 2:
-        return np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3))
+        return np.zeros(0), np.zeros((0, ref.n_params)), np.zeros((0, ref.n_params))
     keep = np.arange(0, n * step + 1, step)
     basis = UniformCubicBasis(z0=float(u[0]), h=float(u[keep[1]] - u[0]), n=n)
     coef, G = natural_fit(basis, u[keep], Y[keep])       # G: per unit noise of a kept mean
@@ -53,7 +53,7 @@ def _skip_errors(ref, u, Y, counts, step):
 
 
 def interpolation_error(ref, frames_box: np.ndarray, stage_z: np.ndarray) -> dict:
-    """The z model's error at the scan's midpoints, as a variance of (z, du, dv).
+    """The z model's error at the scan's midpoints, as a variance of (z, du, dv[, phi]).
 
     Parameters
     ----------
@@ -68,8 +68,8 @@ def interpolation_error(ref, frames_box: np.ndarray, stage_z: np.ndarray) -> dic
     -------
     dict
         ``z`` (M,) the midpoints between the scan's positions, ``variance``
-        (M, 3) the model error's variance there (um^2, px^2, px^2), ``growth``
-        (3,) the measured error ratio between four and two times the step (the
+        (M, n) the model error's variance there (um^2, px^2, px^2[, rad^2]),
+        ``growth`` (n,) the measured error ratio between four and two times the step (the
         scaling used, clipped to [2, 16]).
     """
     zr = np.round(np.asarray(stage_z, dtype=float), 6)
@@ -80,7 +80,7 @@ def interpolation_error(ref, frames_box: np.ndarray, stage_z: np.ndarray) -> dic
     z4, d4, v4 = _skip_errors(ref, u, Y, counts, 4)
     s2 = np.clip(d2 ** 2 - v2, 0, None)
     s4 = np.clip(d4 ** 2 - v4, 0, None)
-    growth = np.full(3, 16.0)
+    growth = np.full(ref.n_params, 16.0)
     if len(s2) and len(s4):
         m2, m4 = s2.mean(0), s4.mean(0)
         ok = m2 > 0
@@ -89,19 +89,19 @@ def interpolation_error(ref, frames_box: np.ndarray, stage_z: np.ndarray) -> dic
     # a position skipped at twice the step sits at a midpoint of that step; at the scan's
     # own step its error shrinks by the growth and spreads over the neighbouring intervals
     mids = 0.5 * (u[:-1] + u[1:])
-    var = np.zeros((len(mids), 3))
+    var = np.zeros((len(mids), ref.n_params))
     if len(z2):
-        for k in range(3):
+        for k in range(ref.n_params):
             var[:, k] = np.interp(mids, z2, s2[:, k] / growth[k] ** 2)
     return {"z": mids, "variance": var, "growth": growth}
 
 
 def model_error_variance(table: dict, z: float) -> np.ndarray:
-    """(3,) the model error's variance at z: the nearest midpoint's, times (4 t (1 - t))^2
+    """(n,) the model error's variance at z: the nearest midpoint's, times (4 t (1 - t))^2
     with t the fractional place between the two scan positions around z (0 at them)."""
     mids = table["z"]
     if len(mids) == 0:
-        return np.zeros(3)
+        return np.zeros(np.shape(table["variance"])[-1])
     half = 0.5 * (mids[1] - mids[0]) if len(mids) > 1 else 1.0
     k = int(np.clip(np.searchsorted(mids, z), 0, len(mids) - 1))
     if k > 0 and abs(mids[k - 1] - z) < abs(mids[k] - z):

@@ -12,7 +12,12 @@ all frames of both directions, with natural end conditions. That gives:
 - a noise model ``var = a + b * intensity`` (EMVA 1288's photon transfer:
   read noise plus shot noise) fitted to those residuals, for the weights;
 - the object's support: where the image changes with z beyond that noise; the
-  reference keeps a box around it with a margin, and nothing else of the frame.
+  reference keeps a box around it with a margin, and nothing else of the frame;
+- optionally, the image's derivative with respect to a rotation about a
+  centre (the spin about the optical axis): under telecentric projection and
+  Koehler illumination, symmetric about the axis, a spin of the object rotates
+  its image about the spin axis's image point, so the one scan serves every
+  spin.
 
 It needs only what a rig records (frames and the stage log): no CAD, no truth.
 """
@@ -41,6 +46,12 @@ class ReferenceStack:
     coef, coef_du, coef_dv : (K, P) ndarray
         Coefficient images (P = box pixels, row-major) of the image and of its
         derivatives along u (columns) and v (rows), DN and DN / px.
+    centre : (u, v) or None
+        With spin, the frame point the reference rotates about (px); None:
+        no spin parameter.
+    coef_dphi : (K, P) ndarray or None
+        With spin, the coefficient images of the derivative with respect to a
+        rotation about ``centre`` (DN / rad): ``-(v - cv) d/du + (u - cu) d/dv``.
     noise : (a, b)
         Noise variance ``a + b * I`` (DN^2) at mean intensity I (DN).
     residuals : (N, P) float32 ndarray
@@ -68,15 +79,22 @@ class ReferenceStack:
         The matching cost's weights: one over the noise variance at each
         pixel's mean intensity over the scan (fixed, so that the covariance
         below is exact at every z).
-    projections : (N, 3, K) ndarray
+    projections : (N, n_params, K) ndarray
         The weighted residual images projected on the coefficient images of
-        d/dz's, d/du's and d/dv's model: ``residuals @ (weights * coef_*)^T``;
+        d/dz's, d/du's, d/dv's (and, with spin, d/dphi's) model: ``residuals @ (weights * coef_*)^T``;
         the sandwich at any z is a combination of four of their columns.
     model_error : dict
         The z model's error between the scan's positions, measured on the
         scan (:func:`estimators.stack.model_error.interpolation_error`).
     grid_z, grid : (n + 1,), (n + 1, P) ndarray
         The model at the knots (the searches' candidates).
+    support : (P,) ndarray
+        Each box pixel's share of the object: its image's spread over the scan
+        over a fitted value's noise, squared (the z information it holds, up to
+        a constant). A match needs enough of it on the frame.
+    spin_on : (P,) bool ndarray or None
+        With spin, the pixels where the spin's column is kept: the support
+        (``support > support_sigmas**2``) dilated by 3 px.
     """
 
     basis: UniformCubicBasis
@@ -93,20 +111,34 @@ class ReferenceStack:
     noise_ratio: float
     noise_spread: float
     gradient_noise: tuple = (0.5, 0.5)
+    centre: tuple | None = None
+    coef_dphi: np.ndarray | None = None
     weights: np.ndarray | None = None
     projections: np.ndarray | None = None
     model_error: dict | None = None
     grid_z: np.ndarray | None = None
     grid: np.ndarray | None = None
+    support: np.ndarray | None = None
+    spin_on: np.ndarray | None = None
 
     @property
     def box_shape(self) -> tuple:
         r0, r1, c0, c1 = self.box
         return r1 - r0, c1 - c0
 
+    @property
+    def n_params(self) -> int:
+        """The matched parameters: (z, du, dv), and phi where the reference has spin."""
+        return 3 if self.coef_dphi is None else 4
+
+    @property
+    def spatial(self) -> tuple:
+        """Names of the coefficient arrays of the non-z Jacobian columns."""
+        return ("coef_du", "coef_dv") + (() if self.coef_dphi is None else ("coef_dphi",))
+
     def image(self, z: float, derivative: int = 0, of: str = "coef") -> np.ndarray:
-        """The model image (P,) at z: ``of`` = "coef" (intensity), "coef_du" or "coef_dv"
-        (its spatial derivatives); ``derivative`` along z (0 or 1)."""
+        """The model image (P,) at z: ``of`` = "coef" (intensity), "coef_du", "coef_dv"
+        or "coef_dphi" (its spatial derivatives); ``derivative`` along z (0 or 1)."""
         j, w = self.basis.local(z, derivative)
         return w @ getattr(self, of)[j:j + 4]
 
@@ -115,15 +147,36 @@ class ReferenceStack:
         lo, hi = self.basis.domain
         return min(max(float(z), lo), hi)
 
-    def jacobian_noise(self, z: float) -> np.ndarray:
-        """(3,): the model noise's share in each Jacobian column's squared norm, per pixel
-        and per unit of frame-noise variance: h_z(z) = b'(z) G b'(z)^T for d/dz, and
-        h(z) times the noise's gradient-to-value variance ratio for d/du and d/dv."""
+    def jacobian_noise(self, z: float, keep: np.ndarray | None = None) -> np.ndarray:
+        """(n, n): the model noise's expected share in the Jacobian columns' products, per
+        pixel and per unit of frame-noise variance: h_z(z) = b'(z) G b'(z)^T for d/dz, and
+        h(z) times the noise's gradient-to-value variance ratios (cu, cv) for d/du and d/dv.
+        The spin column's noise is ``-(v - cv) n_u + (u - cu) n_v`` on its pixels
+        (``spin_on``): its share is h times the pixels' mean of
+        ``cu (v - cv)^2 + cv (u - cu)^2`` there (zero elsewhere), and it shares
+        ``-cu mean(v - cv)`` with d/du's, ``cv mean(u - cu)`` with d/dv's (z's noise is
+        uncorrelated with the central differences', which are odd). ``keep`` (P,) bool:
+        the means over those pixels only (the box's part on the frame)."""
         zc = self.clamp(z)
         b1 = self.basis.values(zc, 1)[0]
         h = self.leverage(zc)
-        return np.array([float(b1 @ self.gram_inv @ b1), h * self.gradient_noise[0],
-                         h * self.gradient_noise[1]])
+        cu, cv = self.gradient_noise
+        N = np.diag([float(b1 @ self.gram_inv @ b1), h * cu, h * cv, 0.0][:self.n_params])
+        if self.coef_dphi is not None:
+            du, dv = self._arms()
+            du, dv = du * self.spin_on, dv * self.spin_on
+            if keep is not None:
+                du, dv = du[keep], dv[keep]
+            N[3, 3] = h * float(np.mean(cu * dv ** 2 + cv * du ** 2))
+            N[1, 3] = N[3, 1] = -h * cu * float(np.mean(dv))
+            N[2, 3] = N[3, 2] = h * cv * float(np.mean(du))
+        return N
+
+    def _arms(self) -> tuple:
+        """(u - cu, v - cv) of every box pixel (P,), px from the spin centre."""
+        r0, r1, c0, c1 = self.box
+        v, u = np.mgrid[r0:r1, c0:c1].astype(float)
+        return (u - self.centre[0]).ravel(), (v - self.centre[1]).ravel()
 
     def leverage(self, z: float, derivative: int = 0) -> float:
         """h(z): a fitted value's variance over the frame noise's, at z (or dh/dz)."""
@@ -183,7 +236,8 @@ def _noise_model(fitted: np.ndarray, resid: np.ndarray, shrink: float,
 
 
 def build_reference(frames, stage_z, *, knot_step: float | None = None, margin_px: int = 16,
-                    support_sigmas: float = 5.0) -> ReferenceStack:
+                    support_sigmas: float = 5.0, spin: bool = False,
+                    centre=None) -> ReferenceStack:
     """Fit a calibration scan into a :class:`ReferenceStack`.
 
     Parameters
@@ -201,6 +255,14 @@ def build_reference(frames, stage_z, *, knot_step: float | None = None, margin_p
     support_sigmas : float
         A pixel belongs to the support where its image's standard deviation
         over z exceeds this many standard errors of a fitted value (> 0).
+    spin : bool
+        Also model a rotation of the image about ``centre`` (the object's spin
+        about the optical axis): a fourth matched parameter.
+    centre : (u, v), optional
+        The spin axis's image point in the scan (px, frame coordinates), for
+        example the registered model origin; default the box's centre. Any
+        point will do (a shift absorbs the difference); the axis's own point
+        leaves the spin's estimate uncorrelated with the shift's.
     """
     F = np.asarray(frames, dtype=float)
     z = np.asarray(stage_z, dtype=float).ravel()
@@ -214,6 +276,12 @@ def build_reference(frames, stage_z, *, knot_step: float | None = None, margin_p
         raise ValueError(f"margin_px must be an integer >= 0, got {margin_px!r}")
     if not (np.isfinite(support_sigmas) and support_sigmas > 0):
         raise ValueError(f"support_sigmas must be > 0, got {support_sigmas!r}")
+    if centre is not None:
+        centre = np.asarray(centre, dtype=float).ravel()
+        if not spin:
+            raise ValueError("centre is the spin's centre: give it with spin=True")
+        if centre.shape != (2,) or not np.isfinite(centre).all():
+            raise ValueError(f"centre must be a finite (u, v), got {centre.tolist()!r}")
     basis = _knots(z, knot_step)
     N, H, W = F.shape
     K = basis.size
@@ -254,19 +322,35 @@ def build_reference(frames, stage_z, *, knot_step: float | None = None, margin_p
     share = q / (ratio * (1 - hii))
     w = 1.0 / v
     cflat = cimg.reshape(K, -1)
-    proj = np.stack([rbox @ (w * cflat).T, rbox @ (w * du.reshape(K, -1)).T,
-                     rbox @ (w * dv.reshape(K, -1)).T], axis=1)           # (N, 3, K)
+    du, dv = du.reshape(K, -1), dv.reshape(K, -1)
+    dphi = spin_on = None
+    support = ((spread / noise_sd) ** 2).reshape(H, W)[r0:r1, c0:c1]
+    if spin:
+        if centre is None:
+            centre = np.array([0.5 * (c0 + c1 - 1), 0.5 * (r0 + r1 - 1)])
+        vv, uu = np.mgrid[r0:r1, c0:c1].astype(float)
+        # the spin's column only where the object is: elsewhere the model's gradient is its
+        # noise, times an arm of up to the box's half-diagonal, and would outweigh the
+        # object's own turn (any fixed column keeps the match unbiased; this one is the
+        # object's)
+        spin_on = ndimage.binary_dilation(support > support_sigmas ** 2, iterations=3).ravel()
+        dphi = (-(vv - centre[1]).ravel() * du + (uu - centre[0]).ravel() * dv) * spin_on
+    cols = [cflat, du, dv] + ([] if dphi is None else [dphi])
+    proj = np.stack([rbox @ (w * c).T for c in cols], axis=1)             # (N, n_params, K)
     rimg = rbox.reshape(N, r1 - r0, c1 - c0)
     r2 = float((rimg ** 2).mean())
     gnoise = (float((np.gradient(rimg, axis=2) ** 2).mean() / r2),
               float((np.gradient(rimg, axis=1) ** 2).mean() / r2))
     ref = ReferenceStack(basis=basis, box=tuple(int(x) for x in box), coef=cimg.reshape(K, -1),
-                          coef_du=du.reshape(K, -1), coef_dv=dv.reshape(K, -1), noise=noise,
+                          coef_du=du, coef_dv=dv, noise=noise,
+                          centre=None if centre is None else (float(centre[0]), float(centre[1])),
+                          coef_dphi=dphi,
                           residuals=rbox.astype(np.float32), dof=int(dof), gram_inv=gram_inv,
                           z_range=(float(z.min()), float(z.max())), frame_shape=(H, W),
                           noise_ratio=ratio, noise_spread=float(np.std(share)),
                           gradient_noise=gnoise, weights=w, projections=proj,
-                          grid_z=np.linspace(*basis.domain, basis.n + 1))
+                          grid_z=np.linspace(*basis.domain, basis.n + 1),
+                          support=support.ravel(), spin_on=spin_on)
     ref.grid = basis.values(ref.grid_z) @ ref.coef
     from .model_error import interpolation_error
     ref.model_error = interpolation_error(ref, fbox, z)

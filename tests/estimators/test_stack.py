@@ -28,13 +28,16 @@ def _edge(dist, z):
         -dist ** 2 / (2 * (2 * s) ** 2))
 
 
-def _image(z, du=0.0, dv=0.0, size=SIZE):
+def _image(z, du=0.0, dv=0.0, size=SIZE, phi=0.0):
+    """The object at defocus z, its centre at (size/2 + du, size/2 + dv), turned by phi
+    (rad, counter-clockwise in (u, v)) about its centre."""
     y, x = np.mgrid[0:size, 0:size].astype(float)
     cx, cy = size / 2 + du, size / 2 + dv
-    r, th = np.hypot(x - cx, y - cy), np.arctan2(y - cy, x - cx)
+    r, th = np.hypot(x - cx, y - cy), np.arctan2(y - cy, x - cx) - phi
     star = 0.3 * _edge(r - (40 + 6 * np.cos(8 * th)), z)
     bore = 0.2 * _edge(r - 12, z - 2.0)
-    spot = 0.2 * np.exp(-z ** 2 / 30.0) * np.exp(-((x - cx - 20) ** 2 + (y - cy + 9) ** 2) / (2 * 2.0 ** 2))
+    su, sv = np.cos(phi) * 20 + np.sin(phi) * 9, np.sin(phi) * 20 - np.cos(phi) * 9
+    spot = 0.2 * np.exp(-z ** 2 / 30.0) * np.exp(-((x - cx - su) ** 2 + (y - cy - sv) ** 2) / (2 * 2.0 ** 2))
     return BG * (1 + star + bore + spot)
 
 
@@ -181,10 +184,30 @@ def test_frames_the_stack_cannot_explain_are_flagged_with_their_reason(reference
     assert not e.valid and "matching cost" in e.reason
     e = est.estimate(_noisy(_image(9.0), rng))              # beyond the scan's +-6 um
     assert not e.valid and "outside the stack's range" in e.reason
-    e = est.estimate(_noisy(_image(1.0, du=40.0), rng))     # the box would leave the frame
-    assert not e.valid and "leaves the frame" in e.reason
+    m = refine(reference, _noisy(_image(1.0, du=80.0), rng), [80.0, 0.0], 1.0)
+    assert "leaves the frame" in m.reason                   # a third of its support on the frame
+    e = est.estimate(_noisy(_image(1.0, du=90.0), rng))
+    assert not e.valid                                      # whatever it matches, it is not this
     e = est.estimate(np.ones((SIZE, SIZE + 1)))
     assert not e.valid and "frame shape" in e.reason
+
+
+def test_an_object_at_the_frame_border_is_matched_on_its_part_in_the_frame(reference):
+    """The star 40 px right of the scan's place: a quarter of the box (its margin and the
+    star's right rim, a quarter of its support weight) lies off the frame. The box's
+    pixels off the frame weigh nothing; the match is within 4 of its standard errors,
+    and those grow with the information lost (here 1.13 times the full box's z error;
+    the bound is 1.5). Mirrored pixels counted in (planted) bias the shift."""
+    rng = np.random.default_rng(8)
+    est = StackEstimator(margin_px=8)
+    est.reference = reference
+    inside = est.estimate(_noisy(_image(1.3, 10.0, 0.3), rng))
+    e = est.estimate(_noisy(_image(1.3, 40.0, 0.3), rng))
+    assert e.valid, e.reason
+    se = np.sqrt(np.diag(np.asarray(e.extra["cov"])))
+    assert abs(e.stage_z - 1.3) < 4 * se[0]
+    assert np.all(np.abs(np.asarray(e.extra["offset_px"]) - [40.0, 0.3]) < 4 * np.asarray(e.extra["offset_se"]))
+    assert se[0] < 1.5 * inside.extra["stage_z_se"]
 
 
 def test_the_position_adds_the_clicks_uncertainty_to_the_shift(reference):

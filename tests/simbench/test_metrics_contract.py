@@ -63,6 +63,7 @@ def test_score_trajectory_sections_keys_and_series():
     assert rot["n_symmetries"] == len(GEAR.symmetries)
     assert rot["geodesic_deg"]["mean"] == pytest.approx(2.0, abs=1e-9)
     assert rot["geodesic_sym_deg"]["max"] == pytest.approx(2.0, abs=1e-9)
+    assert rot["spin_sym_deg"]["max"] == pytest.approx(0.0, abs=1e-9)       # a tilt: no spin
     # translation
     tr = s["translation"]
     assert tr["te_um"]["mean"] == pytest.approx(math.sqrt(0.09 + 0.16 + 0.25))
@@ -90,7 +91,7 @@ def test_score_trajectory_sections_keys_and_series():
     # the per-frame series, exactly
     pf = s["per_frame"]
     assert set(pf) == {"depth_error_um", "xy_error_px", "rotation_error_deg",
-                       "rotation_error_sym_deg", "te_um", "mssd_um", "mspd_px", "add_um",
+                       "rotation_error_sym_deg", "spin_error_sym_deg", "te_um", "mssd_um", "mspd_px", "add_um",
                        "add_sym_um", "adi_um", "feature_depth_error_um"}
     np.testing.assert_allclose(np.array(pf["depth_error_um"], dtype=float),
                                [0.1, -0.2, np.nan, 0.3], equal_nan=True)
