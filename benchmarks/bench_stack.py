@@ -6,7 +6,9 @@ frames at random stage positions and sub-pixel shifts. Timed: building the
 reference (once), and per frame the whole-frame search (:func:`locate`), the
 refinement (:func:`refine`) and :meth:`StackEstimator.estimate` on a sequence
 (the stage sweeping, the object drifting by up to 2 px: the search starts at
-the last position). Target (issue 13): 100 frames per second on one core.
+the last position), with a reference of the scan's orientation only and with
+spin (the frame turned by three Fourier shears at every step). Target (issue
+13): 100 frames per second on one core.
 
 Usage::
 
@@ -52,10 +54,13 @@ def main(argv=None):
     zs = np.concatenate([up, up[::-1]])
     scan = np.stack([syn.render(R, t, s, seed=i, noise=2.0) for i, s in enumerate(zs)])
     ref, ms_build = _timed(lambda: build_reference(scan, zs))
-    est = StackEstimator()
+    est = StackEstimator(spin=False)
     est.reference = ref
-    rows = {"locate (whole-frame search)": [], "refine (Gauss-Newton)": [],
-            "estimate, a sequence (search from the last position)": []}
+    turned = StackEstimator()
+    turned.reference = build_reference(scan, zs, spin=True)
+    seq, seq_spin = ("estimate, a sequence (search from the last position)",
+                     "estimate with spin, a sequence")
+    rows = {"locate (whole-frame search)": [], "refine (Gauss-Newton)": [], seq: [], seq_spin: []}
     errs = []
     for k in range(args.frames):            # a sequence: the stage and the object drift
         s = -5 + 10 * k / max(1, args.frames - 1)
@@ -67,8 +72,10 @@ def main(argv=None):
         _, ms = _timed(lambda: refine(ref, frame, off, z0))
         rows["refine (Gauss-Newton)"].append(ms)
         e, ms = _timed(lambda: est.estimate(frame))
-        rows["estimate, a sequence (search from the last position)"].append(ms)
+        rows[seq].append(ms)
         errs.append(e.stage_z - s)
+        _, ms = _timed(lambda: turned.estimate(frame))
+        rows[seq_spin].append(ms)
     machine = (f"{platform.processor() or platform.machine()}, {os.cpu_count()} logical CPUs, "
                f"Python {platform.python_version()}, numpy {np.__version__}, "
                f"scipy {scipy.__version__}; single thread; load average before the run {load:.2f}")
@@ -88,12 +95,14 @@ def main(argv=None):
         med, best = statistics.median(v), min(v)
         print(f"  {k:<34s} {med:9.2f} ms  (best {best:8.2f})")
         lines.append(f"| {k} | {med:.2f} | {best:.2f} |")
-    med = statistics.median(rows["estimate, a sequence (search from the last position)"])
-    verdict = ["", f"Per frame of a sequence: {med:.1f} ms median, {1e3 / med:.1f} frames per second: "
-               + ("meets" if med <= 10 else "misses") + " the target. The whole-frame search (every "
-               "knot's image at every placement, FFT on 4x4 bins, then full resolution around the "
-               "best) runs only where the match at the last position fails; the refinement shifts "
-               "the frame by FFT at every iteration, and the first frame's search is most of a "
+    med, med_spin = statistics.median(rows[seq]), statistics.median(rows[seq_spin])
+    verdict = ["", f"Per frame of a sequence: {med:.1f} ms median, {1e3 / med:.1f} frames per second "
+               f"({med_spin:.1f} ms, {1e3 / med_spin:.1f} frames per second with spin): "
+               + ("meets" if max(med, med_spin) <= 10 else "misses") + " the target. The whole-frame "
+               "search (every knot's image at every placement, FFT on bins, then full resolution "
+               "around the best) runs only where the match at the last position fails; the "
+               "refinement shifts the frame by FFT at every iteration (with spin, three passes of "
+               "one-dimensional FFTs, one per shear), and the first frame's search is most of a "
                "frame's cost where it runs."]
     print("\n".join(verdict))
     write_report(args.out, "stack.md", lines + verdict)

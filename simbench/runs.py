@@ -20,7 +20,7 @@ import math
 import numpy as np
 
 __all__ = ["HEADLINES", "ERROR_SERIES", "frame_errors", "RunId", "headline", "summarise", "floors_met", "divergences",
-           "DIVERGENCE_FACTOR"]
+           "DIVERGENCE_FACTOR", "MAX_INVALID_FRACTION"]
 
 #: headline metric -> (path in scores.json, label, unit); the floors use these keys
 HEADLINES = {
@@ -32,6 +32,9 @@ HEADLINES = {
     "rotation_deg": (("rotation", "geodesic_sym_deg", "mean"), "mean rotation error", "deg"),
     "xy_px": (("xy", "px", "rmse"), "2-D position RMSE", "px"),
     "ms_per_frame": (("timing", "ms_per_frame_mean"), "time per frame", "ms"),
+    # the scores above are over the frames the estimator left valid
+    "invalid_fraction": (("depth", "invalid_fraction"), "share of frames the estimator flagged "
+                         "invalid (the scores are over the others)", "of 1"),
     # where the estimator records standard errors: how often its 95 % intervals hold the truth
     "depth_interval_coverage": (("depth", "interval", "coverage"),
                                 "stage z: share of its 95 % intervals holding the truth", "of 1"),
@@ -41,6 +44,10 @@ HEADLINES = {
 
 #: a frame has diverged where its error exceeds the floor this many times
 DIVERGENCE_FACTOR = 2.0
+
+#: a run meets no floor where the estimator flagged more than this share of its frames
+#: invalid: its scores are over the valid frames only, and a floor met on a few says little
+MAX_INVALID_FRACTION = 0.1
 
 #: per-frame error series of errors.json behind each floor (absolute values taken; the
 #: per-feature depths, (N, F), as the root mean square over a frame's features)
@@ -99,11 +106,13 @@ def summarise(rows: list[dict]) -> dict:
 
 
 def floors_met(rows: list[dict], floors: dict) -> dict:
-    """Per floor: how many runs meet it, of how many, and whether all do (``met``)."""
+    """Per floor: how many runs meet it, of how many, and whether all do (``met``). A run
+    that flagged more than :data:`MAX_INVALID_FRACTION` of its frames meets none."""
     out = {}
     for key, floor in floors.items():
         vals = [r.get(key) for r in rows]
-        ok = [v is not None and v < floor for v in vals]
+        ok = [v is not None and v < floor and (r.get("invalid_fraction") or 0.0) <= MAX_INVALID_FRACTION
+              for v, r in zip(vals, rows)]
         out[key] = {"floor": float(floor), "runs_met": int(sum(ok)), "runs": len(vals),
                     "met": bool(vals) and all(ok)}
     return out

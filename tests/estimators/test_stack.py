@@ -210,6 +210,30 @@ def test_an_object_at_the_frame_border_is_matched_on_its_part_in_the_frame(refer
     assert se[0] < 1.5 * inside.extra["stage_z_se"]
 
 
+def test_intervals_cover_the_truth_for_objects_at_the_frame_border(reference):
+    """80 frames with the star 34-44 px right of the scan's place (a fifth to a third of the
+    box off the frame), each alone: the masked match's 95 % intervals of z and u hold the
+    truth on 88-99 % (binomial spread over 80 frames: 2.4 %), and the rms of error over
+    standard error is 0.8-1.25 (found 1.00 and 0.91; its spread over 80 frames is ~8 %).
+    The whole box's projections in the covariance instead of the masked residuals
+    (planted) overstate the standard errors: rms 0.87 and 0.70."""
+    rng = np.random.default_rng(12)
+    est = StackEstimator(margin_px=8)
+    est.reference = reference
+    nz, nu, valid = [], [], []
+    for _ in range(80):
+        zt, du, dv = rng.uniform(-5, 5), rng.uniform(34, 44), rng.uniform(-2, 2)
+        est._last = None
+        e = est.estimate(_noisy(_image(zt, du, dv), rng))
+        valid.append(e.valid)
+        nz.append((e.stage_z - zt) / e.extra["stage_z_se"])
+        nu.append((e.extra["offset_px"][0] - du) / e.extra["offset_se"][0])
+    nz, nu, valid = np.abs(nz), np.abs(nu), np.array(valid)
+    for n in (nz, nu):
+        assert 0.88 <= np.mean(valid & (n < 1.96)) <= 0.99, np.mean(valid & (n < 1.96))
+        assert 0.8 <= np.sqrt(np.mean(n[valid] ** 2)) <= 1.25, np.sqrt(np.mean(n[valid] ** 2))
+
+
 def test_the_position_adds_the_clicks_uncertainty_to_the_shift(reference):
     """Through the protocol with calibration clicks: u, v is the clicked origin's place plus
     the shift, its variance the shift's plus sigma^2 / K of the clicks' mean (the registration

@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from simbench.runs import (DIVERGENCE_FACTOR, RunId, divergences, floors_met, frame_errors,
-                           headline, summarise)
+from simbench.runs import (DIVERGENCE_FACTOR, MAX_INVALID_FRACTION, RunId, divergences, floors_met,
+                           frame_errors, headline, summarise)
 
 
 def scores(depth, xy=None):
@@ -30,6 +30,20 @@ def test_summary_is_median_min_max_and_a_floor_needs_every_run():
     # a run that scored nothing does not meet a floor
     assert not floors_met([headline({})], {"depth_rmse_um": 0.5})["depth_rmse_um"]["met"]
     assert "xy_px" not in summarise(rows)
+
+
+def test_a_run_that_flags_most_frames_meets_no_floor():
+    """Scores are over the valid frames: a run with 0.009 um over 4 valid frames of 60
+    (93 % flagged) does not meet 0.5 um; 10 % flagged (the limit) still may."""
+    assert MAX_INVALID_FRACTION == 0.1
+    few = scores(0.009)
+    few["depth"]["invalid_fraction"] = 56 / 60
+    h = headline(few)
+    assert h["invalid_fraction"] == pytest.approx(56 / 60)
+    assert floors_met([h], {"depth_rmse_um": 0.5})["depth_rmse_um"]["runs_met"] == 0
+    some = scores(0.3)
+    some["depth"]["invalid_fraction"] = 0.1
+    assert floors_met([headline(some)], {"depth_rmse_um": 0.5})["depth_rmse_um"]["met"]
 
 
 def test_divergences_are_the_frames_beyond_twice_the_floor_as_spans():
