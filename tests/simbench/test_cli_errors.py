@@ -206,7 +206,11 @@ def test_ctrl_c_in_a_render_stops_in_one_line_ends_its_workers_and_resumes(tmp_p
     resumes, no traceback from the parent or its two worker processes, no worker left;
     the rerun renders only what is missing."""
     import psutil
-    (tmp_path / "t.toml").write_text(TINY.format(frames=40))
+    # frames slow enough (160x120 px at 64 spp, ~0.1 s each) that the render is still going
+    # when the signal lands: the tiny ones (40x30 at 4 spp) could all be done within one
+    # poll of the loop below once the workers' kernels compiled, and the command ended 0
+    slow = TINY.format(frames=40).replace("width = 40\nheight = 30", "width = 160\nheight = 120")
+    (tmp_path / "t.toml").write_text(slow.replace("spp = 4", "spp = 64"))
     out = tmp_path / "ds"
     args = [sys.executable, "-m", "simbench.cli", "render", str(tmp_path / "t.toml"), "--out",
             str(out), "--workers", "2", "--no-noise-check", "--quiet"]
@@ -216,7 +220,7 @@ def test_ctrl_c_in_a_render_stops_in_one_line_ends_its_workers_and_resumes(tmp_p
     while time.time() < deadline and p.poll() is None:
         if (out / "frames").is_dir() and len(list((out / "frames").glob("*.png"))) >= 1:
             break
-        time.sleep(0.2)
+        time.sleep(0.05)
     assert p.poll() is None, p.communicate()
     workers = _children(p.pid)
     os.killpg(p.pid, signal.SIGINT)
