@@ -206,16 +206,16 @@ def test_ctrl_c_in_a_render_stops_in_one_line_ends_its_workers_and_resumes(tmp_p
     resumes, no traceback from the parent or its two worker processes, no worker left;
     the rerun renders only what is missing."""
     import psutil
-    # frames slow enough (160x120 px at 64 spp, ~0.1 s each) that the render is still going
-    # when the signal lands: the tiny ones (40x30 at 4 spp) could all be done within one
-    # poll of the loop below once the workers' kernels compiled, and the command ended 0
-    slow = TINY.format(frames=40).replace("width = 40\nheight = 30", "width = 160\nheight = 120")
-    (tmp_path / "t.toml").write_text(slow.replace("spp = 4", "spp = 64"))
+    (tmp_path / "t.toml").write_text(TINY.format(frames=40))
     out = tmp_path / "ds"
     args = [sys.executable, "-m", "simbench.cli", "render", str(tmp_path / "t.toml"), "--out",
             str(out), "--workers", "2", "--no-noise-check", "--quiet"]
+    # the command as a terminal starts it: SIGINT at its default. A shell without job
+    # control starts background jobs with SIGINT ignored, and a Python started so never
+    # raises KeyboardInterrupt (a CI run launched in the background ended 0 here)
     p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         start_new_session=True)
+                         start_new_session=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 240
     while time.time() < deadline and p.poll() is None:
         if (out / "frames").is_dir() and len(list((out / "frames").glob("*.png"))) >= 1:
