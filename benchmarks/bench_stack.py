@@ -4,7 +4,7 @@ A calibration scan of the synthetic gear (:func:`estimators.synthetic.render`,
 640 x 480, noise 2 DN, stage -6..6 um in 0.5 um steps, up and down: 50 frames), then
 frames at random stage positions and sub-pixel shifts. Timed: building the
 reference (once), and per frame the whole-frame search (:func:`locate`), the
-refinement (:func:`refine`) and :meth:`StackEstimator.estimate` on a sequence
+refinement (:func:`refine`, its start at the nearest knot included) and :meth:`StackEstimator.estimate` on a sequence
 (the stage sweeping, the object drifting by up to 2 px: the search starts at
 the last position), with a reference of the scan's orientation only and with
 spin (the frame turned by three Fourier shears at every step). Target (issue
@@ -33,8 +33,7 @@ import numpy as np  # noqa: E402
 import scipy  # noqa: E402
 
 from estimators import synthetic as syn  # noqa: E402
-from estimators.stack import StackEstimator, build_reference, coarse_depth, locate, refine  # noqa: E402
-from estimators.stack.match import crop_box  # noqa: E402
+from estimators.stack import StackEstimator, build_reference, locate, refine  # noqa: E402
 
 
 def _timed(fn):
@@ -68,8 +67,7 @@ def main(argv=None):
         frame = syn.render(R, np.array([*shift * syn.MIC.um_per_px, 0.0]), s, seed=1000 + k, noise=2.0)
         off, ms = _timed(lambda: locate(ref, frame))
         rows["locate (whole-frame search)"].append(ms)
-        z0 = coarse_depth(ref, crop_box(frame, ref, off, 0))
-        _, ms = _timed(lambda: refine(ref, frame, off, z0))
+        _, ms = _timed(lambda: refine(ref, frame, off))        # from the nearest knot there
         rows["refine (Gauss-Newton)"].append(ms)
         e, ms = _timed(lambda: est.estimate(frame))
         rows[seq].append(ms)

@@ -30,6 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from scenes.camera import project_points
+from scenes.geometry import rot_z
 from .match import coarse_spin, locate, refine, rotation_matrix
 from .reference import build_reference
 from ..pose.registration import register_features
@@ -127,29 +128,9 @@ class StackEstimator:
             return Estimate(valid=False, reason="frame holds non-finite pixels")
         # the last position only says where to search first: where the match there does not
         # settle or costs more than the noise explains, the whole frame is searched
-        match, last, phi0 = None, None, 0.0
-        if self._last is not None:
-            last = self._match(frame, *self._last)
-            if self._settled(last):
-                match = last
-            phi0 = self._last[1]
-        searched = match is None
-        if searched:
-            offset = locate(ref, frame)
-            if last is not None and self._converged(last) and np.all(
-                    np.abs(offset - last.offset) <= 1.0):
-                match = last            # the whole frame puts the object where the match is
-            else:
-                if ref.n_params == 4:
-                    # near focus the spin's basin is narrow: a binned grid over the spin finds it
-                    phi_c, z_c = coarse_spin(ref, frame, offset, phi0,
-                                             np.radians(self.spin_search_deg))
-                    match = refine(ref, frame, offset, z_c, phi0=phi_c, max_iter=self.max_iter)
-                else:
-                    match = self._match(frame, offset, phi0)
-                if last is not None and self._converged(last) and (
-                        not self._converged(match) or last.cost_ratio < match.cost_ratio):
-                    match = last        # the search found no better match than the last's
+        last = None if self._last is None else self._match(frame, *self._last)
+        searched = last is None or not self._settled(last)
+        match = self._search(frame, last) if searched else last
         if not match.reason:
             self._last = (np.round(match.offset), match.spin)
         reason, lim = match.reason, self._cost_limit()
@@ -166,9 +147,8 @@ class StackEstimator:
         cov[2, 2] += self.uv_scan_var
         se = np.sqrt(np.clip(np.diag(cov), 0, None))
         shift_se = np.sqrt(np.clip(np.diag(match.cov)[1:3], 0, None))
-        # the scan's origin moved by the match: centre + offset + R(spin) (origin - centre)
-        centre = self.uv_scan if ref.centre is None else np.asarray(ref.centre)
-        uv = centre + match.offset + rotation_matrix(match.spin) @ (self.uv_scan - centre)
+        # the scan's origin moved by the match: pivot + offset + R(spin) (origin - pivot)
+        uv = ref.pivot + match.offset + rotation_matrix(match.spin) @ (self.uv_scan - ref.pivot)
         extra = {"stage_z_se": float(se[0]), "uv_se": se[1:3].tolist(),
                  "offset_se": shift_se.tolist(), "cov": cov.tolist(),
                  "cost_ratio": match.cost_ratio, "offset_px": match.offset.tolist(),
@@ -178,8 +158,28 @@ class StackEstimator:
             extra["spin_deg"] = float(np.degrees(match.spin))
             extra["spin_se_deg"] = float(np.degrees(se[3]))
             # the image turns with the world about the optical axis (u, v along x, y)
-            R = _about_optical_axis(match.spin) @ self.R_scan
+            R = rot_z(match.spin) @ self.R_scan
         return Estimate(stage_z=match.z, uv=uv, R=R, valid=not reason, reason=reason, extra=extra)
+
+    def _search(self, frame, last):
+        """The whole frame searched (:func:`locate`, with spin :func:`coarse_spin` about the
+        last spin), then refined; the match at the last position where the search puts
+        the object there or finds no better."""
+        ref = self.reference
+        phi0 = 0.0 if self._last is None else self._last[1]
+        offset = locate(ref, frame)
+        usable = last is not None and self._converged(last)
+        if usable and np.all(np.abs(offset - last.offset) <= 1.0):
+            return last                 # the whole frame puts the object where the match is
+        if ref.n_params == 4:
+            # near focus the spin's basin is narrow: a binned grid over the spin finds it
+            phi_c, z_c = coarse_spin(ref, frame, offset, phi0, np.radians(self.spin_search_deg))
+            match = refine(ref, frame, offset, z_c, phi0=phi_c, max_iter=self.max_iter)
+        else:
+            match = self._match(frame, offset, phi0)
+        if usable and (not self._converged(match) or last.cost_ratio < match.cost_ratio):
+            return last                 # the search found no better match than the last's
+        return match
 
     def _converged(self, m) -> bool:
         """A match that converged inside the stack's range (at whatever cost)."""
@@ -197,8 +197,3 @@ class StackEstimator:
         """refine() from ``offset``, the spin ``phi0`` and the nearest knot there."""
         return refine(self.reference, frame, offset, phi0=phi0, max_iter=self.max_iter)
 
-
-def _about_optical_axis(phi: float) -> np.ndarray:
-    """The world rotation by ``phi`` (rad) about the optical axis (z)."""
-    c, s = np.cos(phi), np.sin(phi)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

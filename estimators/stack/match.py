@@ -31,11 +31,12 @@ from scipy import fft as sfft
 from scipy.fft import next_fast_len
 from scipy.signal import fftconvolve
 
+from scenes.geometry import rot_z
 from .covariance import information, linearisation, noise_covariance
 from .model_error import model_error_variance
 from .reference import ReferenceStack
 
-__all__ = ["Match", "locate", "crop_box", "coarse_depth", "coarse_spin", "refine", "rotation_matrix",
+__all__ = ["Match", "locate", "coarse_depth", "coarse_spin", "refine", "rotation_matrix",
            "frame_mask"]
 
 
@@ -72,6 +73,11 @@ class Match:
     converged: bool
     reason: str = ""
     spin: float = 0.0
+
+
+def _search_bin(ref: ReferenceStack) -> int:
+    """The searches' bin size (px): the box about 40 bins across."""
+    return max(1, min(ref.box_shape) // 40)
 
 
 def _bin(a: np.ndarray, k: int) -> np.ndarray:
@@ -124,7 +130,7 @@ def locate(ref: ReferenceStack, frame: np.ndarray, min_on_frame: float = 0.5) ->
     """
     r0, r1, c0, c1 = ref.box
     bh, bw = ref.box_shape
-    k = max(1, min(bh, bw) // 40)
+    k = _search_bin(ref)
     frame = np.asarray(frame, dtype=float)
     if min(frame.shape) < k:
         raise ValueError(f"frame {frame.shape} is smaller than the search's bins ({k} px)")
@@ -144,21 +150,11 @@ def locate(ref: ReferenceStack, frame: np.ndarray, min_on_frame: float = 0.5) ->
     return np.array([C0 + cc - (c0 + q), R0 + rr - (r0 + q)], dtype=float)
 
 
-def crop_box(frame: np.ndarray, ref: ReferenceStack, offset, pad: int):
-    """The frame's box at the integer offset with ``pad`` px around, or None if it leaves the frame."""
-    r0, r1, c0, c1 = ref.box
-    du, dv = int(round(offset[0])), int(round(offset[1]))
-    R0, R1, C0, C1 = r0 + dv - pad, r1 + dv + pad, c0 + du - pad, c1 + du + pad
-    if R0 < 0 or C0 < 0 or R1 > frame.shape[0] or C1 > frame.shape[1]:
-        return None
-    return np.asarray(frame[R0:R1, C0:C1], dtype=float)
-
-
-def coarse_depth(ref: ReferenceStack, crop: np.ndarray, mask: np.ndarray | None = None) -> float:
-    """The knot position of least weighted squared difference (over the ``mask``'s pixels,
-    default all), refined by a parabola."""
+def coarse_depth(ref: ReferenceStack, image: np.ndarray, mask: np.ndarray | None = None) -> float:
+    """The knot position of least weighted squared difference to the frame's ``image`` on
+    the box (over the ``mask``'s pixels, default all), refined by a parabola."""
     zg, M = ref.grid_z, ref.grid
-    g = crop.ravel()
+    g = image.ravel()
     cost = ((g - M) ** 2) @ (ref.weights if mask is None else ref.weights * mask)
     j = int(np.argmin(cost))
     if 0 < j < len(zg) - 1:
@@ -215,9 +211,9 @@ def _rotate(img: np.ndarray, phi: float, cu: float, cv: float, d=(0.0, 0.0),
 
 
 def rotation_matrix(phi: float) -> np.ndarray:
-    """The 2x2 rotation by ``phi`` (rad) in (u, v) pixel coordinates."""
-    c, s = np.cos(phi), np.sin(phi)
-    return np.array([[c, -s], [s, c]])
+    """The 2x2 rotation by ``phi`` (rad) in (u, v) pixel coordinates: the world's turn
+    about the optical axis, ``rot_z``, as the image sees it (u, v along x, y)."""
+    return rot_z(phi)[:2, :2]
 
 
 def _padded_crop(frame, ref, base, pad):
@@ -244,11 +240,10 @@ def coarse_spin(ref: ReferenceStack, frame: np.ndarray, offset, phi0: float = 0.
     each spin (the depth and the spin found together). The frame is rotated,
     binned, by the three Fourier shears of :func:`refine`.
     """
-    r0, r1, c0, c1 = ref.box
     bh, bw = ref.box_shape
-    k = max(1, min(bh, bw) // 40)
+    k = _search_bin(ref)
     hb, wb = bh // k, bw // k
-    ce = (0.5 * (bw - 1), 0.5 * (bh - 1)) if ref.centre is None else (ref.centre[0] - c0, ref.centre[1] - r0)
+    ce = ref.pivot - (ref.box[2], ref.box[0])              # in box pixels
     radius = max(np.hypot(max(ce[0], bw - 1 - ce[0]), max(ce[1], bh - 1 - ce[1])), 1.0)
     step = k / radius
     spins = phi0 + step * np.arange(-np.ceil(span / step), np.ceil(span / step) + 1)
@@ -293,6 +288,8 @@ class _Frame:
         self.frame, self.ref = frame, ref
         self.base = np.round(np.asarray(offset, dtype=float))
         self.rot_pad = 0
+        self.box_shape = ref.box_shape
+        self.pivot = ref.pivot - (ref.box[2], ref.box[0])   # in box pixels
         self._load()
 
     def _load(self):
@@ -311,9 +308,7 @@ class _Frame:
         about the reference's centre, (P,); mirrored where the box passes the frame's edge
         (:func:`frame_mask` tells those pixels)."""
         o = np.asarray(o, dtype=float)
-        r0, r1, c0, c1 = self.ref.box
-        h, w = r1 - r0, c1 - c0
-        ce = (0.0, 0.0) if self.ref.centre is None else (self.ref.centre[0] - c0, self.ref.centre[1] - r0)
+        (h, w), ce = self.box_shape, self.pivot
         need = _rotation_pad(phi, (h, w), ce) if phi else 0
         if np.any(np.abs(o - self.base) > 1.5) or need > self.rot_pad:
             if np.any(np.abs(o - self.base) > 1.5):
@@ -338,7 +333,7 @@ def frame_mask(ref: ReferenceStack, frame_shape: tuple, offset, phi: float = 0.0
     those pixels are mirrored by the sampler and weigh nothing in the match."""
     r0, r1, c0, c1 = ref.box
     v, u = np.mgrid[r0:r1, c0:c1].astype(float)
-    C = np.array([0.5 * (c0 + c1 - 1), 0.5 * (r0 + r1 - 1)]) if ref.centre is None else np.asarray(ref.centre)
+    C = ref.pivot
     R = rotation_matrix(phi)
     du, dv = u.ravel() - C[0], v.ravel() - C[1]
     yu = C[0] + offset[0] + R[0, 0] * du + R[0, 1] * dv

@@ -29,6 +29,7 @@ import numpy as np
 from scipy import ndimage
 
 from .basis import UniformCubicBasis, natural_fit
+from .model_error import interpolation_error
 
 __all__ = ["ReferenceStack", "build_reference"]
 
@@ -92,9 +93,11 @@ class ReferenceStack:
         Each box pixel's share of the object: its image's spread over the scan
         over a fitted value's noise, squared (the z information it holds, up to
         a constant). A match needs enough of it on the frame.
-    spin_on : (P,) bool ndarray or None
-        With spin, the pixels where the spin's column is kept: the support
-        (``support > support_sigmas**2``) dilated by 3 px.
+    spin_arms : (2, P) ndarray or None
+        With spin, each box pixel's (u - cu, v - cv) from ``centre`` (px) where
+        the spin's column is kept, the support (``support > support_sigmas**2``)
+        dilated by 3 px, and 0 elsewhere: ``coef_dphi`` is
+        ``-arm_v coef_du + arm_u coef_dv``.
     """
 
     basis: UniformCubicBasis
@@ -119,12 +122,21 @@ class ReferenceStack:
     grid_z: np.ndarray | None = None
     grid: np.ndarray | None = None
     support: np.ndarray | None = None
-    spin_on: np.ndarray | None = None
+    spin_arms: np.ndarray | None = None
 
     @property
     def box_shape(self) -> tuple:
         r0, r1, c0, c1 = self.box
         return r1 - r0, c1 - c0
+
+    @property
+    def pivot(self) -> np.ndarray:
+        """(u, v) px: the frame point the sampler turns about, the spin ``centre`` or,
+        without spin, the box's centre (where a turn is always 0)."""
+        if self.centre is not None:
+            return np.asarray(self.centre, dtype=float)
+        r0, r1, c0, c1 = self.box
+        return np.array([0.5 * (c0 + c1 - 1), 0.5 * (r0 + r1 - 1)])
 
     @property
     def n_params(self) -> int:
@@ -152,7 +164,7 @@ class ReferenceStack:
         pixel and per unit of frame-noise variance: h_z(z) = b'(z) G b'(z)^T for d/dz, and
         h(z) times the noise's gradient-to-value variance ratios (cu, cv) for d/du and d/dv.
         The spin column's noise is ``-(v - cv) n_u + (u - cu) n_v`` on its pixels
-        (``spin_on``): its share is h times the pixels' mean of
+        (``spin_arms``): its share is h times the pixels' mean of
         ``cu (v - cv)^2 + cv (u - cu)^2`` there (zero elsewhere), and it shares
         ``-cu mean(v - cv)`` with d/du's, ``cv mean(u - cu)`` with d/dv's (z's noise is
         uncorrelated with the central differences', which are odd). ``keep`` (P,) bool:
@@ -163,20 +175,11 @@ class ReferenceStack:
         cu, cv = self.gradient_noise
         N = np.diag([float(b1 @ self.gram_inv @ b1), h * cu, h * cv, 0.0][:self.n_params])
         if self.coef_dphi is not None:
-            du, dv = self._arms()
-            du, dv = du * self.spin_on, dv * self.spin_on
-            if keep is not None:
-                du, dv = du[keep], dv[keep]
+            du, dv = self.spin_arms if keep is None else self.spin_arms[:, keep]
             N[3, 3] = h * float(np.mean(cu * dv ** 2 + cv * du ** 2))
             N[1, 3] = N[3, 1] = -h * cu * float(np.mean(dv))
             N[2, 3] = N[3, 2] = h * cv * float(np.mean(du))
         return N
-
-    def _arms(self) -> tuple:
-        """(u - cu, v - cv) of every box pixel (P,), px from the spin centre."""
-        r0, r1, c0, c1 = self.box
-        v, u = np.mgrid[r0:r1, c0:c1].astype(float)
-        return (u - self.centre[0]).ravel(), (v - self.centre[1]).ravel()
 
     def leverage(self, z: float, derivative: int = 0) -> float:
         """h(z): a fitted value's variance over the frame noise's, at z (or dh/dz)."""
@@ -323,7 +326,7 @@ def build_reference(frames, stage_z, *, knot_step: float | None = None, margin_p
     w = 1.0 / v
     cflat = cimg.reshape(K, -1)
     du, dv = du.reshape(K, -1), dv.reshape(K, -1)
-    dphi = spin_on = None
+    dphi = arms = None
     support = ((spread / noise_sd) ** 2).reshape(H, W)[r0:r1, c0:c1]
     if spin:
         if centre is None:
@@ -333,8 +336,9 @@ def build_reference(frames, stage_z, *, knot_step: float | None = None, margin_p
         # noise, times an arm of up to the box's half-diagonal, and would outweigh the
         # object's own turn (any fixed column keeps the match unbiased; this one is the
         # object's)
-        spin_on = ndimage.binary_dilation(support > support_sigmas ** 2, iterations=3).ravel()
-        dphi = (-(vv - centre[1]).ravel() * du + (uu - centre[0]).ravel() * dv) * spin_on
+        on = ndimage.binary_dilation(support > support_sigmas ** 2, iterations=3).ravel()
+        arms = np.stack([(uu - centre[0]).ravel(), (vv - centre[1]).ravel()]) * on
+        dphi = -arms[1] * du + arms[0] * dv
     cols = [cflat, du, dv] + ([] if dphi is None else [dphi])
     proj = np.stack([rbox @ (w * c).T for c in cols], axis=1)             # (N, n_params, K)
     rimg = rbox.reshape(N, r1 - r0, c1 - c0)
@@ -350,8 +354,7 @@ def build_reference(frames, stage_z, *, knot_step: float | None = None, margin_p
                           noise_ratio=ratio, noise_spread=float(np.std(share)),
                           gradient_noise=gnoise, weights=w, projections=proj,
                           grid_z=np.linspace(*basis.domain, basis.n + 1),
-                          support=support.ravel(), spin_on=spin_on)
+                          support=support.ravel(), spin_arms=arms)
     ref.grid = basis.values(ref.grid_z) @ ref.coef
-    from .model_error import interpolation_error
     ref.model_error = interpolation_error(ref, fbox, z)
     return ref

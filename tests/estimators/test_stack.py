@@ -12,9 +12,8 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from estimators.stack import StackEstimator, UniformCubicBasis, build_reference, coarse_depth, locate, refine
+from estimators.stack import StackEstimator, UniformCubicBasis, build_reference, locate, refine
 from estimators.stack.covariance import noise_covariance
-from estimators.stack.match import crop_box
 
 SIZE = 144
 BG = 1000.0
@@ -112,7 +111,7 @@ def test_frame_between_knots_is_matched_in_depth_and_shift(reference, z_true, du
     frame = _noisy(_image(z_true, du, dv), np.random.default_rng(11))
     off = locate(reference, frame)
     np.testing.assert_allclose(off, [du, dv], atol=1.0)
-    m = refine(reference, frame, off, coarse_depth(reference, crop_box(frame, reference, off, 0)))
+    m = refine(reference, frame, off)                  # from the knot nearest the frame there
     assert not m.reason
     se = np.sqrt(np.diag(m.cov))
     assert se[0] < 0.05 and np.all(se[1:] < 0.03), se
