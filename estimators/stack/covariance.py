@@ -10,11 +10,13 @@ frame's by the spin (:func:`estimators.stack.match.refine`). The weighted normal
 ``A = J^T W J`` and the scan's residual images ``r_i`` give the covariance of
 (z, du, dv) that the frame noise causes::
 
-    cov(z) = A^-1 (sum_i g_i g_i^T / dof) A^-1 (1 + h(z)),   g_i = J^T W r_i
+    cov(z) = A^-1 (sum_i g_i g_i^T / dof) A^-1 (rho(z) + q(z)) / rho_mean,
+    g_i = J^T W r_i
 
 The residuals carry the noise's spatial correlation, which a white-noise
-``A^-1`` would miss; ``1 + h(z)`` adds the model's own noise (h, the
-leverage of a fitted value). Nothing here depends on the frame: the
+``A^-1`` would miss, at the scan's mean level ``rho_mean``; ``rho(z)`` is
+the noise's level at z, ``q(z)`` the model's own noise there
+(:meth:`ReferenceStack.noise_level`, :meth:`ReferenceStack.model_noise`). Nothing here depends on the frame: the
 weights are fixed (the noise at each pixel's mean intensity over the scan),
 so the reference stores the residuals' projections on the coefficient images
 once and the covariance at any z costs a few small products.
@@ -43,12 +45,12 @@ def information(ref, z: float, J: np.ndarray, w: np.ndarray) -> np.ndarray:
     over a box that is mostly background that noise outweighs the object's
     own gradients in ``J^T W J``. Left in, it overstates the information (the
     steps come out short, the standard errors small). Its expectation is
-    ``P rho`` times :meth:`ReferenceStack.jacobian_noise`, P the pixels
-    weighted (those of the box on the frame).
+    ``P`` times :meth:`ReferenceStack.jacobian_noise`, P the pixels weighted
+    (those of the box on the frame).
     """
     keep = w > 0
     P = int(np.count_nonzero(keep))
-    return J.T @ (J * w[:, None]) - P * ref.noise_ratio * ref.jacobian_noise(
+    return J.T @ (J * w[:, None]) - P * ref.jacobian_noise(
         z, None if P == w.size else keep)
 
 
@@ -78,4 +80,7 @@ def noise_covariance(ref, z: float, A: np.ndarray | None = None,
         P = ref.projections[:, :, j:j + 4]
         G = np.concatenate([-(P[:, :1] @ b1), P[:, 1:] @ b], axis=1)            # (N, n)
     Ainv = np.linalg.pinv(A)
-    return Ainv @ (G.T @ G / ref.dof) @ Ainv * (1.0 + ref.leverage(zc))
+    # the residuals hold the scan's mean level: brought to the frame's level at z plus the
+    # model's own noise there
+    level = (ref.noise_level(zc) + ref.model_noise(zc)) / ref.noise_ratio
+    return Ainv @ (G.T @ G / ref.dof) @ Ainv * level

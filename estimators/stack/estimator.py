@@ -163,20 +163,20 @@ class StackEstimator:
 
     def _search(self, frame, last):
         """The whole frame searched (:func:`locate`, with spin :func:`coarse_spin` about the
-        last spin), then refined; the match at the last position where the search puts
-        the object there or finds no better."""
+        last spin, without :func:`coarse_depth` there), then refined; the match at the last
+        position where the search finds no better. Searched in z too even where the frame
+        puts the object where the last match is: that match did not settle, and a shift
+        found again says nothing of a depth caught in a local minimum."""
         ref = self.reference
         phi0 = 0.0 if self._last is None else self._last[1]
         offset = locate(ref, frame)
-        usable = last is not None and self._converged(last)
-        if usable and np.all(np.abs(offset - last.offset) <= 1.0):
-            return last                 # the whole frame puts the object where the match is
         if ref.n_params == 4:
             # near focus the spin's basin is narrow: a binned grid over the spin finds it
             phi_c, z_c = coarse_spin(ref, frame, offset, phi0, np.radians(self.spin_search_deg))
             match = refine(ref, frame, offset, z_c, phi0=phi_c, max_iter=self.max_iter)
         else:
             match = self._match(frame, offset, phi0)
+        usable = last is not None and self._converged(last)
         if usable and (not self._converged(match) or last.cost_ratio < match.cost_ratio):
             return last                 # the search found no better match than the last's
         return match

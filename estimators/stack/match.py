@@ -17,8 +17,8 @@ Pure functions on a :class:`ReferenceStack` and a frame:
 The covariance of (z, du, dv) propagates the scan's own residual images
 through the estimator's linearisation (a sandwich estimate): it carries the
 noise's spatial correlation (the PSF blurs the Monte Carlo noise; a real
-camera's pixels cross-talk) that a white-noise curvature would miss; the
-model's own noise adds in proportion to its leverage h(z). A cost above what
+camera's pixels cross-talk) that a white-noise curvature would miss, at the
+noise's level at z (it changes through focus); the model's own noise adds. A cost above what
 the noise explains widens it further (the Birge ratio) and, beyond the
 scan's own spread of costs, flags the frame.
 """
@@ -347,7 +347,7 @@ def _cost(ref, g, z, mask=None):
     m, J, w = linearisation(ref, z, mask)
     r = g - m
     P = w.size if mask is None else int(np.count_nonzero(mask))
-    return float(w @ r ** 2) - P * ref.noise_ratio * ref.leverage(ref.clamp(z)), r, J, w
+    return float(w @ r ** 2) - P * ref.model_noise(z), r, J, w
 
 
 def _fail(z, o, phi, n, it, reason):
@@ -363,7 +363,7 @@ def refine(ref: ReferenceStack, frame: np.ndarray, offset, z0: float | None = No
     spin ``phi`` (rad) is matched where the reference has spin
     (:func:`build_reference`), else ``phi0`` is ignored. The cost is the
     weighted squared difference less the model noise's expected share
-    ``P rho h(z)``: an interpolating model is less noisy between the scan's
+    ``P q(z)`` (:meth:`ReferenceStack.model_noise`): an interpolating model is less noisy between the scan's
     positions than at them, and a raw squared difference would pull every
     estimate towards the midpoints. The Jacobian is the reference's own
     (:func:`linearisation`), its shift in the reference's axes: a step's shift
@@ -397,7 +397,7 @@ def refine(ref: ReferenceStack, frame: np.ndarray, offset, z0: float | None = No
     for it in range(1, max_iter + 1):
         A = information(ref, z, J, w)
         grad = J.T @ (w * r)
-        grad[0] -= 0.5 * P * ref.noise_ratio * ref.leverage(ref.clamp(z), 1)
+        grad[0] -= 0.5 * P * ref.model_noise(z, 1)
         try:
             delta = -np.linalg.solve(A, grad)
         except np.linalg.LinAlgError:
@@ -420,8 +420,7 @@ def refine(ref: ReferenceStack, frame: np.ndarray, offset, z0: float | None = No
         if np.all(np.abs(delta) < tol * np.sqrt(np.abs(np.diag(noise_covariance(ref, z, A))))):
             converged = True
             break
-    lev = ref.leverage(ref.clamp(z))
-    cost_ratio = float((w @ r ** 2) / P / (ref.noise_ratio * (1.0 + lev)))
+    cost_ratio = float((w @ r ** 2) / P / (ref.noise_level(z) + ref.model_noise(z)))
     cov = noise_covariance(ref, z, information(ref, ref.clamp(z), J, w), w) * max(1.0, cost_ratio)
     if ref.model_error is not None:          # the z model's own error between the scan's positions
         cov[np.diag_indices(n)] += model_error_variance(ref.model_error, z)

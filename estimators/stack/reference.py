@@ -10,7 +10,9 @@ all frames of both directions, with natural end conditions. That gives:
   scan's own noise (camera and, for a rendered scan, Monte Carlo), with its
   spatial correlation, measured and never assumed;
 - a noise model ``var = a + b * intensity`` (EMVA 1288's photon transfer:
-  read noise plus shot noise) fitted to those residuals, for the weights;
+  read noise plus shot noise) fitted to those residuals, for the weights, and
+  the noise's level along z over that model (a transparent object's Monte
+  Carlo noise and its intensities change through focus: the level does too);
 - the object's support: where the image changes with z beyond that noise; the
   reference keeps a box around it with a margin, and nothing else of the frame;
 - optionally, the image's derivative with respect to a rotation about a
@@ -68,7 +70,13 @@ class ReferenceStack:
     frame_shape : (H, W)
     noise_ratio : float
         The residuals' weighted mean square over its expectation under the
-        noise model (1 for a model that describes the scan's noise).
+        noise model (1 for a model that describes the scan's noise), over the
+        whole scan.
+    level_basis, level_coef : UniformCubicBasis, (K_l,) ndarray
+        The same ratio along z (:meth:`noise_level`): each residual image's
+        over its expected share, fitted with knots four times the model's apart.
+    level_gram : (K, K) ndarray or None
+        :attr:`noise_gram` with each scan frame at its level.
     noise_spread : float
         Relative standard deviation of one residual image's weighted mean
         square: the spread a frame's matching cost has from noise alone.
@@ -123,6 +131,9 @@ class ReferenceStack:
     grid: np.ndarray | None = None
     support: np.ndarray | None = None
     spin_arms: np.ndarray | None = None
+    level_basis: UniformCubicBasis | None = None
+    level_coef: np.ndarray | None = None
+    level_gram: np.ndarray | None = None
 
     @property
     def box_shape(self) -> tuple:
@@ -161,25 +172,60 @@ class ReferenceStack:
 
     def jacobian_noise(self, z: float, keep: np.ndarray | None = None) -> np.ndarray:
         """(n, n): the model noise's expected share in the Jacobian columns' products, per
-        pixel and per unit of frame-noise variance: h_z(z) = b'(z) G b'(z)^T for d/dz, and
-        h(z) times the noise's gradient-to-value variance ratios (cu, cv) for d/du and d/dv.
-        The spin column's noise is ``-(v - cv) n_u + (u - cu) n_v`` on its pixels
-        (``spin_arms``): its share is h times the pixels' mean of
-        ``cu (v - cv)^2 + cv (u - cu)^2`` there (zero elsewhere), and it shares
-        ``-cu mean(v - cv)`` with d/du's, ``cv mean(u - cu)`` with d/dv's (z's noise is
-        uncorrelated with the central differences', which are odd). ``keep`` (P,) bool:
-        the means over those pixels only (the box's part on the frame)."""
+        pixel, in units of the noise model's variance (the level along z included):
+        ``b'(z) Q b'(z)^T`` for d/dz (Q, :attr:`noise_gram`), and the model's noise
+        q(z) (:meth:`model_noise`) times the noise's gradient-to-value variance ratios
+        (cu, cv) for d/du and d/dv. The spin column's noise is
+        ``-(v - cv) n_u + (u - cu) n_v`` on its pixels (``spin_arms``): its share is q
+        times the pixels' mean of ``cu (v - cv)^2 + cv (u - cu)^2`` there (zero elsewhere),
+        and it shares ``-cu mean(v - cv)`` with d/du's, ``cv mean(u - cu)`` with d/dv's
+        (z's noise is uncorrelated with the central differences', which are odd). ``keep``
+        (P,) bool: the means over those pixels only (the box's part on the frame)."""
         zc = self.clamp(z)
         b1 = self.basis.values(zc, 1)[0]
-        h = self.leverage(zc)
+        h = self.model_noise(zc)
         cu, cv = self.gradient_noise
-        N = np.diag([float(b1 @ self.gram_inv @ b1), h * cu, h * cv, 0.0][:self.n_params])
+        N = np.diag([float(b1 @ self.noise_gram @ b1), h * cu, h * cv, 0.0][:self.n_params])
         if self.coef_dphi is not None:
             du, dv = self.spin_arms if keep is None else self.spin_arms[:, keep]
             N[3, 3] = h * float(np.mean(cu * dv ** 2 + cv * du ** 2))
             N[1, 3] = N[3, 1] = -h * cu * float(np.mean(dv))
             N[2, 3] = N[3, 2] = h * cv * float(np.mean(du))
         return N
+
+    def noise_level(self, z: float, derivative: int = 0) -> float:
+        """rho(z): a frame's noise variance at z over the noise model's (or d rho / dz), from
+        the scan's residuals; ``noise_ratio`` where no level was fitted.
+
+        A transparent object's Monte Carlo noise, and its intensities, change through
+        focus, and so does this level (on the rendered scans by 1.8x end to end): taken at
+        the scan's mean it would misstate every standard error by that factor."""
+        if self.level_coef is None:
+            return float(self.noise_ratio) if derivative == 0 else 0.0
+        zc = self.clamp(z)
+        return float(self.level_basis.values(zc, derivative)[0] @ self.level_coef)
+
+    @property
+    def noise_gram(self) -> np.ndarray:
+        """Q (K, K): the coefficients' noise covariance in units of the noise model's variance,
+        ``S diag(rho(z_i)) S^T`` with S the fit's smoother (coefficients = S frames): each
+        scan frame's noise at its own level. Without a fitted level, ``noise_ratio G``."""
+        if self.level_gram is None:
+            return self.noise_ratio * self.gram_inv
+        return self.level_gram
+
+    def model_noise(self, z: float, derivative: int = 0) -> float:
+        """q(z) = b(z) Q b(z)^T: the model image's noise variance at z over the noise model's
+        (or dq/dz). The cost subtracts its expected share ``P q(z)``: an interpolating model
+        is less noisy between the scan's positions than at them, and a raw squared
+        difference would pull every estimate towards the midpoints by the slope of that
+        share, which over a box of 10^5 pixels is ten times the estimates' noise; a share
+        taken as ``h(z)`` times one level would leave that slope wrong where the level
+        changes."""
+        b = self.basis.values(self.clamp(z))[0]
+        if derivative == 0:
+            return float(b @ self.noise_gram @ b)
+        return float(2 * self.basis.values(self.clamp(z), 1)[0] @ self.noise_gram @ b)
 
     def leverage(self, z: float, derivative: int = 0) -> float:
         """h(z): a fitted value's variance over the frame noise's, at z (or dh/dz)."""
@@ -236,6 +282,23 @@ def _noise_model(fitted: np.ndarray, resid: np.ndarray, shrink: float,
     if b < 0 or a + b * x.min() <= 0:              # no shot-noise slope in these data
         return float(y.mean()), 0.0
     return a, b
+
+
+def _noise_level(basis: UniformCubicBasis, z: np.ndarray, share: np.ndarray,
+                 ok: np.ndarray) -> tuple[UniformCubicBasis, np.ndarray]:
+    """(basis, coef) of the noise level along z: a least-squares cubic spline through the
+    residual images' levels ``share[ok]`` at ``z[ok]``, knots four times ``basis``'s apart
+    (the level changes slowly; each position's two residuals give one sample of it),
+    held above a tenth of its mean."""
+    lo, hi = basis.domain
+    n = max(1, basis.n // 4)
+    level = UniformCubicBasis(z0=lo, h=(hi - lo) / n, n=n)
+    try:
+        coef, _ = natural_fit(level, z[ok], share[ok][:, None])
+        coef = coef[:, 0]
+    except ValueError:                               # too few positions: one level
+        coef = np.full(level.size, float(np.mean(share[ok])))
+    return level, np.maximum(coef, 0.1 * float(np.mean(share[ok])))
 
 
 def build_reference(frames, stage_z, *, knot_step: float | None = None, margin_px: int = 16,
@@ -320,9 +383,21 @@ def build_reference(frames, stage_z, *, knot_step: float | None = None, margin_p
     rbox = resid.reshape(N, H, W)[:, r0:r1, c0:c1].reshape(N, -1)
     q = (rbox ** 2 / v).mean(1)                          # per residual image, mean over pixels
     ratio = float(q.sum() / dof)
-    # residual i's expected share: (1 - h_ii) of the noise; its spread about that share
+    # residual i's expected share: (1 - h_ii) of the noise; its level along z, and the
+    # spread about that level
     hii = np.einsum("ik,kl,il->i", B, gram_inv, B)
-    share = q / (ratio * (1 - hii))
+    ok = (1 - hii) > 0.05                                # a position's single frame: no residual
+    if not ok.any():
+        raise ValueError("the scan's frames leave no residuals to measure its noise: "
+                         "scan with two directions")
+    level_basis, level_coef = _noise_level(basis, z, q / np.where(ok, 1 - hii, 1.0), ok)
+    rho = level_basis.values(np.clip(z, *basis.domain)) @ level_coef
+    smoother = gram_inv @ B.T                            # coefficients = smoother @ frames
+    level_gram = (smoother * rho) @ smoother.T
+    share = (q / (rho * (1 - hii)))[ok]
+    # the level's spline took k of the m positions' samples: their spread about it is short
+    m_pos, k_lev = np.unique(np.round(z[ok], 6)).size, level_basis.size - 2
+    spread_share = float(np.std(share)) * np.sqrt(m_pos / max(m_pos - k_lev, 1))
     w = 1.0 / v
     cflat = cimg.reshape(K, -1)
     du, dv = du.reshape(K, -1), dv.reshape(K, -1)
@@ -351,10 +426,11 @@ def build_reference(frames, stage_z, *, knot_step: float | None = None, margin_p
                           coef_dphi=dphi,
                           residuals=rbox.astype(np.float32), dof=int(dof), gram_inv=gram_inv,
                           z_range=(float(z.min()), float(z.max())), frame_shape=(H, W),
-                          noise_ratio=ratio, noise_spread=float(np.std(share)),
+                          noise_ratio=ratio, noise_spread=spread_share,
                           gradient_noise=gnoise, weights=w, projections=proj,
                           grid_z=np.linspace(*basis.domain, basis.n + 1),
-                          support=support.ravel(), spin_arms=arms)
+                          support=support.ravel(), spin_arms=arms,
+                          level_basis=level_basis, level_coef=level_coef, level_gram=level_gram)
     ref.grid = basis.values(ref.grid_z) @ ref.coef
     ref.model_error = interpolation_error(ref, fbox, z)
     return ref

@@ -167,8 +167,67 @@ def test_covariance_from_projections_is_the_direct_sandwich(reference):
         A = information(reference, z, J, w)
         G = reference.residuals.astype(float) @ (J * w[:, None])
         Ainv = np.linalg.inv(A)
-        direct = Ainv @ (G.T @ G / reference.dof) @ Ainv * (1 + reference.leverage(z))
+        level = (reference.noise_level(z) + reference.model_noise(z)) / reference.noise_ratio
+        direct = Ainv @ (G.T @ G / reference.dof) @ Ainv * level
         np.testing.assert_allclose(noise_covariance(reference, z), direct, rtol=1e-5, atol=0)
+
+
+def _gain(z, lo=-6.0, hi=6.0):
+    """A noise level that rises through the scan: the noise's sd 0.7x at its bottom, 1.4x at
+    its top (a transparent object's Monte Carlo noise changes through focus as much)."""
+    return 0.7 + 0.7 * (np.asarray(z, float) - lo) / (hi - lo)
+
+
+def _ramped(img, z, rng):
+    return img + rng.standard_normal(img.shape) * np.sqrt(NOISE[0] + NOISE[1] * img) * _gain(z)
+
+
+@pytest.fixture(scope="module")
+def ramped_reference():
+    rng = np.random.default_rng(11)
+    up = np.arange(-6.0, 6.0 + 1e-9, 0.5)
+    z = np.concatenate([up, up[::-1]])
+    return build_reference(np.stack([_ramped(_image(zz), zz, rng) for zz in z]), z, margin_px=8)
+
+
+def test_the_noise_level_along_z_is_measured_from_the_scan(ramped_reference):
+    """The level follows the noise's variance along z, gain(z)^2 (0.49 to 1.96), relative to
+    the noise model's (which holds the scan's mean level: the ratio to the level at z = 0 is
+    what is measured). Each position's two residual images measure it to ~1/sqrt(P) of
+    ~13,000 pixels, the spline through them (knots 2 um apart) to a few per cent; 10 % is
+    between that and the ramp's change over two knot intervals (3.2x from end to end). Its
+    slope, d ln(rho) / dz = 2 gain' / gain, within 30 %."""
+    ref = ramped_reference
+    for z in (-5.0, -2.0, 3.0, 5.0):
+        assert ref.noise_level(z) / ref.noise_level(0.0) == pytest.approx(
+            (_gain(z) / _gain(0.0)) ** 2, rel=0.10), z
+    assert ref.noise_level(0.0, 1) / ref.noise_level(0.0) == pytest.approx(
+        2 * (0.7 / 12) / _gain(0.0), rel=0.3)
+
+
+def test_no_bias_where_the_noise_level_changes_along_z(ramped_reference):
+    """Where the noise's level changes along z, the model noise's expected share in the cost
+    changes with it: subtracting a share at one level for the whole scan leaves a slope that
+    pulls estimates towards the low-noise end, here by 10 to 80 standard errors. Over 80
+    frames in the bottom third (sd 0.7x to 0.85x the mean) and 80 in the middle, rms of
+    error / standard error stays below 1.25 (its spread over 80 frames is ~8 %) and no
+    frame is beyond 4 standard errors (1 in 16,000 for a Gaussian). The standard errors
+    are conservative on this object, about 0.75-0.9 of the errors' rms with or without
+    the ramp (the model error's estimate takes its floor): the lower bound, 0.55, only
+    says they do not grow without reason."""
+    rng = np.random.default_rng(13)
+    est = StackEstimator(margin_px=8)
+    est.reference = ramped_reference
+    for lo, hi in ((-5.0, -2.0), (-1.5, 1.5)):
+        ratios = []
+        for _ in range(80):
+            zt, du, dv = rng.uniform(lo, hi), rng.uniform(-2, 2), rng.uniform(-2, 2)
+            e = est.estimate(_ramped(_image(zt, du, dv), zt, rng))
+            assert e.valid, e.reason
+            ratios.append((e.stage_z - zt) / e.extra["stage_z_se"])
+        rms = float(np.sqrt(np.mean(np.square(ratios))))
+        assert 0.55 <= rms <= 1.25, (lo, rms)
+        assert np.max(np.abs(ratios)) < 4.0, (lo, np.max(np.abs(ratios)))
 
 
 def test_frames_the_stack_cannot_explain_are_flagged_with_their_reason(reference):

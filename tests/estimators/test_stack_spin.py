@@ -110,7 +110,7 @@ def test_the_spin_covariance_from_projections_is_the_direct_sandwich(spin_refere
     A = information(ref, z, J, w)
     Gd = (ref.residuals.astype(float) * w) @ J
     Ainv = np.linalg.inv(A)
-    direct = Ainv @ (Gd.T @ Gd / ref.dof) @ Ainv * (1 + ref.leverage(z))
+    direct = Ainv @ (Gd.T @ Gd / ref.dof) @ Ainv * (ref.noise_level(z) + ref.model_noise(z)) / ref.noise_ratio
     np.testing.assert_allclose(noise_covariance(ref, z), direct, rtol=1e-5, atol=0)
 
 
