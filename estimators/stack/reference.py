@@ -79,7 +79,9 @@ class ReferenceStack:
         :attr:`noise_gram` with each scan frame at its level.
     noise_spread : float
         Relative standard deviation of one residual image's weighted mean
-        square: the spread a frame's matching cost has from noise alone.
+        square about the noise's level at its z (:meth:`noise_level`, its
+        degrees of freedom allowed for): the spread a frame's matching cost has
+        from noise alone.
     gradient_noise : (cu, cv)
         The noise's variance after the central differences along u and v over
         its variance (1/2 for white noise; less where the noise is spatially
@@ -226,13 +228,6 @@ class ReferenceStack:
         if derivative == 0:
             return float(b @ self.noise_gram @ b)
         return float(2 * self.basis.values(self.clamp(z), 1)[0] @ self.noise_gram @ b)
-
-    def leverage(self, z: float, derivative: int = 0) -> float:
-        """h(z): a fitted value's variance over the frame noise's, at z (or dh/dz)."""
-        b = self.basis.values(z)[0]
-        if derivative == 0:
-            return float(b @ self.gram_inv @ b)
-        return float(2 * self.basis.values(z, 1)[0] @ self.gram_inv @ b)
 
 
 def _knots(z: np.ndarray, knot_step: float | None) -> UniformCubicBasis:
