@@ -72,7 +72,11 @@ def _scratch(tmp: Path) -> Path:
 
 
 def run_target(name: str, out: Path, python: str) -> dict:
-    files, tests = TARGETS[name]
+    files, patterns = TARGETS[name]
+    # pytest takes paths, not patterns: the test files expanded here
+    tests = sorted({str(p.relative_to(ROOT)) for pat in patterns for p in ROOT.glob(pat)})
+    if not tests:
+        raise RuntimeError(f"{name}: no test file matches {patterns}")
     tmp = Path(tempfile.mkdtemp(prefix=f"mutation-{name}-"))
     try:
         work = _scratch(tmp)
