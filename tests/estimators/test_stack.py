@@ -13,6 +13,7 @@ import pytest
 from scipy import ndimage
 
 from estimators.stack import StackEstimator, UniformCubicBasis, build_reference, locate, refine
+from estimators.protocol import InitialGuess
 from estimators.stack.covariance import noise_covariance
 
 SIZE = 144
@@ -281,7 +282,7 @@ def test_intervals_cover_the_truth_for_objects_at_the_frame_border(reference):
     nz, nu, valid = [], [], []
     for _ in range(80):
         zt, du, dv = rng.uniform(-5, 5), rng.uniform(34, 44), rng.uniform(-2, 2)
-        est._last = None
+        est.reset(InitialGuess(None, None))           # every frame a new sequence: searched whole
         e = est.estimate(_noisy(_image(zt, du, dv), rng))
         valid.append(e.valid)
         nz.append((e.stage_z - zt) / e.extra["stage_z_se"])
@@ -296,7 +297,7 @@ def test_the_position_adds_the_clicks_uncertainty_to_the_shift(reference):
     """Through the protocol with calibration clicks: u, v is the clicked origin's place plus
     the shift, its variance the shift's plus sigma^2 / K of the clicks' mean (the registration
     estimates sigma from the clicks' own residuals)."""
-    from estimators.protocol import CalibrationRun, Clicks, InitialGuess
+    from estimators.protocol import CalibrationRun, Clicks
     from scenes.camera import Camera, Microscope, project
     from scenes.gear import build_gear
     rng = np.random.default_rng(9)

@@ -88,7 +88,7 @@ def test_95_percent_intervals_cover_the_truth_with_spin(spin_reference):
     hits = []
     for _ in range(120):
         zt, du, dv, ph = rng.uniform(-5, 5), rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(-.15, .15)
-        est._last = None
+        est.reset(InitialGuess(None, None))           # every frame a new sequence: searched whole
         e = est.estimate(_noisy(_image(zt, du, dv, phi=ph), rng))
         err = np.array([e.stage_z - zt, *(np.asarray(e.extra["offset_px"]) - [du, dv]),
                         np.radians(e.extra["spin_deg"]) - ph])
