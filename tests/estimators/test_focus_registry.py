@@ -200,3 +200,80 @@ def test_measure_frames_large_frames_and_bad_input():
         focus.measure_frames("GDER", frames, region=(0, 200, 0, 5))
     with pytest.raises(ConfigError, match="chunk"):
         focus.measure_frames("GDER", frames, chunk=0)
+
+
+# -- what the registry checks and names, and its loop for operators without a batched form --
+
+def _user_measure(monkeypatch):
+    """A user's operator registered with ``func`` only (no batched or frame form): the
+    registry's loop over ``func`` is its only path. Mean squared deviation, scaled by 1 + p."""
+    fm = focus.FocusMeasure(code="TSTVAR", name="test variance",
+                            func=lambda img, p=0.0: float(np.var(img)) * (1.0 + p), defaults={"p": 0.0})
+    monkeypatch.setitem(focus.FOCUS_MEASURES, "TSTVAR", fm)
+    return fm
+
+
+def test_an_operator_without_a_batched_form_runs_by_its_func(monkeypatch):
+    _user_measure(monkeypatch)
+    rng = np.random.default_rng(3)
+    img = rng.normal(100.0, 5.0, (40, 50))
+    centers = [(10, 12), (30, 25), (40, 30)]
+    wins = window_stack(img, centers, 7)
+    np.testing.assert_allclose(measure_windows("tstvar", img, centers, size=7, p=1.0),
+                               [2 * np.var(w) for w in wins], rtol=1e-12)
+    frames = rng.normal(100.0, 5.0, (5, 20, 30))
+    np.testing.assert_allclose(focus.measure_frames("TSTVAR", frames, chunk=2),
+                               [np.var(f) for f in frames], rtol=1e-12)
+
+
+def test_measure_frames_covers_every_frame_of_a_long_stack():
+    """More frames (20) than rows (10), in chunks of 3: every frame is its own measure(),
+    on the frame path (GDER) and the batched one (GLVN)."""
+    frames = np.random.default_rng(4).normal(50.0, 3.0, (20, 10, 12))
+    for code in ("GDER", "GLVN"):
+        np.testing.assert_allclose(focus.measure_frames(code, frames, chunk=3),
+                                   [measure(code, f) for f in frames], rtol=1e-12)
+
+
+def test_measure_frames_names_the_bad_field_and_value():
+    frames = np.random.default_rng(5).normal(50.0, 3.0, (6, 12, 12))
+    with pytest.raises(ConfigError, match=r"chunk.*0.*must be an integer >= 1"):
+        focus.measure_frames("GLVN", frames, chunk=0)
+    with pytest.raises(ValueError, match=r"frames: empty stack \(N = 0\)"):
+        focus.measure_frames("GLVN", np.ones((0, 5, 5)))
+    with pytest.raises(ValueError, match=r"frames\[0\]: empty array"):          # frames of 0 rows
+        focus.measure_frames("GLVN", np.ones((2, 0, 5)))
+    with pytest.raises(ValueError, match=r"frames\[0\]: unsupported dtype complex"):
+        focus.measure_frames("GLVN", np.ones((2, 4, 5), dtype=complex))
+    bad = frames.copy()
+    bad[4, 3, 3] = np.nan
+    with pytest.raises(ValueError, match=r"frames\[4:6\]: contains NaN"):
+        focus.measure_frames("GLVN", bad, chunk=2)          # the batched path names its chunk
+    with pytest.raises(ValueError, match=r"frames\[4:6\]: contains NaN"):
+        focus.measure_frames("GDER", bad, chunk=2)          # and so does the frame path
+
+
+def test_window_stack_checks_its_centres_and_windows():
+    img = np.arange(30 * 40, dtype=float).reshape(30, 40)
+    assert window_stack(img, [(5, 5)], 3).shape == (1, 3, 3)          # the smallest window
+    np.testing.assert_array_equal(window_stack(img, [(5, 6)], 3)[0], img[5:8, 4:7])
+    with pytest.raises(ValueError, match="size: window size 2 must be >= 3"):
+        window_stack(img, [(5, 5)], 2)
+    for bad, shape in (([1.0, 2.0, 3.0], r"\(1, 3\)"), (np.zeros((0, 2)), r"\(0, 2\)"),
+                       (np.zeros((2, 3)), r"\(2, 3\)")):
+        with pytest.raises(ValueError, match=rf"centers: expected finite \(K, 2\).*{shape} array$"):
+            window_stack(img, bad, 5)
+    with pytest.raises(ValueError, match=r"\(2, 2\) array with NaN/inf"):
+        window_stack(img, [(5, 5), (np.nan, 5)], 5)
+    # a window off one side only (the column, the row, past the right and the bottom edge)
+    for c in ((1, 15), (20, 1), (38, 15), (20, 28)):
+        with pytest.raises(ValueError, match=rf"centers\[1\] = \({c[0]:.1f}, {c[1]:.1f}\)"):
+            window_stack(img, [(20, 15), c], 5)
+
+
+def test_measure_windows_names_nan_inside_the_windows():
+    img = np.random.default_rng(6).normal(50.0, 3.0, (30, 40))
+    img[10, 10] = np.nan
+    with pytest.raises(ValueError, match=r"image \(inside the windows\): contains NaN"):
+        measure_windows("GLVN", img, [(10, 10)], size=5)
+    assert np.isfinite(measure_windows("GLVN", img, [(30, 20)], size=5)).all()   # NaN outside
