@@ -1,10 +1,13 @@
 """Focus-measure operators: reference formulations, analytic values, behaviour under blur."""
+import re
+
 import numpy as np
 import pytest
 from scipy import ndimage
 
 from estimators.focus import codes, get, measure, measure_windows
 from estimators.focus.reference import reference_measure, reference_windows
+from scenes.errors import ConfigError
 
 ALL = codes()
 SIGMAS = [0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0]
@@ -250,3 +253,36 @@ def test_in_focus_frame_scores_best_in_a_stack(code, gear_scene):
         v = np.array([measure_windows(code, x, centers).mean() for x in stack])
         best = np.argmin(v)
     assert best == 2, v
+
+
+# the smallest image each fixed-stencil operator takes, and the error one pixel short of it
+_MINIMUM = [("GRAS", 1, 2, "a horizontal difference"), ("TENG", 3, 3, "a 3x3 Sobel stencil"),
+            ("TENV", 3, 3, "a 3x3 Sobel stencil"), ("LAPE", 3, 3, "a 3x3 Laplacian"),
+            ("LAPV", 3, 3, "a 3x3 Laplacian"), ("LAPM", 3, 3, "a 3-px second difference"),
+            ("LAPD", 3, 3, "a 3x3 diagonal stencil"), ("BREN", 3, 3, "a 2-px step in both directions"),
+            ("CONT", 3, 3, "a 3x3 neighbourhood"), ("CURV", 3, 3, "a 3x3 neighbourhood"),
+            ("SFRQ", 2, 2, "forward differences"), ("VOLA", 1, 3, "a 2-px horizontal lag"),
+            ("DCTR", 8, 8, "one 8x8 DCT block"), ("DCTE", 8, 8, "one 8x8 DCT block")]
+
+
+@pytest.mark.parametrize("code,rows,cols,why", _MINIMUM)
+def test_each_operator_takes_its_smallest_image_and_names_what_is_short(code, rows, cols, why):
+
+    img = np.random.default_rng(1).normal(100.0, 10.0, (rows + 2, cols + 2))
+    assert np.isfinite(measure(code, img[:rows, :cols]))
+    for r, c in ((rows - 1, cols), (rows, cols - 1)):
+        if r < 1 or c < 1:
+            continue
+        with pytest.raises(ValueError, match=re.escape(f"image: {code} needs at least {rows}x{cols} px "
+                                                       f"({why}); got {r}x{c} px")):
+            measure(code, img[:r, :c])
+
+
+def test_hise_checks_its_bins_and_range_naming_the_value():
+
+    img = np.random.default_rng(2).normal(100.0, 10.0, (20, 20))
+    assert np.isfinite(measure("HISE", img, bins=2))                  # the fewest bins allowed
+    with pytest.raises(ConfigError, match=r"bins.*\b1\b.*must be an integer >= 2"):
+        measure("HISE", img, bins=1)
+    with pytest.raises(ConfigError, match=r"value_range.*\(5, 5\).*hi > lo"):
+        measure("HISE", img, value_range=(5, 5))
