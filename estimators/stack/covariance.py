@@ -55,8 +55,9 @@ def information(ref, z: float, J: np.ndarray, w: np.ndarray) -> np.ndarray:
 
 
 def noise_covariance(ref, z: float, A: np.ndarray | None = None,
-                     w: np.ndarray | None = None) -> np.ndarray:
-    """The (n, n) covariance of (z, du, dv[, phi]) from frame and model noise at z.
+                     w: np.ndarray | None = None, model: bool = True) -> np.ndarray:
+    """The (n, n) covariance of (z, du, dv[, phi]) from frame and model noise at z
+    (``model=False``: the frame's noise alone).
 
     ``g_i = J^T W r_i`` comes from the reference's projections (four basis
     functions' columns at z), so no pass over the pixels is needed; ``A``
@@ -82,5 +83,5 @@ def noise_covariance(ref, z: float, A: np.ndarray | None = None,
     Ainv = np.linalg.pinv(A)
     # the residuals hold the scan's mean level: brought to the frame's level at z plus the
     # model's own noise there
-    level = (ref.noise_level(zc) + ref.model_noise(zc)) / ref.noise_ratio
+    level = (ref.noise_level(zc) + (ref.model_noise(zc) if model else 0.0)) / ref.noise_ratio
     return Ainv @ (G.T @ G / ref.dof) @ Ainv * level

@@ -342,11 +342,11 @@ def frame_mask(ref: ReferenceStack, frame_shape: tuple, offset, phi: float = 0.0
     return (yu >= edge) & (yu <= W - 1 - edge) & (yv >= edge) & (yv <= H - 1 - edge)
 
 
-def _cost(ref, g, z, mask=None):
-    """(cost, r, J, w): weighted squared residual less the model noise's expected share."""
+def _cost(ref, g, z, mask, P):
+    """(cost, r, J, w): weighted squared residual less the model noise's expected share over
+    the ``P`` pixels weighted."""
     m, J, w = linearisation(ref, z, mask)
     r = g - m
-    P = w.size if mask is None else int(np.count_nonzero(mask))
     return float(w @ r ** 2) - P * ref.model_noise(z), r, J, w
 
 
@@ -391,8 +391,8 @@ def refine(ref: ReferenceStack, frame: np.ndarray, offset, z0: float | None = No
     g = src.sample(o, phi)
     if z0 is None:
         z = coarse_depth(ref, g, mask)
-    C, r, J, w = _cost(ref, g, z, mask)
-    P = w.size if mask is None else int(np.count_nonzero(mask))
+    P = ref.weights.size if mask is None else int(np.count_nonzero(mask))
+    C, r, J, w = _cost(ref, g, z, mask, P)
     converged, it = False, 0
     for it in range(1, max_iter + 1):
         A = information(ref, z, J, w)
@@ -407,7 +407,7 @@ def refine(ref: ReferenceStack, frame: np.ndarray, offset, z0: float | None = No
             o2 = o + rotation_matrix(phi) @ delta[1:3]
             phi2 = phi + float(delta[3]) if spin else 0.0
             g2 = src.sample(o2, phi2)
-            C2, r2, J2, w2 = _cost(ref, g2, z + delta[0], mask)
+            C2, r2, J2, w2 = _cost(ref, g2, z + delta[0], mask, P)
             if C2 <= C:
                 break
             delta = 0.5 * delta

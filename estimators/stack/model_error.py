@@ -47,8 +47,7 @@ def _skip_errors(ref, u, Y, counts, step):
         d = np.linalg.solve(A, J.T @ (w * E))
         # the noise in E: the skipped mean's (1 / count) and the prediction's (b G b / count)
         f = 1.0 / counts[j] + float(b @ G @ b) / np.mean(counts[keep])
-        frame = ref.noise_level(u[j]) / (ref.noise_level(u[j]) + ref.model_noise(u[j]))
-        zs.append(u[j]), ds.append(d), vs.append(np.diag(noise_covariance(ref, u[j], A)) * frame * f)
+        zs.append(u[j]), ds.append(d), vs.append(np.diag(noise_covariance(ref, u[j], A, model=False)) * f)
     return np.array(zs), np.array(ds), np.array(vs)
 
 

@@ -61,10 +61,6 @@ class ReferenceStack:
         The fit's residuals on the box: samples of the scan's noise.
     dof : int
         N - (K - 2), the residuals' degrees of freedom (two end conditions).
-    gram_inv : (K, K) ndarray
-        The coefficients' covariance per unit noise (:func:`natural_fit`): a
-        fitted value's variance at z is ``noise * h(z)``,
-        ``h(z) = b(z) gram_inv b(z)^T``.
     z_range : (lo, hi)
         The stage positions the scan covers (um).
     frame_shape : (H, W)
@@ -75,8 +71,10 @@ class ReferenceStack:
     level_basis, level_coef : UniformCubicBasis, (K_l,) ndarray
         The same ratio along z (:meth:`noise_level`): each residual image's
         over its expected share, fitted with knots four times the model's apart.
-    level_gram : (K, K) ndarray or None
-        :attr:`noise_gram` with each scan frame at its level.
+    noise_gram : (K, K) ndarray
+        Q: the coefficients' noise covariance in units of the noise model's
+        variance, ``S diag(rho(z_i)) S^T`` with S the fit's smoother
+        (coefficients = S frames): each scan frame's noise at its own level.
     noise_spread : float
         Relative standard deviation of one residual image's weighted mean
         square about the noise's level at its z (:meth:`noise_level`, its
@@ -118,7 +116,6 @@ class ReferenceStack:
     noise: tuple
     residuals: np.ndarray
     dof: int
-    gram_inv: np.ndarray
     z_range: tuple
     frame_shape: tuple
     noise_ratio: float
@@ -135,7 +132,7 @@ class ReferenceStack:
     spin_arms: np.ndarray | None = None
     level_basis: UniformCubicBasis | None = None
     level_coef: np.ndarray | None = None
-    level_gram: np.ndarray | None = None
+    noise_gram: np.ndarray | None = None
 
     @property
     def box_shape(self) -> tuple:
@@ -197,24 +194,13 @@ class ReferenceStack:
 
     def noise_level(self, z: float, derivative: int = 0) -> float:
         """rho(z): a frame's noise variance at z over the noise model's (or d rho / dz), from
-        the scan's residuals; ``noise_ratio`` where no level was fitted.
+        the scan's residuals.
 
         A transparent object's Monte Carlo noise, and its intensities, change through
-        focus, and so does this level (on the rendered scans by 1.8x end to end): taken at
-        the scan's mean it would misstate every standard error by that factor."""
-        if self.level_coef is None:
-            return float(self.noise_ratio) if derivative == 0 else 0.0
-        zc = self.clamp(z)
-        return float(self.level_basis.values(zc, derivative)[0] @ self.level_coef)
-
-    @property
-    def noise_gram(self) -> np.ndarray:
-        """Q (K, K): the coefficients' noise covariance in units of the noise model's variance,
-        ``S diag(rho(z_i)) S^T`` with S the fit's smoother (coefficients = S frames): each
-        scan frame's noise at its own level. Without a fitted level, ``noise_ratio G``."""
-        if self.level_gram is None:
-            return self.noise_ratio * self.gram_inv
-        return self.level_gram
+        focus, and so does this level (on the tilted gear's rendered scan by 1.5x end to
+        end over the box): taken at the scan's mean it would misstate every standard error
+        by up to that factor."""
+        return float(self.level_basis.values(self.clamp(z), derivative)[0] @ self.level_coef)
 
     def model_noise(self, z: float, derivative: int = 0) -> float:
         """q(z) = b(z) Q b(z)^T: the model image's noise variance at z over the noise model's
@@ -224,10 +210,11 @@ class ReferenceStack:
         share, which over a box of 10^5 pixels is ten times the estimates' noise; a share
         taken as ``h(z)`` times one level would leave that slope wrong where the level
         changes."""
-        b = self.basis.values(self.clamp(z))[0]
+        zc = self.clamp(z)
+        b = self.basis.values(zc)[0]
         if derivative == 0:
             return float(b @ self.noise_gram @ b)
-        return float(2 * self.basis.values(self.clamp(z), 1)[0] @ self.noise_gram @ b)
+        return float(2 * self.basis.values(zc, 1)[0] @ self.noise_gram @ b)
 
 
 def _knots(z: np.ndarray, knot_step: float | None) -> UniformCubicBasis:
@@ -388,7 +375,7 @@ def build_reference(frames, stage_z, *, knot_step: float | None = None, margin_p
     level_basis, level_coef = _noise_level(basis, z, q / np.where(ok, 1 - hii, 1.0), ok)
     rho = level_basis.values(np.clip(z, *basis.domain)) @ level_coef
     smoother = gram_inv @ B.T                            # coefficients = smoother @ frames
-    level_gram = (smoother * rho) @ smoother.T
+    noise_gram = (smoother * rho) @ smoother.T
     share = (q / (rho * (1 - hii)))[ok]
     # the level's spline took k of the m positions' samples: their spread about it is short
     m_pos, k_lev = np.unique(np.round(z[ok], 6)).size, level_basis.size - 2
@@ -419,13 +406,13 @@ def build_reference(frames, stage_z, *, knot_step: float | None = None, margin_p
                           coef_du=du, coef_dv=dv, noise=noise,
                           centre=None if centre is None else (float(centre[0]), float(centre[1])),
                           coef_dphi=dphi,
-                          residuals=rbox.astype(np.float32), dof=int(dof), gram_inv=gram_inv,
+                          residuals=rbox.astype(np.float32), dof=int(dof),
                           z_range=(float(z.min()), float(z.max())), frame_shape=(H, W),
                           noise_ratio=ratio, noise_spread=spread_share,
                           gradient_noise=gnoise, weights=w, projections=proj,
                           grid_z=np.linspace(*basis.domain, basis.n + 1),
                           support=support.ravel(), spin_arms=arms,
-                          level_basis=level_basis, level_coef=level_coef, level_gram=level_gram)
+                          level_basis=level_basis, level_coef=level_coef, noise_gram=noise_gram)
     ref.grid = basis.values(ref.grid_z) @ ref.coef
     ref.model_error = interpolation_error(ref, fbox, z)
     return ref
