@@ -13,6 +13,12 @@
     simbench ablate SPEC.toml         grid over estimator and scenario settings
     simbench main                     the README's main job: the small default
                                       experiment end to end; prints its report's path
+    simbench suites                   list the shipped regression suites
+    simbench baseline SUITE --estimator SPEC --out FILE.json
+                                      record an estimator's per-frame errors on a suite
+    simbench regress SUITE --baseline FILE.json [--estimator SPEC] [--out DIR]
+                                      rerun and compare: better / same / worse per metric
+                                      and scene; exit status 1 on any regression
 
 Bad input ends with exit status 2 and a one-line reason naming the field and the value;
 Ctrl-C with status 130 and a line saying how far the command got (renders resume).
@@ -175,7 +181,65 @@ def build_parser() -> argparse.ArgumentParser:
     ab.add_argument("--workers", type=int, default=2, help="estimator processes")
     ab.add_argument("--click-seeds", type=int, default=None, help="runs per setting, one per "
                     "seed of the simulated clicks (default: the experiment's click seeds)")
+    sub.add_parser("suites", help="list the shipped regression suites: name and description",
+                   description="The regression suites shipped with the bench (simbench/suites); "
+                   "any of them, or a TOML file of the same form, is a SUITE argument.")
+    bl = sub.add_parser("baseline", help="record an estimator's run on a regression suite",
+                        description="Render (cached) each scene of SUITE, run the estimator once per "
+                        "click seed and write its per-frame errors and scores to FILE: a baseline "
+                        "for simbench regress, small enough to commit.")
+    bl.add_argument("suite", help="a suite TOML file or a shipped suite's name (simbench suites)")
+    bl.add_argument("--estimator", required=True, help="package.module:Class")
+    bl.add_argument("--options", default="{}", help="estimator options as JSON")
+    bl.add_argument("--out", required=True, type=Path, help="the baseline file to write (.json)")
+    bl.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="dataset cache")
+    bl.add_argument("--workers", type=int, help="render processes, 0 = one per core (default: "
+                    "the scenarios')")
+    rg = sub.add_parser("regress", help="rerun an estimator on a suite and compare with a baseline",
+                        description="Rerun the estimator on the suite's (cached, identical) frames, "
+                        "compare it with the baseline per frame, and print one table: better / same / "
+                        "worse per metric and scene, with the change and its interval. Writes "
+                        "regress.md and regress.json to --out. Exit status 1 on any regression or "
+                        "missed floor, 0 otherwise; 2 on a baseline of another suite or other frames.")
+    rg.add_argument("suite", help="a suite TOML file or a shipped suite's name")
+    rg.add_argument("--baseline", required=True, type=Path, help="a file simbench baseline wrote")
+    rg.add_argument("--estimator", help="package.module:Class (default: the baseline's)")
+    rg.add_argument("--options", help="estimator options as JSON (default: the baseline's, when "
+                    "--estimator is not given; else none)")
+    rg.add_argument("--out", type=Path, help="directory for regress.md and regress.json (default: "
+                    "runs/regress/SUITE-BASELINE_NAME)")
+    rg.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="dataset cache")
+    rg.add_argument("--workers", type=int, help="render processes, 0 = one per core (default: "
+                    "the scenarios')")
     return p
+
+
+def _cmd_baseline(args) -> int:
+    from simbench.regression import load_suite, record, write_baseline
+    suite = load_suite(args.suite)
+    rec = record(args.estimator, suite, options=_options(args.options), cache=args.cache,
+                 workers=args.workers, progress=True)
+    path = write_baseline(rec, args.out)
+    failed = [f"{k}: {v['failed']}" for k, v in rec["scenes"].items() if v.get("failed")]
+    print(f"baseline: {path} ({len(rec['scenes'])} scenes x {suite.click_seeds} click seeds"
+          + (f"; the estimator could not run {'; '.join(failed)}" if failed else "") + ")")
+    return 0
+
+
+def _cmd_regress(args) -> int:
+    from simbench.regression import exit_status, load_suite, regress, to_markdown
+    suite = load_suite(args.suite)
+    options = _options(args.options) if args.options is not None else None
+    report = regress(args.estimator, suite, args.baseline, options=options, cache=args.cache,
+                     workers=args.workers, progress=True)
+    out = args.out or DEFAULT_OUT / "regress" / f"{suite.name}-{args.baseline.stem}"
+    out.mkdir(parents=True, exist_ok=True)
+    text = to_markdown(report)
+    (out / "regress.md").write_text(text)
+    (out / "regress.json").write_text(json.dumps(report, indent=1, default=float))
+    print(text)
+    print(f"regress: {out / 'regress.md'}")
+    return exit_status(report)
 
 
 def _load(args):
@@ -375,6 +439,17 @@ def _dispatch(args) -> int:
         return 0
     if args.command == "info":
         return _cmd_info(args)
+    if args.command == "baseline":
+        return _cmd_baseline(args)
+    if args.command == "regress":
+        return _cmd_regress(args)
+    if args.command == "suites":
+        from simbench.regression import list_suites, load_suite
+        print("shipped regression suites (a SUITE argument of baseline and regress): name, then "
+              "description")
+        for name in list_suites():
+            print(f"{name:10s} {load_suite(name).description}")
+        return 0
     if args.command == "presets":
         from scenes.scenario import list_presets, preset_path
         import tomllib

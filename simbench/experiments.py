@@ -38,7 +38,8 @@ _TILTED_CALIBRATION = {"preset": "calibration",
                        "sample": {"orientation_deg": [-2.2081, 2.1893, -0.6422]}}
 
 __all__ = ["EXPERIMENTS", "Experiment", "run_experiment", "cached_dataset", "list_experiments",
-           "report_run", "experiment_datasets", "RENDER_SEED_STRIDE"]
+           "report_run", "experiment_datasets", "RENDER_SEED_STRIDE", "merge_tables",
+           "scenario_from_spec", "dataset_name", "scored_run"]
 
 
 def cached_dataset(scenario: Scenario, cache: Path, workers: int | None = None, progress: bool = True):
@@ -49,11 +50,10 @@ def cached_dataset(scenario: Scenario, cache: Path, workers: int | None = None, 
     frame-shaping code or to Mitsuba's version renders anew.
     """
     from .dataset import Dataset, DatasetError, field_differences
-    from .provenance import dataset_key, process_renderer
+    from .provenance import process_renderer
     from .render import render_dataset
     renderer = process_renderer()
-    key = dataset_key(scenario.to_dict(), renderer)
-    root = Path(cache) / "datasets" / f"{scenario.name}-{key}"
+    root = Path(cache) / "datasets" / dataset_name(scenario)
     if (root / "manifest.json").is_file():
         try:
             ds = Dataset(root)
@@ -86,20 +86,29 @@ class Experiment:
     render_seeds: int = 2                    # renders of the datasets: seeds of their noise
 
 
-def _merge(base: dict, over: dict) -> dict:
+def merge_tables(base: dict, over: dict) -> dict:
     """``over`` on ``base``, tables merged at every depth (values replace)."""
     out = dict(base)
     for k, v in over.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        out[k] = merge_tables(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
     return out
 
 
-def _scenario(spec: dict) -> Scenario:
+def scenario_from_spec(spec: dict) -> Scenario:
+    """The scenario of a spec: a whole scenario table, or ``{"preset": name, ...}`` with
+    overrides merged onto the preset's tables (:func:`merge_tables`)."""
     spec = dict(spec)
     if "preset" in spec:
         sc = load_scenario(spec.pop("preset"))
-        return scenario_from_dict(_merge(sc.source, spec), base_dir=sc.base_dir)
+        return scenario_from_dict(merge_tables(sc.source, spec), base_dir=sc.base_dir)
     return scenario_from_dict(spec)
+
+
+def dataset_name(scenario: Scenario) -> str:
+    """The cache folder name of ``scenario``'s dataset: its name and its key
+    (:func:`simbench.provenance.dataset_key`, the scenario and the renderer)."""
+    from .provenance import dataset_key, process_renderer
+    return f"{scenario.name}-{dataset_key(scenario.to_dict(), process_renderer())}"
 
 
 _SMALL = {"camera": {"width": 320, "height": 240}, "optics": {"magnification": 50.0}}
@@ -233,7 +242,7 @@ def experiment_datasets(ex: Experiment, cache: Path, workers=None, progress: boo
     """
     from . import harness
     from estimators.protocol import load_estimator
-    cal_sc = _with_render_seed(_scenario(cal_spec or ex.calibration), render)
+    cal_sc = _with_render_seed(scenario_from_spec(cal_spec or ex.calibration), render)
     cal_ds = cached_dataset(cal_sc, Path(cache), workers, progress)
     spec = seq_spec or ex.sequence
     placer = load_estimator(ex.placement or ex.estimator,
@@ -246,7 +255,7 @@ def experiment_datasets(ex: Experiment, cache: Path, workers=None, progress: boo
             spec = _centre_sequence_on(spec, 0.5 * (lo + hi))
         except ConfigError:
             pass        # these frames defeat the placement estimator: keep the preset's centre
-    seq_sc = _with_render_seed(_scenario(spec), render)
+    seq_sc = _with_render_seed(scenario_from_spec(spec), render)
     seq_ds = cached_dataset(seq_sc, Path(cache), workers, progress)
     return cal_sc, cal_ds, seq_sc, seq_ds
 
@@ -264,22 +273,38 @@ class _Run:
     diag: dict
 
 
-def _one_run(ex: Experiment, cal_run, cal_ds, seq_sc, seq_ds, click_seed: int, run: str,
-             progress: bool) -> _Run:
+def scored_run(est, cal_run, cal_ds, seq_sc, seq_ds, click_seed: int, *,
+               relative_feature_depth: bool = False, progress: bool = False):
+    """One run of a fresh estimator ``est``: calibrate on ``cal_run`` with the clicks of
+    ``click_seed + 1``, track ``seq_ds`` with those of ``click_seed``, score.
+
+    A periodic stage program is scored per cycle; per-feature depths are scored in the
+    range the estimator itself reports (:func:`simbench.harness.estimator_range`).
+    Returns ``(result, scores, errors)``, the result's ``calibration`` set to what
+    ``calibrate`` reported.
+    """
     from dataclasses import replace
     from . import harness
-    from estimators.protocol import load_estimator
-    est = load_estimator(ex.estimator, **ex.estimator_options)
     cal_info = est.calibrate(replace(cal_run, clicks=harness.simulate_clicks(
         cal_ds, 0, seed=click_seed + 1)))
     result = harness.track(est, seq_ds, calibration=None, seed=click_seed, progress=progress)
     result.calibration = cal_info
     st = seq_sc.stage
     period = st["period_s"] * seq_sc.fps if st.get("kind") in ("sine", "triangle") else None
-    in_range = harness.estimator_range(est, result)
     scores, errors = harness.score_with_errors(result, seq_ds, None, period_frames=period,
-                                               feature_in_range=in_range,
-                                               feature_depth_relative=ex.relative_feature_depth)
+                                               feature_in_range=harness.estimator_range(est, result),
+                                               feature_depth_relative=relative_feature_depth)
+    return result, scores, errors
+
+
+def _one_run(ex: Experiment, cal_run, cal_ds, seq_sc, seq_ds, click_seed: int, run: str,
+             progress: bool) -> _Run:
+    from estimators.protocol import load_estimator
+    est = load_estimator(ex.estimator, **ex.estimator_options)
+    result, scores, errors = scored_run(est, cal_run, cal_ds, seq_sc, seq_ds, click_seed,
+                                        relative_feature_depth=ex.relative_feature_depth,
+                                        progress=progress)
+    cal_info = result.calibration
     diag = _diagnostics(result, seq_ds, cal_ds, est)
     scores["diagnostics"] = diag
     return _Run(run, est, cal_info, result, scores, errors, diag)

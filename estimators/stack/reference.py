@@ -376,7 +376,7 @@ def build_reference(frames, stage_z, *, knot_step: float | None = None, margin_p
     rho = level_basis.values(np.clip(z, *basis.domain)) @ level_coef
     smoother = gram_inv @ B.T                            # coefficients = smoother @ frames
     noise_gram = (smoother * rho) @ smoother.T
-    share = (q / (rho * (1 - hii)))[ok]
+    share = q[ok] / (rho[ok] * (1 - hii[ok]))            # (a lone frame, h_ii = 1, left out)
     # the level's spline took k of the m positions' samples: their spread about it is short
     m_pos, k_lev = np.unique(np.round(z[ok], 6)).size, level_basis.size - 2
     spread_share = float(np.std(share)) * np.sqrt(m_pos / max(m_pos - k_lev, 1))

@@ -74,13 +74,13 @@ def test_nested_scenario_axis_sets_a_nested_key():
     with pytest.raises(ConfigError, match="render.spp"):
         _with(base, "render.spp.x", 1)
     # the scenario accepts what the axis made
-    sc = E._scenario(_with({"preset": "calibration"}, "render.integrator_options.split_min_r", 0.3))
+    sc = E.scenario_from_spec(_with({"preset": "calibration"}, "render.integrator_options.split_min_r", 0.3))
     assert sc.to_dict()["render"]["integrator_options"]["split_min_r"] == 0.3
 
 
 def test_overrides_merge_tables_at_every_depth():
     """An override of one integrator option keeps a preset's others (and its render table)."""
-    from simbench.experiments import _merge
+    from simbench.experiments import merge_tables as _merge
     base = {"render": {"spp": 48, "integrator_options": {"rings": 96, "pilot_stride": 16}}, "seed": 1}
     out = _merge(base, {"render": {"integrator_options": {"rings": 128}}, "seed": 2})
     assert out == {"render": {"spp": 48, "integrator_options": {"rings": 128, "pilot_stride": 16}},
