@@ -1,0 +1,127 @@
+"""The wave model on a scenario: frames relative to the background, the stage's focal shift,
+datasets in the ray renderer's format, and the comparison functions of the cross-check."""
+import numpy as np
+import pytest
+
+from scenes.errors import ConfigError
+from simbench.experiments import scenario_from_spec
+from simbench.wave.compare import (bright_side, focus_curves, peak_position, plane_correlation,
+                                   radial_profile, spearman)
+from simbench.wave.stack import WaveSettings, object_grid, wave_frames
+
+TINY = {"camera": {"width": 96, "height": 72}, "optics": {"magnification": 20.0},
+        "render": {"camera_noise": False}}
+FAST = WaveSettings(directions=4, dz_um=0.4, guard_um=4.0, supersample=2)
+
+
+@pytest.fixture(scope="module")
+def scan():
+    sc = scenario_from_spec({"preset": "calibration", "frames": 27, **TINY})
+    frames = [0, 1, 13]
+    imgs, info = wave_frames(sc, frames, FAST)
+    return sc, frames, imgs, info
+
+
+def test_frames_are_relative_to_the_background_on_the_cameras_pixels(scan):
+    sc, frames, imgs, info = scan
+    assert imgs.shape == (3, 72, 96)
+    # the corners are 10 um from a gear of radius 9 um: background, to 2 %
+    for img in imgs:
+        assert abs(np.median(img[:6, :6]) - 1.0) < 0.02
+    assert imgs[2].std() > imgs[0].std() * 0 and np.isfinite(imgs).all()
+    assert info["slices"] == int(np.ceil((11.2 + FAST.top_margin_um) / FAST.dz_um - 1e-9))
+
+
+def test_each_stage_step_moves_the_focal_plane_by_the_axial_scale(scan):
+    """The object rides the stage, the focal plane in the medium moves by (1 - k) of it:
+    relative to the object the focus moves by k per um of stage (k = n_medium / n_immersion,
+    0.878). The wave model's distances below the exit plane step by exactly that."""
+    sc, frames, imgs, info = scan
+    p = sc.poses()
+    k = sc.microscope.optics.axial_scale
+    d = np.asarray(info["deltas_um"])
+    np.testing.assert_allclose(d[1] - d[0], k * (p.stage_z[frames[1]] - p.stage_z[frames[0]]), rtol=1e-9)
+    np.testing.assert_allclose(d[2] - d[0], k * (p.stage_z[frames[2]] - p.stage_z[frames[0]]), rtol=1e-9)
+
+
+def test_the_grid_holds_the_camera_field_with_its_guard():
+    sc = scenario_from_spec({"preset": "calibration", "frames": 27, **TINY})
+    grid, crop = object_grid(sc.microscope, 4.0)
+    s = sc.microscope.um_per_px
+    assert grid.nx >= 96 + 2 * 4.0 / s and grid.ny >= 72 + 2 * 4.0 / s
+    # the camera's pixel (u, v) sits at world x = (u - c_u) s on the grid
+    cu, cv = sc.microscope.camera.center
+    assert grid.x0 + crop[1].start * s == pytest.approx(-cu * s)
+    assert grid.y0 + crop[0].start * s == pytest.approx(-cv * s)
+
+
+def test_frames_that_rotate_the_object_are_refused():
+    sc = scenario_from_spec({"preset": "rotate-and-translate", "frames": 8, **TINY})
+    with pytest.raises(ConfigError, match="one pose"):
+        wave_frames(sc, None, FAST)
+    with pytest.raises(ConfigError, match="wave.dz_um"):
+        WaveSettings(dz_um=0.0)
+
+
+def test_a_wave_dataset_reads_like_a_rendered_one(tmp_path):
+    """Format, ground truth and cache: the frames through the camera model, the ground truth
+    the ray renderer's frame_truth gives, the renderer named "wave" with its settings, and a
+    second call served from the cache."""
+    from simbench.render import frame_truth
+    from simbench.wave.dataset import cached_wave_dataset
+    sc = scenario_from_spec({"preset": "calibration", "frames": 6, **TINY,
+                             "stage": {"kind": "calibration", "low": -2.0, "high": 2.0, "cycles": 1,
+                                       "shape": "linear"}})
+    ds = cached_wave_dataset(sc, tmp_path, FAST)
+    assert len(ds) == 6 and ds.frame(0).dtype == np.uint16 and not ds.verify()
+    assert ds.manifest["renderer"]["engine"] == "wave" and ds.manifest["renderer"]["settings"]["directions"] == 4
+    assert "-wave-" in ds.root.name
+    ft = frame_truth(sc, sc.poses(), 3)
+    np.testing.assert_allclose(ds.frame_truth(3).feature_uv, ft.feature_uv)
+    np.testing.assert_allclose(ds.ground_truth.stage_z, sc.poses().stage_z)
+    # noise off: the frame is the relative image times the background's electrons, clipped at
+    # the full well, in ADU, rounded (the bright caustics saturate)
+    cam = sc.microscope.camera
+    img, _ = wave_frames(sc, [3], FAST)
+    e = np.minimum(img[0] * cam.background_electrons, cam.full_well_e)
+    np.testing.assert_allclose(ds.frame(3), np.clip(np.rint(e / cam.gain_e_per_adu), 0, cam.max_adu), atol=1.0)
+    mtime = (ds.root / "manifest.json").stat().st_mtime
+    again = cached_wave_dataset(sc, tmp_path, FAST)
+    assert again.root == ds.root and (ds.root / "manifest.json").stat().st_mtime == mtime
+
+
+def test_the_comparison_functions_on_known_cases():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(3, 10, 12))
+    np.testing.assert_allclose(plane_correlation(a, 2 * a + 1), 1.0)
+    np.testing.assert_allclose(plane_correlation(a, -a, region=(2, 8, 1, 9)), -1.0)
+    assert spearman(np.arange(6.0), np.arange(6.0) ** 3) == pytest.approx(1.0)
+    z = np.linspace(-3, 3, 13)
+    assert peak_position(z, -(z - 0.37) ** 2) == pytest.approx(0.37)
+    assert peak_position(z, z) == pytest.approx(3.0)                  # at the end: the sample
+    yy, xx = np.mgrid[:101, :101]
+    r = np.hypot(xx - 50.0, yy - 40.0)
+    prof = radial_profile(np.exp(-(r - 20.0) ** 2 / 8.0), (50.0, 40.0), [10.0, 20.0, 30.0])
+    assert prof[1] > 0.95 and prof[0] < 1e-4 and prof[2] < 1e-4
+    assert bright_side([1.0, 2.0, 3.0], [0.0, 0.0, 1.0], 2.5) == "outside"
+    assert bright_side([1.0, 2.0, 3.0], [1.0, 0.0, 0.0], 2.5) == "inside"
+    f = focus_curves(np.stack([np.ones((20, 20)), a[0, :, :10].repeat(2, 0).repeat(2, 1)]), codes=("GLVN",))
+    assert f["GLVN"][0] == 0.0 and f["GLVN"][1] > 0
+    with pytest.raises(ConfigError):
+        plane_correlation(a, a[:2])
+
+
+def test_the_cli_renders_a_wave_dataset(tmp_path, capsys):
+    """simbench render --engine wave: the dataset of a scenario file (the calibration preset
+    at 96x72), its summary printed."""
+    from scenes.scenario import preset_path
+    from simbench.cli import main
+    from simbench.dataset import Dataset
+    sc = tmp_path / "s.toml"
+    sc.write_text(preset_path("calibration").read_text()
+                  + "\n[camera]\nwidth = 96\nheight = 72\n[optics]\nmagnification = 20.0\n")
+    assert main(["render", str(sc), "--out", str(tmp_path / "ds"), "--frames", "3", "--engine", "wave",
+                 "--directions", "2", "--quiet"]) == 0
+    ds = Dataset(tmp_path / "ds")
+    assert len(ds) == 3 and ds.manifest["renderer"]["engine"] == "wave"
+    assert "3 frames, 96x72 px" in capsys.readouterr().out

@@ -1,0 +1,292 @@
+"""The ray renderer against the wave model on the same scan: results/wave/README.md.
+
+    .venv/bin/python tools/wave_crosscheck.py [--directions 64] [--out results/wave]
+
+Renders (cached) the global experiment's calibration scan and triangle
+sequence (640x480, the flat gear on its slide) with both engines, the ray
+renderer's from the experiment's cache entries and the wave model's
+(simbench.wave) through the same camera, then compares them: the per-plane
+image correlation over the gear (beside the ray renderer's own up- against
+down-scan correlation, its noise ceiling), the GDER and GLVN focus curves
+(Spearman correlation, peak positions), the Becke line at the bore, the
+global and the stack estimator scored on each engine's frames (and calibrated
+on the ray frames, tracked on the wave frames), and the wave model's own
+convergence in its directions and its slice thickness. Writes the report and
+its figures; every number in it comes from this run.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _rel(ds, idx):
+    """Frames relative to the unobstructed background (ADU over the background's ADU)."""
+    cam = ds.microscope.camera
+    bg = cam.background_electrons / cam.gain_e_per_adu
+    return np.stack([ds.frame(i).astype(float) / bg for i in idx])
+
+
+def _object_box(ds, margin_px=40):
+    uv = ds.frame_truth(0).feature_uv
+    W, H = ds.microscope.camera.width, ds.microscope.camera.height
+    c0, r0 = np.floor(uv.min(0)).astype(int) - margin_px
+    c1, r1 = np.ceil(uv.max(0)).astype(int) + margin_px
+    return max(r0, 0), min(r1, H), max(c0, 0), min(c1, W)
+
+
+def _scores(est_spec, cal_ds, seq_ds, seq_sc, seeds=(0, 1)):
+    from estimators.protocol import load_estimator
+    from simbench import harness
+    from simbench.experiments import scored_run
+    from simbench.runs import headline
+    cal_run = harness.calibration_run(cal_ds)
+    rows = []
+    for c in seeds:
+        _, scores, _ = scored_run(load_estimator(est_spec), cal_run, cal_ds, seq_sc, seq_ds, c)
+        rows.append(headline(scores))
+    return rows
+
+
+def _convergence(cal_sc, settings, planes):
+    """Image and focus-curve changes of the wave model on a few planes: directions M/2 and 2M
+    against M, slices of dz/2 against dz."""
+    from dataclasses import replace
+    from simbench.wave.compare import focus_curves
+    from simbench.wave.stack import wave_frames
+    base, _ = wave_frames(cal_sc, planes, settings)
+    out = {}
+    variants = {"directions / 2": replace(settings, directions=settings.directions // 2),
+                "directions x 2": replace(settings, directions=settings.directions * 2),
+                "dz / 2": replace(settings, dz_um=settings.dz_um / 2)}
+    fb = focus_curves(base)
+    for name, s in variants.items():
+        t = time.perf_counter()
+        img, _ = wave_frames(cal_sc, planes, s)
+        fv = focus_curves(img)
+        out[name] = {"rms_change_of_image_sd": float(np.sqrt(((img - base) ** 2).mean()) / base.std()),
+                     "max_focus_change": {c: float(np.max(np.abs(fv[c] / fb[c] - 1))) for c in fv},
+                     "seconds": time.perf_counter() - t}
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--directions", type=int, default=64, help="condenser plane waves")
+    ap.add_argument("--out", type=Path, default=ROOT / "results" / "wave")
+    ap.add_argument("--cache", type=Path, default=ROOT / "cache")
+    ap.add_argument("--no-convergence", action="store_true", help="skip the convergence runs")
+    args = ap.parse_args(argv)
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from simbench.experiments import cached_dataset, scenario_from_spec
+    from simbench.wave.compare import (bright_side, focus_curves, peak_position, plane_correlation,
+                                       radial_profile, spearman)
+    from simbench.wave.dataset import cached_wave_dataset
+    from simbench.wave.stack import WaveSettings
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    settings = WaveSettings(directions=args.directions)
+    cal_sc = scenario_from_spec({"preset": "calibration"})
+    seq_sc = scenario_from_spec({"preset": "global-triangle", "stage": {"center": 8.8}})
+    t0 = time.perf_counter()
+    ray_cal, ray_seq = cached_dataset(cal_sc, args.cache), cached_dataset(seq_sc, args.cache)
+    t1 = time.perf_counter()
+    wave_cal = cached_wave_dataset(cal_sc, args.cache, settings, progress=True)
+    t2 = time.perf_counter()
+    wave_seq = cached_wave_dataset(seq_sc, args.cache, settings, progress=True)
+    t3 = time.perf_counter()
+    z = np.asarray(ray_cal.stage_log.stage_z)
+    up = np.arange(int(np.argmax(z)) + 1)                   # the up-scan: frames 0 .. top
+    down = np.array([int(np.flatnonzero(np.isclose(z, z[i]))[-1]) for i in up])
+    box = _object_box(ray_cal)
+    R_up, R_down, W_up = _rel(ray_cal, up), _rel(ray_cal, down), _rel(wave_cal, up)
+    corr = plane_correlation(R_up, W_up, box)
+    ceil = plane_correlation(R_up, R_down, box)
+    same = down != up                                       # the top frame has no partner
+    # where the difference lives: the same correlation after a Gaussian low-pass of both stacks
+    from scipy.ndimage import gaussian_filter
+    lowpass = {}
+    for sig_um in (0.25, 0.5, 1.0):
+        sg = sig_um / ray_cal.microscope.um_per_px
+        lp = lambda st: gaussian_filter(st, (0, sg, sg))  # noqa: E731
+        lr, lw = lp(R_up), lp(W_up)
+        lowpass[sig_um] = {"median": float(np.median(plane_correlation(lr, lw, box))),
+                           "ceiling_median": float(np.median(plane_correlation(lr, lp(R_down), box)[same]))}
+    fr, fw, fd = focus_curves(R_up), focus_curves(W_up), focus_curves(R_down)
+    curves = {c: {"spearman_wave_ray": spearman(fr[c], fw[c]), "spearman_ray_up_down": spearman(fr[c], fd[c]),
+                  "peak_ray_um": peak_position(z[up], fr[c]), "peak_wave_um": peak_position(z[up], fw[c])}
+              for c in fr}
+    # Becke's line at the bore (water inside r < bore, IP-L outside), top face +- 1.5 um
+    gt = ray_cal.ground_truth
+    top = ray_cal.model.feature_points[:, 2].max()
+    depth_top = top + gt.t[up, 2] - gt.focal_z[up]            # top face above the focal plane
+    s = ray_cal.microscope.um_per_px
+    bore = ray_cal.model.info["bore_radius"]
+    centre = ray_cal.frame_truth(0).feature_uv.mean(0)
+    radii = np.linspace(bore - 1.2, bore + 1.2, 49) / s
+    becke = {}
+    for label, d in (("focus 1.5 um above the top face", -1.5), ("focus 1.5 um below the top face", 1.5)):
+        i = int(np.argmin(np.abs(depth_top - d)))
+        pr, pw = radial_profile(R_up[i], centre, radii), radial_profile(W_up[i], centre, radii)
+        becke[label] = {"frame": int(up[i]), "depth_um": float(depth_top[i]), "ray": bright_side(radii * s, pr, bore),
+                        "wave": bright_side(radii * s, pw, bore), "profiles": (pr, pw)}
+    # the estimators on each engine's frames
+    ests = {"global": "estimators.paper:GlobalDepthEstimator", "stack": "estimators.stack:StackEstimator"}
+    scores = {}
+    for name, spec in ests.items():
+        scores[name] = {"ray": _scores(spec, ray_cal, ray_seq, seq_sc),
+                        "wave": _scores(spec, wave_cal, wave_seq, seq_sc),
+                        "ray scan, wave sequence": _scores(spec, ray_cal, wave_seq, seq_sc)}
+    conv = {} if args.no_convergence else _convergence(cal_sc, settings, up[::6])
+    t4 = time.perf_counter()
+
+    # figures
+    pick = up[::9]
+    fig, ax = plt.subplots(2, len(pick), figsize=(2.6 * len(pick), 4.6))
+    r0, r1, c0, c1 = box
+    for k, i in enumerate(pick):
+        for row, (name, st) in enumerate((("ray", R_up), ("wave", W_up))):
+            a = ax[row, k]
+            a.imshow(st[int(np.flatnonzero(up == i)[0])][r0:r1, c0:c1], cmap="gray", vmin=0.4, vmax=1.6)
+            a.set_xticks([]), a.set_yticks([])
+            a.set_title(f"{name}, stage z {z[i]:+.1f} um", fontsize=8)
+    fig.suptitle("The same calibration scan: ray renderer (top) and wave model (bottom), relative to the "
+                 "background, 0.4-1.6", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out / "side_by_side.png", dpi=90)
+    plt.close(fig)
+    fig, ax = plt.subplots(1, 3, figsize=(14, 3.8))
+    for a, c in zip(ax[:2], ("GDER", "GLVN")):
+        for name, f, st in (("ray, up", fr[c], "-"), ("ray, down", fd[c], ":"), ("wave", fw[c], "-")):
+            a.plot(z[up], f / f.max(), st, label=name)
+        a.set_xlabel("stage z (um)"), a.set_ylabel(f"{c} / its maximum"), a.legend(fontsize=8)
+        a.set_title(f"{c}: Spearman {curves[c]['spearman_wave_ray']:.2f}, peaks {curves[c]['peak_ray_um']:+.1f} "
+                    f"/ {curves[c]['peak_wave_um']:+.1f} um", fontsize=9)
+    ax[2].plot(z[up], corr, label="wave vs ray")
+    ax[2].plot(z[up][same], ceil[same], ":", label="ray up vs ray down (noise ceiling)")
+    ax[2].set_xlabel("stage z (um)"), ax[2].set_ylabel("correlation over the gear's box"), ax[2].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "focus_curves.png", dpi=90)
+    plt.close(fig)
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.4))
+    for a, (label, b) in zip(ax, becke.items()):
+        a.plot(radii * s, b["profiles"][0], label="ray")
+        a.plot(radii * s, b["profiles"][1], label="wave")
+        a.axvline(bore, color="k", lw=0.8)
+        a.set_xlabel("radius from the gear's axis (um); bore wall at the line"), a.set_title(label, fontsize=9)
+        a.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "becke_bore.png", dpi=90)
+    plt.close(fig)
+
+    def med(rows, key):
+        v = [r[key] for r in rows if r.get(key) is not None]
+        return float(np.median(v)) if v else None
+
+    summary = {"directions": args.directions, "settings": settings.__dict__,
+               "wave_seconds": {"calibration_scan": t2 - t1, "sequence": t3 - t2},
+               "datasets": {"ray": [ray_cal.root.name, ray_seq.root.name],
+                            "wave": [wave_cal.root.name, wave_seq.root.name]},
+               "plane_correlation": {"median": float(np.median(corr)), "min": float(corr.min()),
+                                     "ceiling_median": float(np.median(ceil[same])),
+                                     "low_pass": lowpass,
+                                     "contrast_sd": {"ray": float(np.median(R_up[:, box[0]:box[1], box[2]:box[3]].std(axis=(1, 2)))),
+                                                     "wave": float(np.median(W_up[:, box[0]:box[1], box[2]:box[3]].std(axis=(1, 2))))}},
+               "focus_curves": curves,
+               "becke": {k: {kk: vv for kk, vv in v.items() if kk != "profiles"} for k, v in becke.items()},
+               "scores": {n: {w: {"depth_rmse_um": med(rows, "depth_rmse_um"),
+                                  "depth_interval_coverage": med(rows, "depth_interval_coverage"),
+                                  "invalid_fraction": med(rows, "invalid_fraction")}
+                              for w, rows in v.items()} for n, v in scores.items()},
+               "convergence": conv, "seconds_total": t4 - t0}
+    (out / "crosscheck.json").write_text(json.dumps(summary, indent=1, default=float))
+    (out / "README.md").write_text(_report(summary))
+    print(json.dumps(summary, indent=1, default=float))
+    return 0
+
+
+def _f(x, nd=3):
+    return "-" if x is None else f"{x:.{nd}g}"
+
+
+def _report(s: dict) -> str:
+    """The report: every number from this run's summary (crosscheck.json)."""
+    pc, fc = s["plane_correlation"], s["focus_curves"]
+    agree = all(v["spearman_wave_ray"] >= 0.9 and abs(v["peak_wave_um"] - v["peak_ray_um"]) <= 0.3
+                for v in fc.values())
+    L = ["# The ray renderer against the wave model", "",
+         "Written by `tools/wave_crosscheck.py` (every number below is from its run; "
+         "`crosscheck.json` holds them all). The global experiment's calibration scan (the flat "
+         "default gear on its slide, 640x480, stage -12 to 14 um and back in 0.5 um steps) and "
+         "its triangle sequence, rendered by both engines: the ray renderer's frames are the "
+         f"experiment's own (`{s['datasets']['ray'][0]}`, `{s['datasets']['ray'][1]}`), the wave "
+         f"model's ({s['directions']} condenser directions, slices of {s['settings']['dz_um']} um; "
+         f"`{s['datasets']['wave'][0]}`, `{s['datasets']['wave'][1]}`) pass through the same camera "
+         "model. The model and its approximations: [docs/wave.md](../../docs/wave.md).", "",
+         "![side by side](side_by_side.png)", "",
+         "## Verdict", "",
+         ("The focus curves agree by the issue's measure (Spearman >= 0.9, peaks within 0.3 um) for "
+          + " and ".join(fc) + "." if agree else
+          "The focus curves do not all agree by the issue's measure (Spearman >= 0.9 and peaks "
+          "within 0.3 um); the table says which part does not."), "",
+         "| focus measure | Spearman, wave vs ray | ray up vs down (noise) | peak, ray | peak, wave |",
+         "|---|---:|---:|---:|---:|"]
+    for c, v in fc.items():
+        L.append(f"| {c} | {v['spearman_wave_ray']:.3f} | {v['spearman_ray_up_down']:.3f} | "
+                 f"{v['peak_ray_um']:+.2f} um | {v['peak_wave_um']:+.2f} um |")
+    L += ["", "![focus curves](focus_curves.png)", "",
+          f"Per-plane correlation of the images over the gear's box: median {pc['median']:.2f} "
+          f"(lowest {pc['min']:.2f}); the ray renderer's own up- against down-scan frames at the "
+          f"same stage z (other Monte Carlo and camera noise) correlate {pc['ceiling_median']:.2f}: "
+          "the ceiling that noise leaves. After a Gaussian low-pass of both stacks (sigma in um): "
+          + ", ".join(f"{k} um: {v['median']:.2f} (ceiling {v['ceiling_median']:.2f})"
+                      for k, v in pc["low_pass"].items())
+          + f". The images' standard deviation over the box (median over the planes): ray "
+          f"{pc['contrast_sd']['ray']:.3f}, wave {pc['contrast_sd']['wave']:.3f} of the background.", "",
+          "## Becke's line at the bore", "",
+          "The bore (water, r < 2.5 um, inside IP-L) as a circular edge: the angular mean of "
+          "each engine's frame across it, at the scan frame nearest each focus.", "",
+          "| focus | frame | bright line, ray | bright line, wave |", "|---|---:|---|---|"]
+    for k, v in s["becke"].items():
+        L.append(f"| {k} (top face {v['depth_um']:+.2f} um from focus) | {v['frame']} | {v['ray']} | "
+                 f"{v['wave']} |")
+    L += ["", "![Becke line](becke_bore.png)", "",
+          "## The estimators on each engine's frames", "",
+          "Median over click seeds 0 and 1 of the stage-z RMSE on the triangle sequence (and the "
+          "stack estimator's 95 % interval coverage), calibrated and tracked on the same engine's "
+          "frames, and calibrated on the ray renderer's scan but tracked on the wave model's "
+          "sequence (how a model fitted to one engine's frames carries to the other's).", "",
+          "| estimator | frames | stage z RMSE | interval coverage | flagged invalid |",
+          "|---|---|---:|---:|---:|"]
+    for n, v in s["scores"].items():
+        for w, r in v.items():
+            L.append(f"| {n} | {w} | {_f(r['depth_rmse_um'])} um | {_f(r['depth_interval_coverage'], 2)} | "
+                     f"{_f(r['invalid_fraction'], 2)} |")
+    if s.get("convergence"):
+        L += ["", "## The wave model's own convergence", "",
+              "Every sixth plane of the up-scan, rendered again with half and twice the condenser "
+              "directions and with half the slice thickness: the RMS change of the images (as a "
+              "share of their standard deviation) and the largest relative change of a focus "
+              "value.", "", "| variant | image change | GDER change | GLVN change | seconds |",
+              "|---|---:|---:|---:|---:|"]
+        for k, v in s["convergence"].items():
+            m = v["max_focus_change"]
+            L.append(f"| {k} | {100 * v['rms_change_of_image_sd']:.1f} % | {100 * m['GDER']:.1f} % | "
+                     f"{100 * m['GLVN']:.1f} % | {v['seconds']:.0f} |")
+    w = s["wave_seconds"]
+    L += ["", f"The wave model took {w['calibration_scan']:.0f} s for the 105-frame scan and "
+          f"{w['sequence']:.0f} s for the 100-frame sequence on this machine's 2 cores "
+          "(alongside other work; [benchmarks/wave.md](../benchmarks/wave.md) times it alone).", ""]
+    return "\n".join(L)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
