@@ -233,14 +233,15 @@ def _cmd_baseline(args) -> int:
 
 
 def _cmd_regress(args) -> int:
-    from simbench.regression import exit_status, load_suite, regress, to_markdown
+    from simbench.regression import errors_figure, exit_status, load_suite, run_regression, to_markdown
     suite = load_suite(args.suite)
     options = _options(args.options) if args.options is not None else None
-    report = regress(args.estimator, suite, args.baseline, options=options, cache=args.cache,
-                     workers=args.workers, progress=True)
+    base, cand, report = run_regression(args.estimator, suite, args.baseline, options=options,
+                                        cache=args.cache, workers=args.workers, progress=True)
     out = args.out or DEFAULT_OUT / "regress" / f"{suite.name}-{args.baseline.stem}"
     out.mkdir(parents=True, exist_ok=True)
-    text = to_markdown(report)
+    errors_figure(out / "regress.png", base, cand, report)
+    text = to_markdown(report) + "\n![per-frame errors](regress.png)\n"
     (out / "regress.md").write_text(text)
     (out / "regress.json").write_text(json.dumps(report, indent=1, default=float))
     print(text)

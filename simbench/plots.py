@@ -16,7 +16,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 __all__ = ["calibration_run_figure", "global_model_figure", "trajectory_figure",
            "sharpness_series_figure", "frame_overlay_figure", "local_calibration_figure",
            "local_tracks_figure", "template_overlay_figure", "heatmap_figure", "estimates_figure",
-           "contour_offset_figure", "runs_errors_figure"]
+           "contour_offset_figure", "runs_errors_figure", "paired_errors_figure"]
 
 DPI = 90
 
@@ -287,3 +287,31 @@ def runs_errors_figure(path, series: dict, floors: dict, labels: dict, title: st
     axes[0, 0].set_title(title)
     axes[-1, 0].set_xlabel("frame")
     return _save(fig, path)
+
+
+def paired_errors_figure(path, panels: list, title: str = ""):
+    """Per-frame errors of a baseline and a candidate, one panel per (scene, metric).
+
+    ``panels``: dicts with ``label`` (the panel's title, e.g. its verdict), ``unit`` and
+    ``base``/``cand`` ((runs, frames) arrays, NaN where not estimated): each run drawn
+    thin, so that the pairing the comparison uses is what the eye sees.
+    """
+    n = max(len(panels), 1)
+    cols = min(n, 4)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 2.6 * rows), squeeze=False)
+    for ax in axes.ravel()[n:]:
+        ax.axis("off")
+    for ax, p in zip(axes.ravel(), panels):
+        for k, (b, c) in enumerate(zip(np.atleast_2d(p["base"]), np.atleast_2d(p["cand"]))):
+            ax.plot(b, color="tab:blue", lw=0.8, label="baseline" if k == 0 else None)
+            ax.plot(c, color="tab:red", lw=0.8, ls="--", label="candidate" if k == 0 else None)
+        ax.set_title(p["label"], fontsize=8)
+        ax.set_xlabel("frame", fontsize=8)
+        ax.set_ylabel(p["unit"], fontsize=8)
+        ax.tick_params(labelsize=7)
+    axes.ravel()[0].legend(fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    return _save(fig, path)
+

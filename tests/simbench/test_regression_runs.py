@@ -55,7 +55,10 @@ def test_the_same_estimator_twice_is_the_same_and_exits_0(tiny, capsys):
     rep = json.loads((root / "same" / "regress.json").read_text())
     assert set(_verdicts(rep).values()) == {"same"}
     assert {"depth_rmse_um", "xy_px", "invalid_fraction"} <= {m for _, m in _verdicts(rep)}
-    assert (root / "same" / "regress.md").read_text().startswith("# Regression check on suite `tiny`")
+    md = (root / "same" / "regress.md").read_text()
+    assert md.startswith("# Regression check on suite `tiny`")
+    # the per-frame errors behind the table, drawn and shown
+    assert (root / "same" / "regress.png").stat().st_size > 10_000 and "](regress.png)" in md
 
 
 def test_a_depth_bias_is_worse_naming_metric_and_scene_and_exits_1(tiny, capsys):
