@@ -3,10 +3,16 @@
     .venv/bin/python tools/mutation.py                 # every module of TARGETS
     .venv/bin/python tools/mutation.py camera imaging  # some of them
     .venv/bin/python tools/mutation.py --out DIR       # default results/mutation
+    .venv/bin/python tools/mutation.py depth --keep cache/mutation   # resumable
 
 Each target runs in a scratch copy of the checkout (a git worktree of HEAD plus the
 working tree's changes to the mutated module and its tests), so the checkout stays
-clean: mutmut writes ``mutants/`` there. mutmut mutates the target's code (operators,
+clean: mutmut writes ``mutants/`` there. With ``--keep DIR`` that copy lives in
+``DIR/<name>`` and stays: mutmut keeps each mutant's verdict in ``mutants/``, so
+a run that is stopped (Ctrl-C, a session's end) goes on where it stopped when
+the same command runs again, re-testing only the undecided mutants and those
+of functions whose code changed since (the copy is brought up to the
+checkout's code first). mutmut mutates the target's code (operators,
 constants, arguments, return values), runs the tests that cover each mutated function
 and counts the mutant killed when one fails. Per target it writes ``DIR/<name>.md``:
 the counts, the kill rate (killed / mutants with a covering test), and every survivor
@@ -55,10 +61,18 @@ def _mutmut(venv_python: str, *args, cwd: Path, check=True) -> str:
     return r.stdout
 
 
-def _scratch(tmp: Path) -> Path:
-    """A worktree of HEAD with the working tree's uncommitted changes and new files."""
-    work = tmp / "work"
-    subprocess.run(["git", "worktree", "add", "-q", "--detach", str(work), "HEAD"], cwd=ROOT, check=True)
+def _scratch(tmp: Path, work: Path | None = None) -> Path:
+    """A worktree of HEAD with the working tree's uncommitted changes and new files (at
+    ``work``, default ``tmp/work``; an existing worktree there is reset to HEAD first, its
+    untracked ``mutants/`` kept)."""
+    work = work or tmp / "work"
+    if (work / ".git").exists():
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True,
+                              check=True).stdout.strip()
+        subprocess.run(["git", "reset", "-q", "--hard", head], cwd=work, check=True)
+    else:
+        work.parent.mkdir(parents=True, exist_ok=True)
+        subprocess.run(["git", "worktree", "add", "-q", "--detach", str(work), "HEAD"], cwd=ROOT, check=True)
     diff = subprocess.run(["git", "diff", "HEAD", "--binary"], cwd=ROOT, capture_output=True, check=True).stdout
     if diff:
         subprocess.run(["git", "apply", "--whitespace=nowarn"], cwd=work, input=diff, check=True)
@@ -71,7 +85,7 @@ def _scratch(tmp: Path) -> Path:
     return work
 
 
-def run_target(name: str, out: Path, python: str) -> dict:
+def run_target(name: str, out: Path, python: str, keep: Path | None = None) -> dict:
     files, patterns = TARGETS[name]
     # pytest takes paths, not patterns: the test files expanded here
     tests = sorted({str(p.relative_to(ROOT)) for pat in patterns for p in ROOT.glob(pat)})
@@ -79,7 +93,7 @@ def run_target(name: str, out: Path, python: str) -> dict:
         raise RuntimeError(f"{name}: no test file matches {patterns}")
     tmp = Path(tempfile.mkdtemp(prefix=f"mutation-{name}-"))
     try:
-        work = _scratch(tmp)
+        work = _scratch(tmp, None if keep is None else keep.resolve() / name)
         cfg = ("\n[tool.mutmut]\n"
                'source_paths = ["scenes", "simbench", "estimators"]\n'
                f"only_mutate = {json.dumps(files)}\n"
@@ -95,7 +109,8 @@ def run_target(name: str, out: Path, python: str) -> dict:
         survivors = [m for m, status in rows if status.strip() == "survived"]
         diffs = {m: _mutmut(python, "show", m, cwd=work, check=False) for m in survivors}
     finally:
-        subprocess.run(["git", "worktree", "remove", "--force", str(tmp / "work")], cwd=ROOT)
+        if keep is None:
+            subprocess.run(["git", "worktree", "remove", "--force", str(tmp / "work")], cwd=ROOT)
         shutil.rmtree(tmp, ignore_errors=True)
     covered = stats["total"] - stats["no_tests"] - stats["skipped"]
     if stats["total"] and not (stats["killed"] or stats["survived"]):
@@ -136,6 +151,9 @@ def main(argv=None) -> int:
     p.add_argument("targets", nargs="*", help=f"of {', '.join(TARGETS)} (default: all)")
     p.add_argument("--out", type=Path, default=ROOT / "results" / "mutation",
                    help="where the reports go (default: results/mutation)")
+    p.add_argument("--keep", type=Path, default=None,
+                   help="keep each target's copy in KEEP/<target> and resume a stopped run there "
+                        "(default: a scratch copy, removed after)")
     a = p.parse_args(argv)
     bad = [t for t in a.targets if t not in TARGETS]
     if bad:
@@ -145,7 +163,7 @@ def main(argv=None) -> int:
         subprocess.run([python, "-m", "pip", "install", "-q", MUTMUT], check=True)
     summary = {}
     for t in a.targets or list(TARGETS):
-        summary[t] = run_target(t, a.out, python)
+        summary[t] = run_target(t, a.out, python, a.keep)
         s = summary[t]
         print(f"{t}: {s['killed']} of {s['total'] - s['no_tests']} covered mutants killed "
               f"({100 * (s['kill_rate'] or 0):.1f} %), {s['survived']} survived, "

@@ -54,9 +54,37 @@ def _scores(est_spec, cal_ds, seq_ds, seq_sc, seeds=(0, 1)):
     return rows
 
 
-def _convergence(cal_sc, settings, planes):
+def _bands(st, box, dx, cut):
+    """Each plane's image variance over the box below and above ``cut`` (cycles / um)."""
+    r0, r1, c0, c1 = box
+    a = st[:, r0:r1, c0:c1]
+    a = a - a.mean(axis=(1, 2), keepdims=True)
+    p = np.abs(np.fft.fft2(a)) ** 2 / a[0].size ** 2
+    fy = np.fft.fftfreq(a.shape[1], dx)[:, None]
+    fx = np.fft.fftfreq(a.shape[2], dx)[None, :]
+    hi = np.hypot(fx, fy) >= cut
+    return p[:, ~hi].sum(axis=1), p[:, hi].sum(axis=1)
+
+
+def _band_variance(R, W, D, box, dx, same, cut=1.0):
+    """Median over the planes of each stack's image variance over the box at spatial
+    frequencies below and above ``cut`` (cycles / um), the ray stack's noise removed."""
+    split = lambda st: _bands(st, box, dx, cut)  # noqa: E731
+    rl, rh = split(R)
+    wl, wh = split(W)
+    nl, nh = split((R - D) / np.sqrt(2.0))                  # the noise of one ray frame
+    rl, rh = (rl - nl)[same], (rh - nh)[same]
+    wl, wh = wl[same], wh[same]
+    return {"cut_cycles_per_um": cut, "ray_low": float(np.median(rl)), "ray_high": float(np.median(rh)),
+            "wave_low": float(np.median(wl)), "wave_high": float(np.median(wh)),
+            "noise_high": float(np.median(nh[same]))}
+
+
+def _convergence(cal_sc, settings, planes, box, dx):
     """Image and focus-curve changes of the wave model on a few planes: directions M/2 and 2M
-    against M, slices of dz/2 against dz."""
+    against M, slices of dz/2 against dz; and each one's variance above 1 cycle / um (the
+    images are noiseless: fine structure that falls as the directions grow is the sum over
+    too few plane waves, not the optics)."""
     from dataclasses import replace
     from simbench.wave.compare import focus_curves
     from simbench.wave.stack import wave_frames
@@ -66,12 +94,14 @@ def _convergence(cal_sc, settings, planes):
                 "directions x 2": replace(settings, directions=settings.directions * 2),
                 "dz / 2": replace(settings, dz_um=settings.dz_um / 2)}
     fb = focus_curves(base)
+    out["as rendered"] = {"high_band_variance": float(np.median(_bands(base, box, dx, 1.0)[1]))}
     for name, s in variants.items():
         t = time.perf_counter()
         img, _ = wave_frames(cal_sc, planes, s)
         fv = focus_curves(img)
         out[name] = {"rms_change_of_image_sd": float(np.sqrt(((img - base) ** 2).mean()) / base.std()),
                      "max_focus_change": {c: float(np.max(np.abs(fv[c] / fb[c] - 1))) for c in fv},
+                     "high_band_variance": float(np.median(_bands(img, box, dx, 1.0)[1])),
                      "seconds": time.perf_counter() - t}
     return out
 
@@ -111,7 +141,10 @@ def main(argv=None) -> int:
     corr = plane_correlation(R_up, W_up, box)
     ceil = plane_correlation(R_up, R_down, box)
     same = down != up                                       # the top frame has no partner
-    # where the difference lives: the same correlation after a Gaussian low-pass of both stacks
+    # where the difference lives: the images' variance above and below 1 cycle / um (the ray
+    # frames' own noise, half the variance of the up-minus-down difference, taken out of theirs)
+    bands = _band_variance(R_up, W_up, R_down, box, ray_cal.microscope.um_per_px, same)
+    # and the same correlation after a Gaussian low-pass of both stacks
     from scipy.ndimage import gaussian_filter
     lowpass = {}
     for sig_um in (0.25, 0.5, 1.0):
@@ -145,7 +178,8 @@ def main(argv=None) -> int:
         scores[name] = {"ray": _scores(spec, ray_cal, ray_seq, seq_sc),
                         "wave": _scores(spec, wave_cal, wave_seq, seq_sc),
                         "ray scan, wave sequence": _scores(spec, ray_cal, wave_seq, seq_sc)}
-    conv = {} if args.no_convergence else _convergence(cal_sc, settings, up[::6])
+    conv = {} if args.no_convergence else _convergence(cal_sc, settings, up[::6], box,
+                                                              ray_cal.microscope.um_per_px)
     t4 = time.perf_counter()
 
     # figures
@@ -197,7 +231,7 @@ def main(argv=None) -> int:
                             "wave": [wave_cal.root.name, wave_seq.root.name]},
                "plane_correlation": {"median": float(np.median(corr)), "min": float(corr.min()),
                                      "ceiling_median": float(np.median(ceil[same])),
-                                     "low_pass": lowpass,
+                                     "low_pass": lowpass, "bands": bands,
                                      "contrast_sd": {"ray": float(np.median(R_up[:, box[0]:box[1], box[2]:box[3]].std(axis=(1, 2)))),
                                                      "wave": float(np.median(W_up[:, box[0]:box[1], box[2]:box[3]].std(axis=(1, 2))))}},
                "focus_curves": curves,
@@ -250,7 +284,12 @@ def _report(s: dict) -> str:
           + ", ".join(f"{k} um: {v['median']:.2f} (ceiling {v['ceiling_median']:.2f})"
                       for k, v in pc["low_pass"].items())
           + f". The images' standard deviation over the box (median over the planes): ray "
-          f"{pc['contrast_sd']['ray']:.3f}, wave {pc['contrast_sd']['wave']:.3f} of the background.", "",
+          f"{pc['contrast_sd']['ray']:.3f}, wave {pc['contrast_sd']['wave']:.3f} of the background. "
+          f"Its variance below and above {pc['bands']['cut_cycles_per_um']:g} cycle/um (median over "
+          "the planes; the ray frames' own noise, from their up- and down-scan difference, taken "
+          f"out): ray {pc['bands']['ray_low']:.2e} and {pc['bands']['ray_high']:.2e}, wave "
+          f"{pc['bands']['wave_low']:.2e} and {pc['bands']['wave_high']:.2e} (the ray noise's own "
+          f"share above: {pc['bands']['noise_high']:.2e}).", "",
           "## Becke's line at the bore", "",
           "The bore (water, r < 2.5 um, inside IP-L) as a circular edge: the angular mean of "
           "each engine's frame across it, at the scan frame nearest each focus.", "",
@@ -275,12 +314,18 @@ def _report(s: dict) -> str:
               "Every sixth plane of the up-scan, rendered again with half and twice the condenser "
               "directions and with half the slice thickness: the RMS change of the images (as a "
               "share of their standard deviation) and the largest relative change of a focus "
-              "value.", "", "| variant | image change | GDER change | GLVN change | seconds |",
-              "|---|---:|---:|---:|---:|"]
+              "value; and the images' variance above 1 cycle/um (noiseless images: fine "
+              "structure that falls as the directions grow comes from summing too few plane "
+              "waves, not from the optics).", "",
+              "| variant | image change | GDER change | GLVN change | variance above 1 cycle/um | seconds |",
+              "|---|---:|---:|---:|---:|---:|"]
         for k, v in s["convergence"].items():
+            if "max_focus_change" not in v:
+                L.append(f"| {k} ({s['directions']} directions) | - | - | - | {v['high_band_variance']:.2e} | - |")
+                continue
             m = v["max_focus_change"]
             L.append(f"| {k} | {100 * v['rms_change_of_image_sd']:.1f} % | {100 * m['GDER']:.1f} % | "
-                     f"{100 * m['GLVN']:.1f} % | {v['seconds']:.0f} |")
+                     f"{100 * m['GLVN']:.1f} % | {v['high_band_variance']:.2e} | {v['seconds']:.0f} |")
     w = s["wave_seconds"]
     L += ["", f"The wave model took {w['calibration_scan']:.0f} s for the 105-frame scan and "
           f"{w['sequence']:.0f} s for the 100-frame sequence on this machine's 2 cores "
