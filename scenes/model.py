@@ -91,6 +91,24 @@ class ObjectModel:
         d = hull[:, None, :] - hull[None, :, :]
         return float(np.sqrt((d ** 2).sum(-1)).max())
 
+    def scaled(self, factors) -> "ObjectModel":
+        """The same object with its model-frame lengths multiplied by ``factors`` (sx, sy,
+        sz), about its base's centre (x = y = 0, z = ``base_z``, or 0 without a base), so
+        that it still stands where it stood: a printed part that shrank.
+
+        Its symmetries are kept, which holds for the rotations about z of a gear when
+        sx = sy.
+        """
+        f = np.asarray(factors, dtype=float).reshape(3)
+        require(bool(np.all(f > 0)), "model.scale", f.tolist(), "factors must be > 0")
+        about = np.array([0.0, 0.0, self.base_z if self.base_z is not None else 0.0])
+        mesh = self.mesh.copy()
+        mesh.vertices = (mesh.vertices - about) * f + about
+        return ObjectModel(mesh=mesh, feature_names=list(self.feature_names),
+                           feature_points=(self.feature_points - about) * f + about,
+                           symmetries=self.symmetries.copy(), base_z=self.base_z,
+                           info=dict(self.info))
+
     def save(self, directory: str | Path) -> None:
         """Write ``model.ply`` and ``model_info.json`` (features, symmetries)."""
         directory = Path(directory)

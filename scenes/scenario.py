@@ -24,6 +24,10 @@ key is validated and an unknown key is an error naming it)::
     [render]    spp, max_depth, integrator, psf, camera_noise, keep_radiance, workers
     [render.integrator_options]    options of the integrator plugin (see
                                    INTEGRATOR_OPTIONS), e.g. split_min_r = 0.2
+    [faults.part], [faults.lamp], [faults.stage], [faults.camera]
+                the true world's departures from the nominal one, each off by
+                default (scenes.faults): the printed part, the lamp, the
+                piezo and the focus, the camera
 
 World frame: z is the optical axis from the objective into the sample. The
 objective is fixed; the stage moves the sample (slide and object) along z.
@@ -41,6 +45,7 @@ import numpy as np
 
 from .camera import Camera, Microscope, Optics, project
 from .errors import ConfigError, collect, raise_all, require
+from .faults import FAULT_GROUPS, STREAM_STAGE, Faults
 from .gear import GearSpec, build_gear
 from .geometry import euler_zyx_to_matrix
 from .model import ObjectModel, load_model
@@ -51,7 +56,7 @@ __all__ = ["RenderSettings", "SampleSettings", "Scenario", "FramePoses", "load_s
 
 PRESET_DIR = Path(__file__).parent / "presets"
 _TOP_KEYS = {"name", "description", "seed", "frames", "fps", "gear", "model", "optics",
-             "camera", "sample", "stage", "rotation", "motion", "render"}
+             "camera", "sample", "stage", "rotation", "motion", "render", "faults"}
 
 
 def _is_int(v) -> bool:
@@ -228,11 +233,19 @@ class FramePoses:
     t: np.ndarray             # (n, 3) um
     focal_z: np.ndarray       # (n,) world z of the focal plane in the medium
     interface_z: np.ndarray   # (n,) world z of the cover-glass interface
+    stage_log_z: np.ndarray | None = None   # (n,) what the stage log records, where it
+    #                                         differs from stage_z (stage faults on)
 
 
 @dataclass
 class Scenario:
-    """A resolved, validated scenario."""
+    """A resolved, validated scenario.
+
+    ``model`` is the object as it stands in the true world (the printed part,
+    which the renderer draws and the ground truth describes); :attr:`cad` is
+    the nominal one an estimator is given. They are one object unless
+    ``[faults.part]`` is on.
+    """
 
     name: str
     description: str
@@ -248,6 +261,19 @@ class Scenario:
     motion: dict | None
     source: dict = field(default_factory=dict)
     base_dir: Path | None = None
+    faults: Faults = field(default_factory=Faults)
+    cad_model: ObjectModel | None = None
+
+    def __post_init__(self):
+        if self.faults.part.active and self.cad_model is None:
+            # given the CAD: the part that was printed from it stands in the world
+            self.cad_model = self.model
+            self.model = self.model.scaled(self.faults.part.scale())
+
+    @property
+    def cad(self) -> ObjectModel:
+        """The nominal model (the CAD) that a dataset gives its estimators."""
+        return self.cad_model if self.cad_model is not None else self.model
 
     # ------------------------------------------------------------------ motion
     def poses(self) -> FramePoses:
@@ -262,6 +288,12 @@ class Scenario:
             raise ConfigError("stage", self.stage.get("kind"),
                               f"frame {i} asks for stage z = {z[i]:.4g} um, outside "
                               f"sample.stage_range_um = [{lo}, {hi}]")
+        sf, log = self.faults.stage, None
+        if sf.active:
+            # the commanded program above; the stage's true position from here on
+            rng = np.random.default_rng([self.seed, STREAM_STAGE])
+            z, log = sf.position(z, t_s, rng), z
+            log = sf.logged(log, z)
         R0 = euler_zyx_to_matrix(*self.sample.orientation_deg)
         R = np.repeat(R0[None], n, axis=0)
         if self.rotation is not None:
@@ -284,7 +316,10 @@ class Scenario:
         zf0, zi0 = self.sample.focus_offset_um, base
         nominal = (zf0 - zi0 * (1 - k)) / k
         focal = self.microscope.focal_plane_z(z, nominal_focus_z=nominal, interface_offset_z=base)
-        return FramePoses(t_s, z, R, t, np.asarray(focal, float), interface)
+        focal = np.asarray(focal, float)
+        if sf.focus_drift_um_per_s:
+            focal = focal + sf.focus_drift(t_s)
+        return FramePoses(t_s, z, R, t, focal, interface, log)
 
     def check_in_view(self, poses: FramePoses | None = None) -> None:
         """Error if the object's projected bounds leave the image in a frame."""
@@ -312,6 +347,9 @@ class Scenario:
              "motion": self.motion}
         if "model" in self.source:
             d["model"]["source"] = self.source["model"]
+        if self.faults.active:
+            # only then: the cache key of every scenario without faults stays what it was
+            d["faults"] = self.faults.to_dict()
         return _plain(d)
 
     def with_overrides(self, **kw) -> "Scenario":
@@ -425,7 +463,7 @@ def _check_top(d: dict, errors: list) -> tuple:
     fps = d.get("fps", 10.0)
     collect(errors, require, _is_real(fps) and fps > 0, "fps", fps, "must be a number > 0")
     for key in ("gear", "model", "optics", "camera", "sample", "render", "stage", "rotation",
-                "motion"):
+                "motion", "faults"):
         if key in d and not isinstance(d[key], dict):
             errors.append(ConfigError(key, d[key], "must be a table"))
     return name, seed, frames, fps
@@ -451,6 +489,21 @@ def _model(d: dict, base_dir: Path | None) -> ObjectModel:
     return load_model(mesh, feats)
 
 
+def _faults(table: dict | None) -> Faults:
+    """The ``[faults]`` table: one sub-table per group of scenes.faults.FAULT_GROUPS."""
+    if table is None:
+        return Faults()
+    errors: list[ConfigError] = []
+    groups = {}
+    for g, sub in table.items():
+        if g not in FAULT_GROUPS:
+            errors.append(ConfigError(f"faults.{g}", sub, f"unknown group; allowed: {', '.join(FAULT_GROUPS)}"))
+            continue
+        groups[g] = collect(errors, _build, FAULT_GROUPS[g], sub, f"faults.{g}")
+    raise_all(errors)
+    return Faults(**groups)
+
+
 def scenario_from_dict(d: dict, base_dir: Path | None = None) -> Scenario:
     """Validate a scenario dict (as parsed from TOML) and resolve it.
 
@@ -468,6 +521,7 @@ def scenario_from_dict(d: dict, base_dir: Path | None = None) -> Scenario:
     camera = collect(errors, _build, Camera, tables("camera"), "camera")
     sample = collect(errors, _build, SampleSettings, tables("sample"), "sample")
     render = collect(errors, _build, RenderSettings, tables("render"), "render")
+    faults = collect(errors, _faults, tables("faults"))
     stage = dict(tables("stage") or {"kind": "hold", "value": 0.0})
     collect(errors, require, "kind" in stage, "stage.kind", None, "is required")
     rotation, motion = tables("rotation"), tables("motion")
@@ -479,8 +533,10 @@ def scenario_from_dict(d: dict, base_dir: Path | None = None) -> Scenario:
     sc = Scenario(name=name, description=str(d.get("description", "")), seed=seed, frames=frames,
                   fps=float(fps), model=model, microscope=micro, sample=sample, render=render,
                   stage=stage, rotation=dict(rotation) if rotation else None,
-                  motion=dict(motion) if motion else None, source=_deepcopy(d), base_dir=base_dir)
+                  motion=dict(motion) if motion else None, source=_deepcopy(d), base_dir=base_dir,
+                  faults=faults)
     poses = sc.poses()        # validates the programs and the stage range
+    faults.check_sequence(poses.time_s)
     sc.check_in_view(poses)
     return sc
 

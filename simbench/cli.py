@@ -217,6 +217,20 @@ def build_parser() -> argparse.ArgumentParser:
     rg.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="dataset cache")
     rg.add_argument("--workers", type=int, help="render processes, 0 = one per core (default: "
                     "the scenarios')")
+    rb = sub.add_parser("robust", help="how much each estimator loses to each fault (a robustness spec)",
+                        description="Run each estimator of SPEC on the clean scenes of its suite and on "
+                        "each perturbation at each magnitude (calibrated on the perturbed world or "
+                        "not, as the spec says); compare every perturbed run with the clean one frame "
+                        "by frame. Writes robustness.md (a table per scene and metric, where each "
+                        "paper floor breaks), robustness.json and a figure per scene to OUT/NAME.")
+    rb.add_argument("spec", help="a robustness TOML file or a shipped spec's name (default, quick)")
+    rb.add_argument("--estimator", action="append", help="package.module:Class, instead of the "
+                    "spec's estimators (repeat for several)")
+    rb.add_argument("--out", type=Path, default=DEFAULT_OUT / "robustness", help="output root, "
+                    "git-ignored (--out results/robustness rewrites the committed report)")
+    rb.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="dataset cache")
+    rb.add_argument("--workers", type=int, help="render processes, 0 = one per core (default: "
+                    "the scenarios')")
     return p
 
 
@@ -457,6 +471,12 @@ def _dispatch(args) -> int:
         return _cmd_baseline(args)
     if args.command == "regress":
         return _cmd_regress(args)
+    if args.command == "robust":
+        from simbench.robustness import load_robustness, run_robustness
+        path = run_robustness(load_robustness(args.spec), estimators=args.estimator, out=args.out,
+                              cache=args.cache, workers=args.workers, progress=True)
+        print(f"robustness: {path}")
+        return 0
     if args.command == "suites":
         from simbench.regression import list_suites, load_suite
         print("shipped regression suites (a SUITE argument of baseline and regress): name, then "

@@ -348,6 +348,10 @@ class FrameTruth:
         from the objective than the focal plane.
     feature_visible : (F,) ndarray of bool
         Whether the renderer deems each feature observable.
+    stage_log_z : float or None
+        What the stage log records for this frame where it is not the true
+        ``stage_z`` (a scenario's stage faults: the commanded position of a
+        stage that errs); None: the log records ``stage_z``.
     """
 
     index: int
@@ -359,6 +363,7 @@ class FrameTruth:
     feature_uv: np.ndarray
     feature_depth: np.ndarray
     feature_visible: np.ndarray
+    stage_log_z: float | None = None
 
     def __post_init__(self):
         f = "truth"
@@ -385,6 +390,12 @@ class FrameTruth:
         require(vis.dtype == bool or (vis.size == 0) or np.isin(vis, (0, 1)).all(),
                 f"{f}.feature_visible", vis.dtype, "must be booleans")
         self.feature_visible = vis.astype(bool)
+        if self.stage_log_z is not None:
+            try:
+                self.stage_log_z = float(self.stage_log_z)
+            except (TypeError, ValueError):
+                raise ConfigError(f"{f}.stage_log_z", self.stage_log_z, "must be a number") from None
+            require(np.isfinite(self.stage_log_z), f"{f}.stage_log_z", self.stage_log_z, "must be finite")
 
     @staticmethod
     def _array(name, value, shape):
@@ -412,9 +423,12 @@ class FrameTruth:
         feats.update({"u": self.feature_uv[:, 0].tolist(), "v": self.feature_uv[:, 1].tolist(),
                       "depth": self.feature_depth.tolist(),
                       "visible": [bool(x) for x in self.feature_visible]})
-        return {"index": self.index, "time_s": self.time_s, "stage_z": self.stage_z,
-                "focal_z": self.focal_z, "R": self.R.tolist(), "t": self.t.tolist(),
-                "features": feats}
+        out = {"index": self.index, "time_s": self.time_s, "stage_z": self.stage_z,
+               "focal_z": self.focal_z, "R": self.R.tolist(), "t": self.t.tolist(),
+               "features": feats}
+        if self.stage_log_z is not None:
+            out["stage_log_z"] = self.stage_log_z
+        return out
 
     @classmethod
     def from_dict(cls, d: dict) -> "FrameTruth":
@@ -425,7 +439,8 @@ class FrameTruth:
             return cls(index=d["index"], time_s=d["time_s"], stage_z=d["stage_z"],
                        focal_z=d["focal_z"], R=d["R"], t=d["t"], feature_uv=uv.reshape(-1, 2),
                        feature_depth=feats["depth"],
-                       feature_visible=np.asarray(feats["visible"], dtype=bool))
+                       feature_visible=np.asarray(feats["visible"], dtype=bool),
+                       stage_log_z=d.get("stage_log_z"))
         except KeyError as exc:
             raise ConfigError("truth", f"missing key {exc.args[0]!r}",
                               "not a frame ground-truth object") from None
@@ -855,8 +870,10 @@ class DatasetWriter:
             truths.append(FrameTruth.from_dict(d))
         gt = GroundTruth.from_frames(truths, self.feature_names)
 
+        # the log records the true position unless the frame's truth says otherwise
+        logged = [x.stage_z if x.stage_log_z is None else x.stage_log_z for x in truths]
         lines = ["frame,time_s,stage_z_um"]
-        lines += [f"{i},{float(ts)!r},{float(z)!r}" for i, ts, z in zip(gt.index, gt.time_s, gt.stage_z)]
+        lines += [f"{i},{float(ts)!r},{float(z)!r}" for i, ts, z in zip(gt.index, gt.time_s, logged)]
         atomic_write_bytes(self.root / STAGE_LOG, ("\n".join(lines) + "\n").encode())
         scene_gt = {"feature_names": self.feature_names, "frames": [
             {"index": int(x.index), "time_s": x.time_s, "stage_z": x.stage_z, "focal_z": x.focal_z,

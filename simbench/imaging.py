@@ -11,7 +11,8 @@ NA_c / NA_obj ~ 0.3 here): it sets the resolution limit, not the fringes.
 :func:`camera_model` turns radiance into digital numbers: radiance relative to
 the unobstructed background times the background's photo-electrons, Poisson
 shot noise, Gaussian read noise, full-well clipping, gain, quantisation to
-the bit depth. Randomness comes from an explicit ``numpy.random.Generator``.
+the bit depth; and where a scenario's camera faults ask, hot pixels' dark
+signal, row noise and a drifting gain. Randomness comes from an explicit ``numpy.random.Generator``.
 """
 from __future__ import annotations
 
@@ -93,7 +94,8 @@ def background_radiance(optics, substrate: bool, emitter_radiance: float = 1.0,
 
 
 def camera_model(radiance: np.ndarray, background: float, camera, rng: np.random.Generator,
-                 noise: bool = True) -> np.ndarray:
+                 noise: bool = True, dark_e: np.ndarray | None = None, row_noise_e: float = 0.0,
+                 gain_factor: float = 1.0) -> np.ndarray:
     """Digital numbers (uint16) of a frame from its radiance.
 
     Parameters
@@ -106,14 +108,29 @@ def camera_model(radiance: np.ndarray, background: float, camera, rng: np.random
     rng : numpy.random.Generator
     noise : bool
         Shot and read noise; ``False`` gives the noise-free expectation.
+    dark_e : (H, W) ndarray, optional
+        Mean dark signal (electrons) added to the photo-electrons before the
+        shot noise (hot pixels: scenes.faults.CameraFaults).
+    row_noise_e : float
+        Standard deviation (electrons) of an offset shared by each row, drawn
+        per frame after the read noise (with ``noise`` only).
+    gain_factor : float
+        The conversion gain (electrons per ADU) relative to the camera's.
     """
     if background <= 0:
         raise ValueError(f"camera_model: background = {background} must be > 0")
+    if not gain_factor > 0:
+        raise ValueError(f"camera_model: gain_factor = {gain_factor} must be > 0")
     electrons = np.clip(np.asarray(radiance, dtype=np.float64), 0.0, None) / background \
         * camera.background_electrons
+    if dark_e is not None:
+        electrons = electrons + dark_e
     if noise:
         electrons = rng.poisson(electrons).astype(np.float64)
         electrons += rng.normal(0.0, camera.read_noise_e, size=electrons.shape)
+        if row_noise_e:
+            electrons += rng.normal(0.0, row_noise_e, size=(electrons.shape[0], 1))
     electrons = np.clip(electrons, 0.0, camera.full_well_e)
-    adu = np.rint(electrons / camera.gain_e_per_adu)
+    gain = camera.gain_e_per_adu if gain_factor == 1.0 else camera.gain_e_per_adu * gain_factor
+    adu = np.rint(electrons / gain)
     return np.clip(adu, 0, camera.max_adu).astype(np.uint16)

@@ -16,7 +16,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 __all__ = ["calibration_run_figure", "global_model_figure", "trajectory_figure",
            "sharpness_series_figure", "frame_overlay_figure", "local_calibration_figure",
            "local_tracks_figure", "template_overlay_figure", "heatmap_figure", "estimates_figure",
-           "contour_offset_figure", "runs_errors_figure", "paired_errors_figure"]
+           "contour_offset_figure", "runs_errors_figure", "paired_errors_figure", "magnitude_figure"]
 
 DPI = 90
 
@@ -315,3 +315,31 @@ def paired_errors_figure(path, panels: list, title: str = ""):
         fig.suptitle(title, fontsize=9)
     return _save(fig, path)
 
+
+
+def magnitude_figure(path, panels: list, title: str = ""):
+    """A score against a perturbation's magnitude, one panel per perturbation.
+
+    ``panels``: dicts with ``label``, ``xlabel``, ``unit``, ``floor`` (a dashed line, or
+    None) and ``lines`` (name -> (x, y) arrays; the clean scene at x = 0, NaN where a run
+    gave no score).
+    """
+    n = max(len(panels), 1)
+    cols = min(n, 4)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(max(3.4 * cols, 6.0), 2.6 * rows + 0.4), squeeze=False)
+    for ax in axes.ravel()[n:]:
+        ax.axis("off")
+    for ax, p in zip(axes.ravel(), panels):
+        for name, (x, y) in p["lines"].items():
+            ax.plot(x, y, "o-", ms=3, lw=1, label=name)
+        if p.get("floor") is not None:
+            ax.axhline(p["floor"], color="k", ls="--", lw=0.8, label="floor")
+        ax.set_title(p["label"], fontsize=8)
+        ax.set_xlabel(p["xlabel"], fontsize=7)
+        ax.set_ylabel(p["unit"], fontsize=8)
+        ax.tick_params(labelsize=7)
+    axes.ravel()[0].legend(fontsize=6)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    return _save(fig, path)

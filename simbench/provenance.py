@@ -3,8 +3,8 @@
 A cached dataset is reused only if it was rendered from the same resolved
 scenario *by the same renderer*. The renderer is the code that shapes frames
 (:data:`FRAME_CODE`: the Mitsuba scene, the telecentric sensor, the
-integrator, the PSF and the camera model, the frame renderer, the poses of a
-scenario, the trajectories and the CAD) plus the Mitsuba and Dr.Jit versions
+integrator, the PSF and the camera model, the lamp and camera faults, the frame
+renderer, the poses of a scenario, the trajectories, the faults and the CAD) plus the Mitsuba and Dr.Jit versions
 and the variant (``llvm_*`` and ``cuda_*`` frames differ in their last bits).
 The code enters as a sha256 of its syntax tree with the docstrings removed,
 so editing a comment, a docstring, a scenario file's validation or the render
@@ -31,10 +31,10 @@ __all__ = ["FRAME_CODE", "code_fingerprint", "renderer_fingerprint", "process_re
 #: editing them keeps the caches.
 FRAME_CODE = {
     "simbench.backend": None, "simbench.scene": None, "simbench.sensor": None,
-    "simbench.integrator": None, "simbench.imaging": None,
+    "simbench.integrator": None, "simbench.imaging": None, "simbench.exposure": None,
     "simbench.render": ("frame_seed", "frame_truth", "FrameRenderer"),
     "scenes.gear": None, "scenes.model": None, "scenes.camera": None, "scenes.geometry": None,
-    "scenes.trajectory": None,
+    "scenes.trajectory": None, "scenes.faults": None,
     "scenes.scenario": ("RenderSettings", "SampleSettings", "FramePoses", "Scenario"),
 }
 

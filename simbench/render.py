@@ -50,10 +50,11 @@ def frame_truth(scenario: Scenario, poses, i: int):
     uv = project(m.feature_points, poses.R[i], poses.t[i], micro)
     W, H = micro.camera.width, micro.camera.height
     visible = (uv[:, 0] >= 0) & (uv[:, 0] <= W - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= H - 1)
+    log = None if poses.stage_log_z is None else float(poses.stage_log_z[i])
     return FrameTruth(index=i, time_s=float(poses.time_s[i]), stage_z=float(poses.stage_z[i]),
                       focal_z=float(poses.focal_z[i]), R=poses.R[i], t=poses.t[i],
                       feature_uv=uv, feature_depth=X[:, 2] - poses.focal_z[i],
-                      feature_visible=visible)
+                      feature_visible=visible, stage_log_z=log)
 
 
 class FrameRenderer:
@@ -65,10 +66,12 @@ class FrameRenderer:
         import drjit as dr
         if threads:
             dr.set_thread_count(int(threads))
+        from .exposure import Exposure
         from .imaging import airy_psf, background_radiance
         from .scene import SceneHandle
         self.scenario = scenario
         self.poses = scenario.poses()
+        self.exposure = Exposure(scenario)
         rs = scenario.render
         opt = scenario.microscope.optics
         self.handle = SceneHandle.build(scenario.model, scenario.microscope,
@@ -91,11 +94,11 @@ class FrameRenderer:
         return apply_psf(radiance, self.psf) if self.psf is not None else radiance
 
     def digitise(self, i: int, radiance: np.ndarray) -> np.ndarray:
-        """Camera digital numbers (uint16) of frame ``i`` from its raw radiance."""
-        from .imaging import camera_model
+        """Camera digital numbers (uint16) of frame ``i`` from its raw radiance (the lamp
+        and the camera with their faults: simbench.exposure)."""
         rng = np.random.default_rng(frame_seed(self.scenario.seed, i, STREAM_CAMERA))
-        return camera_model(self.optical(radiance), self.background, self.scenario.microscope.camera,
-                            rng, noise=self.scenario.render.camera_noise)
+        return self.exposure.digitise(i, self.optical(radiance), self.background, rng,
+                                      noise=self.scenario.render.camera_noise)
 
     def frame(self, i: int):
         """(adu uint16 (H, W), raw radiance float32 (H, W)) of frame ``i``."""
@@ -333,7 +336,7 @@ def render_dataset(scenario: Scenario, out_dir: str | Path, workers: int | None 
     from tqdm import tqdm
     out_dir = Path(out_dir)
     manifest = dataset_manifest(scenario)
-    writer = DatasetWriter(out_dir, manifest, scenario.microscope, scenario.model,
+    writer = DatasetWriter(out_dir, manifest, scenario.microscope, scenario.cad,
                            keep_radiance=scenario.render.keep_radiance)
     poses = scenario.poses()
     todo = sorted(set(range(scenario.frames)) - writer.valid_frames())

@@ -33,13 +33,13 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from scenes.errors import ConfigError
 
 from ..runs import HEADLINES
+from ..specfiles import read_spec, shipped
 
 __all__ = ["METRICS", "Scene", "Suite", "load_suite", "suite_from_dict", "list_suites", "SUITE_DIR"]
 
@@ -180,20 +180,10 @@ def suite_from_dict(d: dict, source: str = "") -> Suite:
 
 def list_suites() -> list[str]:
     """The suites shipped with the bench, by name."""
-    return sorted(p.stem for p in SUITE_DIR.glob("*.toml"))
+    return shipped(SUITE_DIR)
 
 
 def load_suite(path_or_name: str | Path) -> Suite:
     """A suite from a TOML file, or a shipped one by name (``quick``, ``full``)."""
-    p = Path(path_or_name)
-    if not p.is_file():
-        if p.suffix == "" and str(path_or_name) in list_suites():
-            p = SUITE_DIR / f"{path_or_name}.toml"
-        else:
-            raise ConfigError("suite", str(path_or_name),
-                              f"no such file (shipped suites: {', '.join(list_suites())})")
-    try:
-        d = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("suite", str(p), f"invalid TOML: {exc}") from exc
+    d, p = read_spec(path_or_name, SUITE_DIR, "suite")
     return suite_from_dict(d, source=str(p))

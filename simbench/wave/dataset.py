@@ -25,6 +25,7 @@ __all__ = ["WAVE_CODE", "wave_renderer", "render_wave_dataset", "cached_wave_dat
 WAVE_CODE = {
     "simbench.wave.propagate": None, "simbench.wave.condenser": None, "simbench.wave.voxelise": None,
     "simbench.wave.multislice": None, "simbench.wave.stack": None, "simbench.imaging": ("camera_model",),
+    "simbench.exposure": None, "scenes.faults": None,
     "simbench.render": ("frame_truth",), "scenes.gear": None, "scenes.model": None,
     "scenes.camera": None, "scenes.geometry": None, "scenes.trajectory": None,
     "scenes.scenario": ("RenderSettings", "SampleSettings", "FramePoses", "Scenario"),
@@ -46,7 +47,7 @@ def render_wave_dataset(scenario, root, settings: WaveSettings | None = None, pr
     settings = settings or WaveSettings()
     manifest = {"scenario": scenario.to_dict(), "seed": scenario.seed, "n_frames": scenario.frames,
                 "renderer": wave_renderer(settings), "software": software_versions()}
-    writer = DatasetWriter(Path(root), manifest, scenario.microscope, scenario.model)
+    writer = DatasetWriter(Path(root), manifest, scenario.microscope, scenario.cad)
     images, info = wave_frames(scenario, None, settings, progress=progress)
     adu = wave_camera_frames(scenario, images)
     poses = scenario.poses()

@@ -135,11 +135,12 @@ def wave_frames(scenario, frames=None, settings: WaveSettings | None = None, pro
 def wave_camera_frames(scenario, images: np.ndarray, frames=None) -> np.ndarray:
     """The camera's digital frames (uint16) of relative images, with the scenario's camera
     noise setting and a stream seeded like the ray renderer's (seed, frame)."""
-    from simbench.imaging import camera_model
+    from simbench.exposure import Exposure
     frames = np.arange(len(images)) if frames is None else np.asarray(frames, int)
     noise = bool(scenario.render.camera_noise)
+    expose = Exposure(scenario)
     out = []
     for img, i in zip(images, frames):
         rng = np.random.default_rng([int(scenario.seed), int(i), 1288])
-        out.append(camera_model(img, 1.0, scenario.microscope.camera, rng, noise=noise))
+        out.append(expose.digitise(int(i), img, 1.0, rng, noise=noise))
     return np.stack(out)

@@ -82,7 +82,7 @@ def test_duplicate_scenes_and_missing_files_are_refused(tmp_path):
     d["scene"] = d["scene"] * 2
     with pytest.raises(ConfigError, match="more than once"):
         suite_from_dict(d)
-    with pytest.raises(ConfigError, match="shipped suites: .*quick"):
+    with pytest.raises(ConfigError, match="shipped: .*quick"):
         load_suite(tmp_path / "nope.toml")
     bad = tmp_path / "bad.toml"
     bad.write_text("name = ")

@@ -1,0 +1,331 @@
+"""The true world's departures from the nominal one: the printed part, the lamp, the stage, the camera.
+
+A scenario's ``[faults]`` table holds one sub-table per group; every knob is
+off by default, so a scenario without the table renders what it always did::
+
+    [faults.part]    shrink_pct, axial_shrink_pct
+    [faults.lamp]    flicker_pct, drift_pct_per_s, vignetting_pct
+    [faults.stage]   gain_error_pct, hysteresis_um, creep_pct, creep_tau_s, jitter_um,
+                     log = "commanded" | "sensed", focus_drift_um_per_s
+    [faults.camera]  hot_pixel_fraction, hot_pixel_e, row_noise_e, gain_drift_pct_per_s
+
+The bench renders the true world and writes its ground truth; an estimator
+is given the nominal one, as a lab has: the CAD (not the printed part), the
+stage log (the commanded positions unless ``log = "sensed"``), the camera's
+data sheet. Each knob's law is a short method here, where the renderer and
+the tests read it. The refractive indices of the resin and the medium are
+``[optics] n_object`` and ``n_medium``: no estimator reads them, so setting
+them is already a mismatch.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from .errors import ConfigError, require
+
+__all__ = ["PartFaults", "LampFaults", "StageFaults", "CameraFaults", "Faults", "FAULT_GROUPS",
+           "STREAM_STAGE", "STREAM_LAMP", "STREAM_HOT_PIXELS", "play_hysteresis", "first_order_lag"]
+
+#: random streams of the faults (beside simbench.render's render and camera streams 0-2);
+#: each is drawn only where its knob is on, so a scenario without faults draws nothing
+STREAM_STAGE, STREAM_LAMP, STREAM_HOT_PIXELS = 101, 102, 103
+
+
+def _number(owner, name: str, lo: float, hi: float, lo_open=False, hi_open=False) -> None:
+    v = getattr(owner, name)
+    field = f"faults.{owner.GROUP}.{name}"
+    require(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v), field, v,
+            "must be a finite number")
+    ok = (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+    require(ok, field, v, f"must be in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}")
+    object.__setattr__(owner, name, float(v))
+
+
+class _Group:
+    """What every group of knobs has: its name in ``[faults]`` and whether any knob is on."""
+
+    GROUP = ""
+
+    @property
+    def active(self) -> bool:
+        return any(getattr(self, f.name) != f.default for f in fields(self))
+
+
+@dataclass(frozen=True)
+class PartFaults(_Group):
+    """The printed part against its CAD.
+
+    Attributes
+    ----------
+    shrink_pct : float
+        Isotropic linear shrinkage of the part (%, 0-20): every length of
+        the CAD times ``1 - shrink_pct / 100``.
+    axial_shrink_pct : float
+        Further shrinkage along the model's z, the print's stacking axis
+        (%, 0-20), on top of the isotropic one.
+
+    The part shrinks about its base's centre (model x = y = 0, z =
+    ``base_z``), so it still stands on the slide.
+    """
+
+    GROUP = "part"
+    shrink_pct: float = 0.0
+    axial_shrink_pct: float = 0.0
+
+    def __post_init__(self):
+        _number(self, "shrink_pct", 0.0, 20.0, hi_open=True)
+        _number(self, "axial_shrink_pct", 0.0, 20.0, hi_open=True)
+
+    def scale(self) -> np.ndarray:
+        """(sx, sy, sz): the factors the part's model-frame coordinates are multiplied by."""
+        s = 1.0 - self.shrink_pct / 100.0
+        return np.array([s, s, s * (1.0 - self.axial_shrink_pct / 100.0)])
+
+
+@dataclass(frozen=True)
+class LampFaults(_Group):
+    """The lamp: flicker, slow drift, an uneven field.
+
+    Attributes
+    ----------
+    flicker_pct : float
+        Frame-to-frame relative fluctuation of the lamp's intensity, the
+        standard deviation of a Gaussian factor (%, 0-50), independent per
+        frame.
+    drift_pct_per_s : float
+        Linear drift of the intensity from the first frame (% per second).
+        The lamp must stay lit: 1 + drift t > 0 over the sequence.
+    vignetting_pct : float
+        Fall-off of the illumination at the image corners relative to the
+        centre (%, 0-90), quadratic in the distance from the centre.
+
+    Brightfield imaging is linear in the illumination's intensity, so each
+    scales the image (object and background alike) before the camera.
+    """
+
+    GROUP = "lamp"
+    flicker_pct: float = 0.0
+    drift_pct_per_s: float = 0.0
+    vignetting_pct: float = 0.0
+
+    def __post_init__(self):
+        _number(self, "flicker_pct", 0.0, 50.0)
+        _number(self, "drift_pct_per_s", -100.0, 100.0)
+        _number(self, "vignetting_pct", 0.0, 90.0, hi_open=True)
+
+    def intensity(self, time_s: float, rng: np.random.Generator | None) -> float:
+        """The lamp's intensity factor at ``time_s``: (1 + drift t)(1 + flicker N(0, 1)).
+
+        ``rng`` (the frame's lamp stream) is drawn from only where flicker is on.
+        """
+        f = 1.0 + self.drift_pct_per_s / 100.0 * float(time_s)
+        if self.flicker_pct:
+            f *= max(0.0, 1.0 + self.flicker_pct / 100.0 * float(rng.standard_normal()))
+        return f
+
+    def field(self, width: int, height: int) -> np.ndarray | None:
+        """(H, W) illumination profile, 1 at the image centre, ``1 - vignetting`` at the
+        corners; None where vignetting is off."""
+        if not self.vignetting_pct:
+            return None
+        u = np.arange(width) - (width - 1) / 2.0
+        v = np.arange(height) - (height - 1) / 2.0
+        r2 = (u[None, :] ** 2 + v[:, None] ** 2) / (((width - 1) / 2.0) ** 2 + ((height - 1) / 2.0) ** 2)
+        return 1.0 - self.vignetting_pct / 100.0 * r2
+
+
+@dataclass(frozen=True)
+class StageFaults(_Group):
+    """The piezo stage and the microscope's focus.
+
+    Attributes
+    ----------
+    gain_error_pct : float
+        The stage moves ``1 + gain_error_pct / 100`` times the commanded
+        displacement from its zero (%, -20 to 20).
+    hysteresis_um : float
+        Width of the hysteresis loop (um, 0-10): a play (backlash)
+        operator; after a reversal the stage stands still until the command
+        has moved this far back.
+    creep_pct : float
+        Share of every move that arrives late (%, 0-20), approaching with
+        time constant ``creep_tau_s``: after a step of d the stage is at
+        d (1 - creep e^(-t / tau)).
+    creep_tau_s : float
+        The creep's time constant (s, > 0).
+    jitter_um : float
+        Standard deviation of an independent per-frame position error (um,
+        0-5).
+    log : str
+        What the stage log records: ``"commanded"`` (an open-loop
+        controller's set points, the default) or ``"sensed"`` (the true
+        position, as a closed-loop sensor reads it).
+    focus_drift_um_per_s : float
+        The microscope's focal plane drifts along z at this rate from the
+        first frame (um/s, -1 to 1), independent of the stage.
+    """
+
+    GROUP = "stage"
+    gain_error_pct: float = 0.0
+    hysteresis_um: float = 0.0
+    creep_pct: float = 0.0
+    creep_tau_s: float = 1.0
+    jitter_um: float = 0.0
+    log: str = "commanded"
+    focus_drift_um_per_s: float = 0.0
+
+    def __post_init__(self):
+        _number(self, "gain_error_pct", -20.0, 20.0)
+        _number(self, "hysteresis_um", 0.0, 10.0)
+        _number(self, "creep_pct", 0.0, 20.0)
+        _number(self, "creep_tau_s", 0.0, 1e4, lo_open=True)
+        _number(self, "jitter_um", 0.0, 5.0)
+        _number(self, "focus_drift_um_per_s", -1.0, 1.0)
+        require(self.log in ("commanded", "sensed"), "faults.stage.log", self.log,
+                "must be 'commanded' or 'sensed'")
+
+    def position(self, commanded: np.ndarray, time_s: np.ndarray,
+                 rng: np.random.Generator | None) -> np.ndarray:
+        """The stage's true z (um) at each frame for the ``commanded`` one.
+
+        Gain, then hysteresis, then creep, then jitter; each where it is on
+        (with every knob off this returns ``commanded`` itself). ``rng`` (the
+        scenario's stage stream) is drawn from only for jitter.
+        """
+        z = np.asarray(commanded, dtype=float)
+        if self.gain_error_pct:
+            z = z * (1.0 + self.gain_error_pct / 100.0)
+        if self.hysteresis_um:
+            z = play_hysteresis(z, self.hysteresis_um)
+        if self.creep_pct:
+            z = z - self.creep_pct / 100.0 * (z - first_order_lag(z, time_s, self.creep_tau_s))
+        if self.jitter_um:
+            z = z + rng.normal(0.0, self.jitter_um, size=z.shape)
+        return z
+
+    def logged(self, commanded: np.ndarray, true_z: np.ndarray) -> np.ndarray:
+        """What the stage log records: the commanded or the true position."""
+        return np.asarray(true_z if self.log == "sensed" else commanded, dtype=float)
+
+    def focus_drift(self, time_s: np.ndarray) -> np.ndarray:
+        """The focal plane's drift (um) at each frame."""
+        return self.focus_drift_um_per_s * np.asarray(time_s, dtype=float)
+
+
+def play_hysteresis(x: np.ndarray, width: float) -> np.ndarray:
+    """The play (backlash) operator of loop width ``width``, starting centred on ``x[0]``:
+    y_k = clip(y_(k-1), x_k - width / 2, x_k + width / 2)."""
+    h = 0.5 * float(width)
+    y = np.empty(len(x))
+    prev = float(x[0]) if len(x) else 0.0
+    for k, xk in enumerate(np.asarray(x, dtype=float)):
+        prev = min(max(prev, xk - h), xk + h)
+        y[k] = prev
+    return y
+
+
+def first_order_lag(x: np.ndarray, time_s: np.ndarray, tau_s: float) -> np.ndarray:
+    """``x`` through a first-order lag of time constant ``tau_s``, exact for an input that
+    steps at the frames and holds between them; starts at ``x[0]``."""
+    x = np.asarray(x, dtype=float)
+    t = np.asarray(time_s, dtype=float)
+    y = np.empty(len(x))
+    prev = float(x[0]) if len(x) else 0.0
+    for k in range(len(x)):
+        if k:
+            prev += (1.0 - np.exp(-(t[k] - t[k - 1]) / tau_s)) * (x[k - 1] - prev)
+        # the lag has followed the previous command for one frame interval; the
+        # new command starts now
+        y[k] = prev
+    return y
+
+
+@dataclass(frozen=True)
+class CameraFaults(_Group):
+    """The camera against its data sheet.
+
+    Attributes
+    ----------
+    hot_pixel_fraction : float
+        Share of the pixels that are hot (0-0.01), at fixed places.
+    hot_pixel_e : float
+        A hot pixel's mean dark signal per frame (electrons, >= 0), with its
+        shot noise.
+    row_noise_e : float
+        Standard deviation of an offset common to each row, new every frame
+        (electrons, 0-1000).
+    gain_drift_pct_per_s : float
+        Drift of the conversion gain (electrons per ADU) from the first
+        frame (% per second): ADU = electrons / (gain (1 + drift t)).
+    """
+
+    GROUP = "camera"
+    hot_pixel_fraction: float = 0.0
+    hot_pixel_e: float = 2000.0
+    row_noise_e: float = 0.0
+    gain_drift_pct_per_s: float = 0.0
+
+    def __post_init__(self):
+        _number(self, "hot_pixel_fraction", 0.0, 0.01)
+        _number(self, "hot_pixel_e", 0.0, 1e6)
+        _number(self, "row_noise_e", 0.0, 1000.0)
+        _number(self, "gain_drift_pct_per_s", -100.0, 100.0)
+
+    def dark_electrons(self, width: int, height: int, rng: np.random.Generator) -> np.ndarray | None:
+        """(H, W) mean dark electrons per frame: ``hot_pixel_e`` at
+        round(fraction x W x H) distinct pixels (from ``rng``, the scenario's
+        hot-pixel stream), 0 elsewhere; None where there are none."""
+        n = int(round(self.hot_pixel_fraction * width * height))
+        if n == 0 or not self.hot_pixel_e:
+            return None
+        dark = np.zeros(width * height)
+        dark[rng.choice(width * height, size=n, replace=False)] = self.hot_pixel_e
+        return dark.reshape(height, width)
+
+    def gain_factor(self, time_s: float) -> float:
+        """The conversion gain at ``time_s`` relative to the data sheet's."""
+        return 1.0 + self.gain_drift_pct_per_s / 100.0 * float(time_s)
+
+
+@dataclass(frozen=True)
+class Faults:
+    """Every group of faults of a scenario (each off by default)."""
+
+    part: PartFaults = PartFaults()
+    lamp: LampFaults = LampFaults()
+    stage: StageFaults = StageFaults()
+    camera: CameraFaults = CameraFaults()
+
+    @property
+    def active(self) -> bool:
+        """Whether any knob is on."""
+        return any(getattr(self, g).active for g in FAULT_GROUPS)
+
+    def to_dict(self) -> dict:
+        """The knobs that are on, by group (empty where none is)."""
+        out = {}
+        for g in FAULT_GROUPS:
+            obj = getattr(self, g)
+            on = {f.name: getattr(obj, f.name) for f in fields(obj)
+                  if getattr(obj, f.name) != f.default}
+            if on:
+                out[g] = on
+        return out
+
+    def check_sequence(self, time_s: np.ndarray) -> None:
+        """Refuse knobs whose law leaves physics over the frames' times (a lamp
+        that goes dark, a gain that reaches zero)."""
+        t_end = float(np.max(time_s)) if len(time_s) else 0.0
+        for name, obj, knob in (("lamp", self.lamp, "drift_pct_per_s"),
+                                ("camera", self.camera, "gain_drift_pct_per_s")):
+            rate = getattr(obj, knob)
+            if 1.0 + rate / 100.0 * t_end <= 0.0:
+                raise ConfigError(f"faults.{name}.{knob}", rate,
+                                  f"reaches zero before the last frame (t = {t_end:.4g} s)")
+
+
+#: the groups of the [faults] table, each with its dataclass (a scenario reads them so)
+FAULT_GROUPS = {"part": PartFaults, "lamp": LampFaults, "stage": StageFaults, "camera": CameraFaults}
+
