@@ -44,7 +44,7 @@ def _ncc(a: np.ndarray, b: np.ndarray) -> float:
 def frame_scores(ds, i: int, sr) -> dict:
     """Scores of the perturbed templates on frame ``i`` of ``ds``."""
     from estimators.pose import extract_contour
-    from estimators.pose.orientation import _expmap_batch
+    from estimators.pose.orientation import expmap_batch
     from estimators.pose.phase import object_phase
 
     mic = ds.microscope
@@ -63,7 +63,7 @@ def frame_scores(ds, i: int, sr) -> dict:
     for name, axis, angles in (("in-plane", 2, IN_PLANE), ("tilt", 0, TILT)):
         w = np.zeros((len(angles), 3))
         w[:, axis] = np.radians(angles)
-        Rs = _expmap_batch(w) @ tr.R
+        Rs = expmap_batch(w) @ tr.R
         T = sr.render_batch(Rs, np.repeat(tr.t[None], len(Rs), 0), mic, shape=(H, W),
                             fill_holes=True, mode="coverage")[:, r0:r1, c0:c1].astype(np.float32)
         inter = (T * mask).sum(axis=(1, 2))

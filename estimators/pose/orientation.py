@@ -65,7 +65,7 @@ from .registration import mirror_twin
 from .silhouette import SilhouetteRenderer
 
 __all__ = ["OrientationResult", "TemplateOrientationEstimator", "estimate_orientation",
-           "canonical_rotation", "symmetric_geodesic_deg", "mask_iou"]
+           "canonical_rotation", "symmetric_geodesic_deg", "mask_iou", "expmap_batch"]
 
 
 def _sym_rotations(symmetries) -> np.ndarray:
@@ -182,7 +182,7 @@ def _directions(kind: str) -> np.ndarray:
     return np.array(d)
 
 
-def _expmap_batch(W: np.ndarray) -> np.ndarray:
+def expmap_batch(W: np.ndarray) -> np.ndarray:
     """Rodrigues for (K, 3) rotation vectors -> (K, 3, 3)."""
     th = np.linalg.norm(W, axis=1)
     k = W / np.where(th > 0, th, 1.0)[:, None]
@@ -408,7 +408,7 @@ class TemplateOrientationEstimator:
             lv = level(step <= self.fine_step_deg)
             tc = self._t_for(off, c_obs, tz)
             h = np.radians(step)
-            cands = [Rc[None], _expmap_batch(self.dirs * h) @ Rc]
+            cands = [Rc[None], expmap_batch(self.dirs * h) @ Rc]
             if newton is not None:
                 cands.append(newton[None])
             Rs = np.concatenate(cands)
@@ -426,7 +426,7 @@ class TemplateOrientationEstimator:
                 s_ax = np.where(curv < 0, -h * (fp - fm) / (2.0 * curv),
                                 np.where(np.maximum(fp, fm) > f0, h * np.sign(fp - fm), 0.0))
             s_ax = np.clip(np.nan_to_num(s_ax), -2 * h, 2 * h)
-            newton = (_expmap_batch(s_ax[None])[0] @ Rc
+            newton = (expmap_batch(s_ax[None])[0] @ Rc
                       if np.count_nonzero(np.abs(s_ax) > 1e-3 * h) >= 2 else None)
             off = offs[k]
             if k > 0 and iou[k] > f0 + 1e-6:

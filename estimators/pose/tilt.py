@@ -69,7 +69,7 @@ import numpy as np
 
 from scenes.camera import Microscope
 
-from .orientation import _expmap_batch
+from .orientation import expmap_batch
 from .silhouette import SilhouetteRenderer, projected_bbox, window_around
 
 __all__ = ["TiltResult", "TwoFaceTilt"]
@@ -283,14 +283,14 @@ class TwoFaceTilt:
             for step in self.steps_deg:
                 while np.max(np.abs(d)) <= 15.0:
                     cand = d[None] + offs * step
-                    Rs = _expmap_batch(np.c_[np.radians(cand), np.zeros(len(cand))]) @ R
+                    Rs = expmap_batch(np.c_[np.radians(cand), np.zeros(len(cand))]) @ R
                     res = self._fit(y, Rs, t, near, blur, win)
                     n += len(res)
                     k = int(np.argmin(res))
                     if res[k] >= best:
                         break
                     best, d = float(res[k]), cand[k]
-            R_best = _expmap_batch(np.r_[np.radians(d), 0.0][None])[0] @ R
+            R_best = expmap_batch(np.r_[np.radians(d), 0.0][None])[0] @ R
             new_blur, best, cover = self._best_blur(y, R_best, t, near, win)
             n += len(self.blur_grid_px)
             if new_blur == blur:

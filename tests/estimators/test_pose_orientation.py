@@ -190,3 +190,14 @@ def test_bad_input():
         TemplateOrientationEstimator(GEAR, None)
     with pytest.raises(ValueError, match="symmetries"):
         symmetric_geodesic_deg(np.eye(3), np.eye(3), np.zeros((2, 2, 5)))
+
+
+def test_expmap_batch_is_rodrigues_for_every_vector():
+    from estimators.pose.orientation import expmap_batch
+    from scenes.geometry import axis_angle_to_matrix, rot_x
+    W = np.random.default_rng(2).normal(0.0, 1.0, (20, 3))
+    W = np.vstack([W, np.zeros(3), [np.pi / 3, 0.0, 0.0]])
+    R = expmap_batch(W)
+    for w, r in zip(W, R):                                   # float rounding of a few products
+        assert np.allclose(r, axis_angle_to_matrix(w), rtol=0, atol=1e-12)
+    assert np.allclose(R[-2], np.eye(3), atol=0) and np.allclose(R[-1], rot_x(np.pi / 3), atol=1e-12)
