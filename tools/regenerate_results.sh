@@ -36,5 +36,5 @@ PY
   $py tools/template_contrast_study.py "$rt" "$sine" "$tri" --every 12
   $py tools/tilt_study.py "$rt"
   $py tools/focus_series_figure.py
-  $py tools/wave_crosscheck.py                # the ray renderer against the wave model
+  $py tools/wave_crosscheck.py --directions 256   # the ray renderer against the wave model (~75 min)
 fi

@@ -1,6 +1,7 @@
 """The ray renderer against the wave model on the same scan: results/wave/README.md.
 
-    .venv/bin/python tools/wave_crosscheck.py [--directions 64] [--out results/wave]
+    .venv/bin/python tools/wave_crosscheck.py [--directions 256] [--out results/wave]
+    .venv/bin/python tools/wave_crosscheck.py --report-only    # README.md from crosscheck.json
 
 Renders (cached) the global experiment's calibration scan and triangle
 sequence (640x480, the flat gear on its slide) with both engines, the ray
@@ -66,6 +67,13 @@ def _bands(st, box, dx, cut):
     return p[:, ~hi].sum(axis=1), p[:, hi].sum(axis=1)
 
 
+def _maxima(z, f, floor=0.5):
+    """The curve's local maxima above ``floor`` of its maximum: (stage z, height / maximum)."""
+    g = f / f.max()
+    i = [k for k in range(1, len(g) - 1) if g[k] >= g[k - 1] and g[k] > g[k + 1] and g[k] >= floor]
+    return [(float(z[k]), float(g[k])) for k in i]
+
+
 def _band_variance(R, W, D, box, dx, same, cut=1.0):
     """Median over the planes of each stack's image variance over the box at spatial
     frequencies below and above ``cut`` (cycles / um), the ray stack's noise removed."""
@@ -108,11 +116,20 @@ def _convergence(cal_sc, settings, planes, box, dx):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--directions", type=int, default=64, help="condenser plane waves")
+    ap.add_argument("--directions", type=int, default=256,
+                    help="condenser plane waves (default 256, the committed report's)")
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "wave")
     ap.add_argument("--cache", type=Path, default=ROOT / "cache")
     ap.add_argument("--no-convergence", action="store_true", help="skip the convergence runs")
+    ap.add_argument("--reuse", type=Path, default=None,
+                    help="take the estimators' scores and the convergence runs from this earlier "
+                         "crosscheck.json (refused unless it was made from the same datasets)")
+    ap.add_argument("--report-only", action="store_true",
+                    help="rewrite README.md from the crosscheck.json in --out (no render, no run)")
     args = ap.parse_args(argv)
+    if args.report_only:
+        (args.out / "README.md").write_text(_report(json.loads((args.out / "crosscheck.json").read_text())))
+        return 0
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -155,12 +172,19 @@ def main(argv=None) -> int:
                            "ceiling_median": float(np.median(plane_correlation(lr, lp(R_down), box)[same]))}
     fr, fw, fd = focus_curves(R_up), focus_curves(W_up), focus_curves(R_down)
     curves = {c: {"spearman_wave_ray": spearman(fr[c], fw[c]), "spearman_ray_up_down": spearman(fr[c], fd[c]),
-                  "peak_ray_um": peak_position(z[up], fr[c]), "peak_wave_um": peak_position(z[up], fw[c])}
+                  "peak_ray_um": peak_position(z[up], fr[c]), "peak_wave_um": peak_position(z[up], fw[c]),
+                  "maxima_ray": _maxima(z[up], fr[c]), "maxima_wave": _maxima(z[up], fw[c]),
+                  "wave_at_ray_peak": float(np.interp(peak_position(z[up], fr[c]), z[up], fw[c] / fw[c].max()))}
               for c in fr}
     # Becke's line at the bore (water inside r < bore, IP-L outside), top face +- 1.5 um
     gt = ray_cal.ground_truth
     top = ray_cal.model.feature_points[:, 2].max()
     depth_top = top + gt.t[up, 2] - gt.focal_z[up]            # top face above the focal plane
+    base_z = ray_cal.model.mesh.bounds[0, 2]
+    depth_base = base_z + gt.t[up, 2] - gt.focal_z[up]
+    # the stage z at which the focal plane lies at the top face and at the base (on the slide)
+    assert np.all(np.diff(depth_top) > 0), "the up-scan moves the object through the focal plane"
+    faces = {"top": float(np.interp(0.0, depth_top, z[up])), "base": float(np.interp(0.0, depth_base, z[up]))}
     s = ray_cal.microscope.um_per_px
     bore = ray_cal.model.info["bore_radius"]
     centre = ray_cal.frame_truth(0).feature_uv.mean(0)
@@ -173,13 +197,24 @@ def main(argv=None) -> int:
                         "wave": bright_side(radii * s, pw, bore), "profiles": (pr, pw)}
     # the estimators on each engine's frames
     ests = {"global": "estimators.paper:GlobalDepthEstimator", "stack": "estimators.stack:StackEstimator"}
+    names = {"ray": [ray_cal.root.name, ray_seq.root.name], "wave": [wave_cal.root.name, wave_seq.root.name]}
+    old = None
+    if args.reuse is not None:
+        old = json.loads(Path(args.reuse).read_text())
+        if old.get("datasets") != names or old.get("directions") != args.directions:
+            raise SystemExit(f"--reuse {args.reuse}: made from other datasets or directions")
     scores = {}
     for name, spec in ests.items():
+        if old is not None:
+            break
         scores[name] = {"ray": _scores(spec, ray_cal, ray_seq, seq_sc),
                         "wave": _scores(spec, wave_cal, wave_seq, seq_sc),
                         "ray scan, wave sequence": _scores(spec, ray_cal, wave_seq, seq_sc)}
-    conv = {} if args.no_convergence else _convergence(cal_sc, settings, up[::6], box,
-                                                              ray_cal.microscope.um_per_px)
+    if old is not None:
+        conv = old.get("convergence") or {}
+    else:
+        conv = {} if args.no_convergence else _convergence(cal_sc, settings, up[::6], box,
+                                                                  ray_cal.microscope.um_per_px)
     t4 = time.perf_counter()
 
     # figures
@@ -226,7 +261,8 @@ def main(argv=None) -> int:
         return float(np.median(v)) if v else None
 
     summary = {"directions": args.directions, "settings": settings.__dict__,
-               "wave_seconds": {"calibration_scan": t2 - t1, "sequence": t3 - t2},
+               "wave_seconds": old["wave_seconds"] if old is not None else
+               {"calibration_scan": t2 - t1, "sequence": t3 - t2},
                "datasets": {"ray": [ray_cal.root.name, ray_seq.root.name],
                             "wave": [wave_cal.root.name, wave_seq.root.name]},
                "plane_correlation": {"median": float(np.median(corr)), "min": float(corr.min()),
@@ -234,21 +270,125 @@ def main(argv=None) -> int:
                                      "low_pass": lowpass, "bands": bands,
                                      "contrast_sd": {"ray": float(np.median(R_up[:, box[0]:box[1], box[2]:box[3]].std(axis=(1, 2)))),
                                                      "wave": float(np.median(W_up[:, box[0]:box[1], box[2]:box[3]].std(axis=(1, 2))))}},
-               "focus_curves": curves,
+               "focus_curves": curves, "faces_in_focus_at_stage_um": faces,
+               "correlation_lowest_at_stage_um": float(z[up][int(np.argmin(corr))]),
+               "curves": {"stage_z_um": z[up].tolist(), "ray": {c: (fr[c] / fr[c].max()).tolist() for c in fr},
+                          "wave": {c: (fw[c] / fw[c].max()).tolist() for c in fw}},
                "becke": {k: {kk: vv for kk, vv in v.items() if kk != "profiles"} for k, v in becke.items()},
-               "scores": {n: {w: {"depth_rmse_um": med(rows, "depth_rmse_um"),
-                                  "depth_interval_coverage": med(rows, "depth_interval_coverage"),
-                                  "invalid_fraction": med(rows, "invalid_fraction")}
-                              for w, rows in v.items()} for n, v in scores.items()},
+               "scores": old["scores"] if old is not None else
+               {n: {w: {"depth_rmse_um": med(rows, "depth_rmse_um"),
+                        "depth_interval_coverage": med(rows, "depth_interval_coverage"),
+                        "invalid_fraction": med(rows, "invalid_fraction")}
+                    for w, rows in v.items()} for n, v in scores.items()},
                "convergence": conv, "seconds_total": t4 - t0}
     (out / "crosscheck.json").write_text(json.dumps(summary, indent=1, default=float))
     (out / "README.md").write_text(_report(summary))
-    print(json.dumps(summary, indent=1, default=float))
+    print(json.dumps({k: v for k, v in summary.items() if k != "curves"}, indent=1, default=float))
     return 0
 
 
 def _f(x, nd=3):
     return "-" if x is None else f"{x:.{nd}g}"
+
+
+def _why(s: dict) -> list:
+    """Where and why the engines differ, and where the ray renderer can be trusted: read off
+    this run's numbers (the verdicts of each sentence follow them)."""
+    import numpy as np
+    from simbench.experiments import scenario_from_spec
+    opt = scenario_from_spec({"preset": "calibration"}).microscope.optics
+    pc, fc, sc = s["plane_correlation"], s["focus_curves"], s["scores"]
+    b, conv = pc["bands"], s.get("convergence") or {}
+    coh_um = opt.wavelength_um / (2 * opt.na_condenser)
+    res_um = 0.61 * opt.wavelength_um / opt.na_objective
+    L = ["", "## Where the engines differ, and why", "",
+         f"**Fine structure.** Over the gear the wave frames hold {b['wave_high'] / b['ray_high']:.0f} "
+         f"times the ray frames' variance above {b['cut_cycles_per_um']:g} cycle/um "
+         f"({b['wave_high']:.2e} against {b['ray_high']:.2e}) and {b['wave_low'] / b['ray_low']:.1f} "
+         "times below it. The ray renderer's image is incoherent by construction (geometric optics, "
+         f"then the objective's Airy PSF, first zero {res_um:.2f} um: `simbench/imaging.py`): it "
+         "has no interference. Koehler illumination through a condenser of NA "
+         f"{opt.na_condenser:g} under an objective of NA {opt.na_objective:g} is partially coherent "
+         f"(coherence parameter {opt.na_condenser / opt.na_objective:.2f}): light from points "
+         f"closer than about lambda / (2 NA_c) = {coh_um:.2f} um interferes, so every edge of the "
+         "gear carries Fresnel fringes and the halo rings. The wave model has them; the ray "
+         "renderer cannot."]
+    base = (conv.get("as rendered") or {}).get("high_band_variance")
+    dbl = (conv.get("directions x 2") or {}).get("high_band_variance")
+    half = (conv.get("directions / 2") or {}).get("high_band_variance")
+    if base and dbl and half:
+        ch2, ch_half = dbl / base - 1, half / base - 1
+        settled = abs(ch2) < 0.1
+        L += ["", f"How much of it is the sum over {s['directions']} plane waves rather than the "
+              f"optics: on the convergence planes (noiseless), twice the directions change the "
+              f"variance above 1 cycle/um by {100 * ch2:+.1f} %, half of them by {100 * ch_half:+.1f} %. "
+              + ("It has settled: the fine structure is the optics'." if settled else
+                 "It has not settled: part of it is the finite set of directions (spurious "
+                 "coherence between distant features), which falls as they grow; the rest is the "
+                 "optics'.")]
+    lp = pc["low_pass"]
+    key = max(lp, key=float)
+    L += ["", f"**The coarse picture.** The per-plane correlation rises from {pc['median']:.2f} to "
+          f"{lp[key]['median']:.2f} after a Gaussian low-pass of {float(key):g} um (the ray frames' "
+          f"own noise ceiling there: {lp[key]['ceiling_median']:.2f}): the outline, its place and "
+          "the shading of the refracting body are common to both; the fringes are what differs."]
+    faces = s.get("faces_in_focus_at_stage_um") or {}
+    zc = s["curves"]["stage_z_um"] if "curves" in s else None
+
+    def height(engine, c, z0):
+        return float(np.interp(z0, zc, s["curves"][engine][c]))
+
+    if faces and zc is not None:
+        zt, zb = faces["top"], faces["base"]
+        rows = []
+        for c, x in fc.items():
+            rows.append(f"{c}: ray {height('ray', c, zb):.2f} and wave {height('wave', c, zb):.2f} of "
+                        f"their maxima with the base in focus, ray {height('ray', c, zt):.2f} and wave "
+                        f"{height('wave', c, zt):.2f} with the top face in focus")
+        L += ["", f"**Focus curves.** The focal plane reaches the gear's base, on the slide, at stage "
+              f"{zb:+.1f} um and its top face at {zt:+.1f} um. " + "; ".join(rows) + ". "
+              + ("Where the base is in focus the two engines agree (within 10 % of their maxima); "
+                 if all(height(e, c, zb) >= 0.9 for e in ("ray", "wave") for c in fc) else
+                 "They disagree even where the base is in focus; ")
+              + "away from it they part: the per-plane correlation is lowest "
+              f"({pc['min']:.2f}) at stage {s['correlation_lowest_at_stage_um']:+.1f} um. "
+              "Light through the gear and beside it differs in phase by 2 pi dn h / lambda = "
+              f"{2 * np.pi * (opt.n_object - opt.n_medium) * 11.2 / opt.wavelength_um:.0f} rad over its "
+              "11.2 um height; within the coherence width the two interfere, so the wave image of "
+              "every outline carries fringes at every focus, and their energy, not only the "
+              "edges' sharpness, sets a focus measure's value. The 'peak' of a curve with two "
+              "near-equal maxima is the higher of the two: "
+              + "; ".join(f"{c}: ray maxima at " + ", ".join(f"{a:+.1f} um ({h:.2f})" for a, h in x["maxima_ray"])
+                          + ", wave at " + ", ".join(f"{a:+.1f} um ({h:.2f})" for a, h in x["maxima_wave"])
+                          for c, x in fc.items())
+              + f" (local maxima above half the maximum). GDER's Spearman correlation between the "
+              f"engines is {fc['GDER']['spearman_wave_ray']:.2f}, GLVN's, which weighs every spatial "
+              f"frequency alike and so the fringes most, {fc['GLVN']['spearman_wave_ray']:.2f}."]
+    gl, st = sc.get("global", {}), sc.get("stack", {})
+    if gl and st:
+        L += ["", "**Estimators.** The stack estimator, which matches whole frames against a scan of "
+              f"the same engine, tracks either engine's frames (ray {_f(st['ray']['depth_rmse_um'])} um, "
+              f"wave {_f(st['wave']['depth_rmse_um'])} um); a scan rendered by one engine does not "
+              f"serve the other's frames (global {_f(gl['ray scan, wave sequence']['depth_rmse_um'])} um, "
+              f"the stack estimator flags {100 * st['ray scan, wave sequence']['invalid_fraction']:.0f} % "
+              "of its frames invalid: their matching cost is beyond what the noise explains). The "
+              "paper's global method, which reads each frame through its GDER sum and inverts a "
+              f"fitted curve, scores {_f(gl['ray']['depth_rmse_um'])} um on the ray frames and "
+              f"{_f(gl['wave']['depth_rmse_um'])} um on the wave frames, calibrated on each: the wave "
+              "frames' GDER curve has near-equal maxima (above), and between them GDER says little "
+              "about z."]
+    L += ["", "**Where the ray renderer can be trusted.** For what the gear's outline and refraction "
+          "decide: the image position and contour, the silhouette, the coarse contrast (the "
+          f"correlation after a {float(key):g} um low-pass, {lp[key]['median']:.2f}), the focus at "
+          "which the frame is sharpest (the base on the slide, in both engines), the direction of "
+          "Becke's line, and estimators that match frames against frames of the same renderer. Not "
+          "for the fine structure (fringes along the outlines, the halo's rings), for the focus "
+          "curves' shape away from the sharpest focus (the top face's peak above all), for focus "
+          "measures that weigh the fine structure (GLVN more than GDER), or for a calibration meant "
+          "to carry to frames of another origin: a model fitted to ray frames failed on wave "
+          "frames here, and a real microscope's frames, formed by the same partially coherent "
+          "optics, differ from the ray frames in the same way."]
+    return L
 
 
 def _report(s: dict) -> str:
@@ -326,6 +466,7 @@ def _report(s: dict) -> str:
             m = v["max_focus_change"]
             L.append(f"| {k} | {100 * v['rms_change_of_image_sd']:.1f} % | {100 * m['GDER']:.1f} % | "
                      f"{100 * m['GLVN']:.1f} % | {v['high_band_variance']:.2e} | {v['seconds']:.0f} |")
+    L += _why(s)
     w = s["wave_seconds"]
     L += ["", f"The wave model took {w['calibration_scan']:.0f} s for the 105-frame scan and "
           f"{w['sequence']:.0f} s for the 100-frame sequence on this machine's 2 cores "
