@@ -21,7 +21,8 @@ key is validated and an unknown key is an error naming it)::
     [stage]     kind = ...         # piezo program (scenes.trajectory), default hold 0
     [rotation]  kind = ..., axis = "x" | "y" | "z"
     [motion]    kind = "random6dof", xy_um, z_um, tilt_deg, spin_deg, ...
-    [render]    spp, max_depth, integrator, psf, camera_noise, keep_radiance, workers
+    [render]    spp, max_depth, integrator, psf, camera_noise, keep_radiance, workers,
+                engine = "ray" | "wave", wave_directions
     [render.integrator_options]    options of the integrator plugin (see
                                    INTEGRATOR_OPTIONS), e.g. split_min_r = 0.2
     [faults.part], [faults.lamp], [faults.stage], [faults.camera]
@@ -181,6 +182,14 @@ class RenderSettings:
         Plugin options of the integrator (:data:`INTEGRATOR_OPTIONS`), empty
         for its defaults. Left out of :meth:`Scenario.to_dict` when empty, so
         that scenarios without it keep their dataset cache keys.
+    engine : str
+        ``"ray"`` (Mitsuba, then the Airy PSF: the default) or ``"wave"`` (the
+        scalar multislice reference, simbench.wave: a rigid object that only
+        the stage moves; ``spp``, ``integrator`` and ``psf`` do not apply).
+        The same dataset format and ground truth either way.
+    wave_directions : int
+        The wave engine's condenser plane waves (1-65536). Both are left out of
+        :meth:`Scenario.to_dict` at their defaults, as ``integrator_options``.
     """
 
     spp: int = 16
@@ -191,6 +200,8 @@ class RenderSettings:
     keep_radiance: bool = False
     workers: int = 0
     integrator_options: dict = field(default_factory=dict, hash=False)
+    engine: str = "ray"
+    wave_directions: int = 64
 
     def __post_init__(self):
         require(isinstance(self.spp, int) and 1 <= self.spp <= 1 << 16, "render.spp", self.spp,
@@ -201,6 +212,10 @@ class RenderSettings:
                 "must be 'path' or 'brightfield'")
         require(isinstance(self.workers, int) and 0 <= self.workers <= 256, "render.workers",
                 self.workers, "must be an integer in [0, 256]")
+        require(self.engine in ("ray", "wave"), "render.engine", self.engine, "must be 'ray' or 'wave'")
+        require(isinstance(self.wave_directions, int) and not isinstance(self.wave_directions, bool)
+                and 1 <= self.wave_directions <= 1 << 16, "render.wave_directions", self.wave_directions,
+                "must be an integer in [1, 65536]")
         object.__setattr__(self, "integrator_options",
                            _check_integrator_options(self.integrator, self.integrator_options))
 
@@ -339,6 +354,9 @@ class Scenario:
             # absent, not {}: the dataset cache key (scenario_sha256 of this dict)
             # of every scenario without options stays what it was before the field
             del render["integrator_options"]
+        for key, default in (("engine", "ray"), ("wave_directions", 64)):
+            if render[key] == default:
+                del render[key]         # likewise: the keys of ray scenarios stay what they were
         d = {"name": self.name, "description": self.description, "seed": self.seed,
              "frames": self.frames, "fps": self.fps,
              "model": {"info": self.model.info, "n_features": len(self.model.feature_names)},
@@ -353,14 +371,14 @@ class Scenario:
         return _plain(d)
 
     def with_overrides(self, **kw) -> "Scenario":
-        """A copy with frames, seed, resolution, spp or workers changed (CLI overrides)."""
+        """A copy with frames, seed, resolution, spp, workers or the engine changed (CLI overrides)."""
         src = _deepcopy(self.source)
         for key, val in kw.items():
             if val is None:
                 continue
             if key in ("frames", "seed", "fps"):
                 src[key] = val
-            elif key in ("spp", "workers", "max_depth", "keep_radiance"):
+            elif key in ("spp", "workers", "max_depth", "keep_radiance", "engine", "wave_directions"):
                 src.setdefault("render", {})[key] = val
             elif key == "resolution":
                 w, h = val

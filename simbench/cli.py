@@ -90,11 +90,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-noise-check", action="store_true",
                    help="skip the Monte Carlo noise estimate (one extra frame render)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
-    r.add_argument("--engine", choices=("ray", "wave"), default="ray",
-                   help="ray: Mitsuba and the Airy PSF; wave: the scalar multislice reference "
-                   "(simbench.wave; a rigid object that only the stage moves)")
-    r.add_argument("--directions", type=int, default=64,
-                   help="wave engine: condenser plane waves")
+    r.add_argument("--engine", choices=("ray", "wave"), default=None,
+                   help="override render.engine (default: the scenario's, ray unless it says): ray: "
+                   "Mitsuba and the Airy PSF; wave: the scalar multislice reference (simbench.wave; "
+                   "a rigid object that only the stage moves)")
+    r.add_argument("--directions", type=int, default=None,
+                   help="override render.wave_directions, the wave engine's condenser plane waves "
+                   "(default: the scenario's, 64 unless it says)")
     r.add_argument("--dask", metavar="ADDRESS",
                    help="render on a Dask cluster (scheduler address, e.g. tcp://host:8786) "
                         "instead of local processes (default: local)")
@@ -291,14 +293,7 @@ def _summary(ds) -> str:
 
 def _cmd_render(args) -> int:
     from simbench.render import render_dataset
-    sc = _load(args)
-    if args.engine == "wave":
-        from simbench.wave.dataset import render_wave_dataset
-        from simbench.wave.stack import WaveSettings
-        ds = render_wave_dataset(sc, args.out, WaveSettings(directions=args.directions),
-                                 progress=not args.quiet)
-        print(_summary(ds))
-        return 0
+    sc = _load(args).with_overrides(engine=args.engine, wave_directions=args.directions)
     ds = render_dataset(sc, args.out, workers=args.workers, progress=not args.quiet,
                         noise_check=not args.no_noise_check, dask=args.dask)
     print(_summary(ds))

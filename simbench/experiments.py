@@ -52,6 +52,9 @@ def cached_dataset(scenario: Scenario, cache: Path, workers: int | None = None, 
     from .dataset import Dataset, DatasetError, field_differences
     from .provenance import process_renderer
     from .render import render_dataset
+    if scenario.render.engine == "wave":
+        from .wave.dataset import cached_wave_dataset, scenario_settings
+        return cached_wave_dataset(scenario, cache, scenario_settings(scenario), progress)
     renderer = process_renderer()
     root = Path(cache) / "datasets" / dataset_name(scenario)
     if (root / "manifest.json").is_file():
@@ -108,6 +111,9 @@ def dataset_name(scenario: Scenario) -> str:
     """The cache folder name of ``scenario``'s dataset: its name and its key
     (:func:`simbench.provenance.dataset_key`, the scenario and the renderer)."""
     from .provenance import dataset_key, process_renderer
+    if scenario.render.engine == "wave":
+        from .wave.dataset import scenario_settings, wave_dataset_name
+        return wave_dataset_name(scenario, scenario_settings(scenario))
     return f"{scenario.name}-{dataset_key(scenario.to_dict(), process_renderer())}"
 
 

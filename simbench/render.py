@@ -327,7 +327,17 @@ def render_dataset(scenario: Scenario, out_dir: str | Path, workers: int | None 
     ``noise_check`` records the Monte Carlo noise of the sharpest frame in the
     manifest (:func:`estimate_mc_noise`) from ``noise_pairs`` seed pairs,
     by default :func:`default_noise_pairs` of the frame count.
+
+    A scenario with ``render.engine = "wave"`` is rendered by the wave reference
+    (:func:`simbench.wave.dataset.render_wave_dataset`) instead, in this process.
     """
+    if scenario.render.engine == "wave":
+        # the wave reference writes the same format (its manifest names the engine)
+        from .wave.dataset import render_wave_dataset, scenario_settings
+        if dask is not None:
+            from scenes.errors import ConfigError
+            raise ConfigError("dask", str(dask), "the wave engine renders in this process only")
+        return render_wave_dataset(scenario, out_dir, scenario_settings(scenario), progress=progress)
     n_pairs = default_noise_pairs(scenario.frames) if noise_pairs is None else \
         _check_pairs(noise_pairs, "noise_pairs")
     from .backend import init

@@ -19,7 +19,8 @@ import numpy as np
 
 from .stack import WaveSettings, wave_camera_frames, wave_frames
 
-__all__ = ["WAVE_CODE", "wave_renderer", "render_wave_dataset", "cached_wave_dataset"]
+__all__ = ["WAVE_CODE", "wave_renderer", "render_wave_dataset", "cached_wave_dataset", "wave_dataset_name",
+           "scenario_settings"]
 
 #: the code that shapes a wave frame or its ground truth (as provenance.FRAME_CODE)
 WAVE_CODE = {
@@ -62,13 +63,24 @@ def render_wave_dataset(scenario, root, settings: WaveSettings | None = None, pr
     return writer.finalize(noise, extra={"wave": {k: v for k, v in info.items() if k != "deltas_um"}})
 
 
+def scenario_settings(scenario) -> WaveSettings:
+    """The wave settings a scenario asks for (``render.wave_directions``)."""
+    return WaveSettings(directions=scenario.render.wave_directions)
+
+
+def wave_dataset_name(scenario, settings: WaveSettings | None = None) -> str:
+    """The cache folder name of ``scenario``'s wave dataset: its name, ``wave`` and its key."""
+    from ..provenance import dataset_key
+    settings = settings or WaveSettings()
+    return f"{scenario.name}-wave-{dataset_key(scenario.to_dict(), wave_renderer(settings))}"
+
+
 def cached_wave_dataset(scenario, cache, settings: WaveSettings | None = None, progress: bool = False):
     """The wave dataset of ``scenario`` from ``cache``, rendered if absent; an incomplete or
     damaged one is resumed (its good frames kept, the rest written anew)."""
     from ..dataset import Dataset
-    from ..provenance import dataset_key
     settings = settings or WaveSettings()
-    root = Path(cache) / "datasets" / f"{scenario.name}-wave-{dataset_key(scenario.to_dict(), wave_renderer(settings))}"
+    root = Path(cache) / "datasets" / wave_dataset_name(scenario, settings)
     if (root / "manifest.json").is_file():
         try:
             ds = Dataset(root)

@@ -125,3 +125,27 @@ def test_the_cli_renders_a_wave_dataset(tmp_path, capsys):
     ds = Dataset(tmp_path / "ds")
     assert len(ds) == 3 and ds.manifest["renderer"]["engine"] == "wave"
     assert "3 frames, 96x72 px" in capsys.readouterr().out
+
+
+def test_render_engine_wave_in_a_scenario(tmp_path):
+    """render.engine = "wave" in a scenario: the cache (experiments.cached_dataset) and the
+    renderer (render.render_dataset) hand it to the wave model, under the wave dataset's name;
+    a ray scenario's resolved dict, and so its cache key, does not name the engine."""
+    from simbench.experiments import cached_dataset, dataset_name
+    from simbench.render import render_dataset
+    spec = {"preset": "calibration", "frames": 3, **TINY,
+            "stage": {"kind": "calibration", "low": -1.0, "high": 1.0, "cycles": 1, "shape": "linear"}}
+    ray = scenario_from_spec(spec)
+    assert "engine" not in ray.to_dict()["render"] and "wave_directions" not in ray.to_dict()["render"]
+    sc = scenario_from_spec({**spec, "render": {**spec.get("render", {}), "engine": "wave", "wave_directions": 4}})
+    ds = cached_dataset(sc, tmp_path, progress=False)
+    assert ds.root.name == dataset_name(sc) and "-wave-" in ds.root.name
+    assert ds.manifest["renderer"]["settings"]["directions"] == 4
+    assert ds.manifest["scenario"]["render"]["engine"] == "wave"
+    mtime = (ds.root / "manifest.json").stat().st_mtime
+    cached = cached_dataset(sc, tmp_path, progress=False)            # served from the cache
+    assert cached.root == ds.root and (ds.root / "manifest.json").stat().st_mtime == mtime
+    again = render_dataset(sc, tmp_path / "direct", progress=False)
+    assert np.array_equal(again.frame(2), ds.frame(2))
+    with pytest.raises(ConfigError, match="render.engine"):
+        scenario_from_spec({**spec, "render": {"engine": "optics"}})
