@@ -76,3 +76,14 @@ def test_robust_finds_the_gain_error_and_where_the_floor_breaks(spec_dir):
     md = (out / "tiny-gain" / "robustness.md").read_text()
     assert "| StackEstimator | flat | depth_rmse_um < 0.5 | breaks at 10 |" in md
     assert "](robustness_flat.png)" in md and (out / "tiny-gain" / "robustness_flat.png").stat().st_size > 10_000
+
+
+def test_the_shipped_specs_load_and_name_twelve_kinds_of_fault_or_more():
+    """Each shipped spec's every knob is tried on every scene when it loads (a scenario
+    built for each magnitude, nothing rendered): a knob the schema lost fails here."""
+    from simbench.robustness import list_robustness
+    assert {"default", "quick"} <= set(list_robustness())
+    for name in list_robustness():
+        spec = load_robustness(name)
+        assert len({p.knob for p in spec.perturbations}) >= 12
+        assert all(len(p.values) == 3 for p in spec.perturbations)
