@@ -21,6 +21,19 @@ __all__ = ["calibration_run_figure", "global_model_figure", "trajectory_figure",
 DPI = 90
 
 
+def _panel_grid(n: int, width: float, height: float, min_width: float = 0.0, extra_height: float = 0.0):
+    """A figure of ``n`` panels, at most four a row (each ``width`` x ``height`` inches), the
+    unused ones blank: (fig, the n axes in order)."""
+    n = max(n, 1)
+    cols = min(n, 4)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(max(width * cols, min_width), height * rows + extra_height),
+                             squeeze=False)
+    for ax in axes.ravel()[n:]:
+        ax.axis("off")
+    return fig, list(axes.ravel()[:n])
+
+
 def _save(fig, path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -296,13 +309,8 @@ def paired_errors_figure(path, panels: list, title: str = ""):
     ``base``/``cand`` ((runs, frames) arrays, NaN where not estimated): each run drawn
     thin, so that the pairing the comparison uses is what the eye sees.
     """
-    n = max(len(panels), 1)
-    cols = min(n, 4)
-    rows = -(-n // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 2.6 * rows), squeeze=False)
-    for ax in axes.ravel()[n:]:
-        ax.axis("off")
-    for ax, p in zip(axes.ravel(), panels):
+    fig, axes = _panel_grid(len(panels), 3.6, 2.6)
+    for ax, p in zip(axes, panels):
         for k, (b, c) in enumerate(zip(np.atleast_2d(p["base"]), np.atleast_2d(p["cand"]))):
             ax.plot(b, color="tab:blue", lw=0.8, label="baseline" if k == 0 else None)
             ax.plot(c, color="tab:red", lw=0.8, ls="--", label="candidate" if k == 0 else None)
@@ -310,11 +318,10 @@ def paired_errors_figure(path, panels: list, title: str = ""):
         ax.set_xlabel("frame", fontsize=8)
         ax.set_ylabel(p["unit"], fontsize=8)
         ax.tick_params(labelsize=7)
-    axes.ravel()[0].legend(fontsize=7)
+    axes[0].legend(fontsize=7)
     if title:
         fig.suptitle(title, fontsize=9)
     return _save(fig, path)
-
 
 
 def magnitude_figure(path, panels: list, title: str = ""):
@@ -324,13 +331,8 @@ def magnitude_figure(path, panels: list, title: str = ""):
     None) and ``lines`` (name -> (x, y) arrays; the clean scene at x = 0, NaN where a run
     gave no score).
     """
-    n = max(len(panels), 1)
-    cols = min(n, 4)
-    rows = -(-n // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(max(3.4 * cols, 6.0), 2.6 * rows + 0.4), squeeze=False)
-    for ax in axes.ravel()[n:]:
-        ax.axis("off")
-    for ax, p in zip(axes.ravel(), panels):
+    fig, axes = _panel_grid(len(panels), 3.4, 2.6, min_width=6.0, extra_height=0.4)
+    for ax, p in zip(axes, panels):
         for name, (x, y) in p["lines"].items():
             ax.plot(x, y, "o-", ms=3, lw=1, label=name)
         if p.get("floor") is not None:
@@ -339,7 +341,7 @@ def magnitude_figure(path, panels: list, title: str = ""):
         ax.set_xlabel(p["xlabel"], fontsize=7)
         ax.set_ylabel(p["unit"], fontsize=8)
         ax.tick_params(labelsize=7)
-    axes.ravel()[0].legend(fontsize=6)
+    axes[0].legend(fontsize=6)
     if title:
         fig.suptitle(title, fontsize=9)
     return _save(fig, path)

@@ -36,7 +36,7 @@ import numpy as np
 
 from scenes.errors import ConfigError
 
-from .regression.suite import Suite, load_suite
+from .regression.suite import METRICS, Suite, load_suite
 from .specfiles import read_spec, shipped
 
 __all__ = ["Perturbation", "RobustnessSpec", "load_robustness", "robustness_from_dict", "perturbed_suite",
@@ -214,7 +214,7 @@ def run_robustness(spec: RobustnessSpec, *, estimators=None, out: str | Path = "
 
     def keep(est, pname, v, rec, rep=None):
         for s in spec.suite.scenes:
-            for key in ("depth_rmse_um", "feature_depth_rmse_um", "xy_px", "rotation_deg", "invalid_fraction"):
+            for key in METRICS:
                 scores[(est, pname, v, s.name, key)] = _median_headline(rec, s.name, key)
             heads = (rec["scenes"].get(s.name) or {}).get("headlines") or []
             for key, f in floors_met(heads, s.floors).items():
@@ -305,7 +305,7 @@ def _markdown(body: dict, figures: dict) -> str:
          "after it otherwise.", ""]
     for s, fig in figures.items():
         L += [f"![{s}]({fig})", ""]
-    metrics = ("depth_rmse_um", "feature_depth_rmse_um", "xy_px", "rotation_deg")
+    metrics = [m for m in METRICS if m != "invalid_fraction"]
     for s in scenes:
         for m in metrics:
             if all(score.get((e, "clean", None, s, m)) is None for e in ests):
