@@ -42,7 +42,12 @@ def _object_box(ds, margin_px=40):
     return max(r0, 0), min(r1, H), max(c0, 0), min(c1, W)
 
 
-def _scores(est_spec, cal_ds, seq_ds, seq_sc, seeds=(0, 1)):
+#: the headline metrics the report keeps per estimator and engine (median over click seeds)
+SCORE_KEYS = {"depth_rmse_um", "depth_interval_coverage", "invalid_fraction",
+              "feature_depth_rmse_um", "rotation_deg", "xy_px"}
+
+
+def _scores(est_spec, cal_ds, seq_ds, seq_sc, relative, seeds=(0, 1)):
     from estimators.protocol import load_estimator
     from simbench import harness
     from simbench.experiments import scored_run
@@ -50,7 +55,8 @@ def _scores(est_spec, cal_ds, seq_ds, seq_sc, seeds=(0, 1)):
     cal_run = harness.calibration_run(cal_ds)
     rows = []
     for c in seeds:
-        _, scores, _ = scored_run(load_estimator(est_spec), cal_run, cal_ds, seq_sc, seq_ds, c)
+        _, scores, _ = scored_run(load_estimator(est_spec), cal_run, cal_ds, seq_sc, seq_ds, c,
+                                  relative_feature_depth=relative)
         rows.append(headline(scores))
     return rows
 
@@ -122,8 +128,9 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", type=Path, default=ROOT / "cache")
     ap.add_argument("--no-convergence", action="store_true", help="skip the convergence runs")
     ap.add_argument("--reuse", type=Path, default=None,
-                    help="take the estimators' scores and the convergence runs from this earlier "
-                         "crosscheck.json (refused unless it was made from the same datasets)")
+                    help="take the convergence runs, and the scores of every estimator it scored on "
+                         "every metric the report shows, from this earlier crosscheck.json (refused "
+                         "unless it was made from the same datasets); score the rest")
     ap.add_argument("--report-only", action="store_true",
                     help="rewrite README.md from the crosscheck.json in --out (no render, no run)")
     args = ap.parse_args(argv)
@@ -196,20 +203,29 @@ def main(argv=None) -> int:
         becke[label] = {"frame": int(up[i]), "depth_um": float(depth_top[i]), "ray": bright_side(radii * s, pr, bore),
                         "wave": bright_side(radii * s, pw, bore), "profiles": (pr, pw)}
     # the estimators on each engine's frames
-    ests = {"global": "estimators.paper:GlobalDepthEstimator", "stack": "estimators.stack:StackEstimator"}
+    # name -> (estimator, per-feature depths scored as changes since the first estimate, as
+    # the suites score them: the sequence's gear sits on the slide, its absolute feature depths
+    # are the stage's, which the stage-z column already scores)
+    ests = {"global": ("estimators.paper:GlobalDepthEstimator", False),
+            "local": ("estimators.paper:LocalDepthEstimator", True),
+            "tracker": ("estimators.tracker:PaperTracker", True),
+            "stack": ("estimators.stack:StackEstimator", False)}
     names = {"ray": [ray_cal.root.name, ray_seq.root.name], "wave": [wave_cal.root.name, wave_seq.root.name]}
     old = None
     if args.reuse is not None:
         old = json.loads(Path(args.reuse).read_text())
         if old.get("datasets") != names or old.get("directions") != args.directions:
             raise SystemExit(f"--reuse {args.reuse}: made from other datasets or directions")
+    kept = {n: v for n, v in (old or {}).get("scores", {}).items()
+            if n in ests and all(SCORE_KEYS <= set(r) for r in v.values())}
     scores = {}
-    for name, spec in ests.items():
-        if old is not None:
-            break
-        scores[name] = {"ray": _scores(spec, ray_cal, ray_seq, seq_sc),
-                        "wave": _scores(spec, wave_cal, wave_seq, seq_sc),
-                        "ray scan, wave sequence": _scores(spec, ray_cal, wave_seq, seq_sc)}
+    for name, (spec, relative) in ests.items():
+        if name in kept:
+            continue
+        print(f"scoring {name}", flush=True)
+        scores[name] = {"ray": _scores(spec, ray_cal, ray_seq, seq_sc, relative),
+                        "wave": _scores(spec, wave_cal, wave_seq, seq_sc, relative),
+                        "ray scan, wave sequence": _scores(spec, ray_cal, wave_seq, seq_sc, relative)}
     if old is not None:
         conv = old.get("convergence") or {}
     else:
@@ -275,11 +291,9 @@ def main(argv=None) -> int:
                "curves": {"stage_z_um": z[up].tolist(), "ray": {c: (fr[c] / fr[c].max()).tolist() for c in fr},
                           "wave": {c: (fw[c] / fw[c].max()).tolist() for c in fw}},
                "becke": {k: {kk: vv for kk, vv in v.items() if kk != "profiles"} for k, v in becke.items()},
-               "scores": old["scores"] if old is not None else
-               {n: {w: {"depth_rmse_um": med(rows, "depth_rmse_um"),
-                        "depth_interval_coverage": med(rows, "depth_interval_coverage"),
-                        "invalid_fraction": med(rows, "invalid_fraction")}
-                    for w, rows in v.items()} for n, v in scores.items()},
+               "scores": {n: kept[n] if n in kept else
+                          {w: {k: med(rows, k) for k in sorted(SCORE_KEYS)} for w, rows in scores[n].items()}
+                          for n in ests},
                "convergence": conv, "seconds_total": t4 - t0}
     (out / "crosscheck.json").write_text(json.dumps(summary, indent=1, default=float))
     (out / "README.md").write_text(_report(summary))
@@ -289,6 +303,10 @@ def main(argv=None) -> int:
 
 def _f(x, nd=3):
     return "-" if x is None else f"{x:.{nd}g}"
+
+
+def _u(x, unit, nd=3):
+    return "-" if x is None else f"{x:.{nd}g} {unit}"
 
 
 def _why(s: dict) -> list:
@@ -377,6 +395,25 @@ def _why(s: dict) -> list:
               f"{_f(gl['wave']['depth_rmse_um'])} um on the wave frames, calibrated on each: the wave "
               "frames' GDER curve has near-equal maxima (above), and between them GDER says little "
               "about z."]
+    lo, tr = sc.get("local", {}), sc.get("tracker", {})
+    if lo and tr:
+        both = "ray", "wave", "ray scan, wave sequence"
+        L += ["", "**The local method and the tracker.** The tracker's stage z comes from the same "
+              "GDER sharpness model as the global method's (over a box around the gear, eqs. "
+              "5-6) and shares its fate: "
+              + ", ".join(f"{_f(tr[w]['depth_rmse_um'])} um ({w})" for w in both)
+              + ". Per-feature depths, scored as changes since the first estimate: local "
+              + ", ".join(f"{_f(lo[w]['feature_depth_rmse_um'])} um ({w})" for w in both)
+              + "; tracker " + ", ".join(f"{_f(tr[w]['feature_depth_rmse_um'])} um ({w})" for w in both)
+              + ". On this flat gear's triangle neither comes near the local experiment's 0.5 um "
+              "floor (set on its tilted sine) on either engine's frames, so this scene does not "
+              "say which engine's frames the local sharpness model suits; why the wave frames "
+              "score better here we have not traced. The local method's pose comes from the "
+              "clicked features, not the frames (its rotation and x-y errors are the same on both "
+              f"engines': {_f(lo['ray']['rotation_deg'])} deg, {_f(lo['ray']['xy_px'])} px); the "
+              f"tracker's from the outline, which both engines share: rotation "
+              f"{_f(tr['ray']['rotation_deg'])} / {_f(tr['wave']['rotation_deg'])} deg, x-y "
+              f"{_f(tr['ray']['xy_px'])} / {_f(tr['wave']['xy_px'])} px (ray / wave)."]
     L += ["", "**Where the ray renderer can be trusted.** For what the gear's outline and refraction "
           "decide: the image position and contour, the silhouette, the coarse contrast (the "
           f"correlation after a {float(key):g} um low-pass, {lp[key]['median']:.2f}), the focus at "
@@ -439,16 +476,21 @@ def _report(s: dict) -> str:
                  f"{v['wave']} |")
     L += ["", "![Becke line](becke_bore.png)", "",
           "## The estimators on each engine's frames", "",
-          "Median over click seeds 0 and 1 of the stage-z RMSE on the triangle sequence (and the "
-          "stack estimator's 95 % interval coverage), calibrated and tracked on the same engine's "
-          "frames, and calibrated on the ray renderer's scan but tracked on the wave model's "
-          "sequence (how a model fitted to one engine's frames carries to the other's).", "",
-          "| estimator | frames | stage z RMSE | interval coverage | flagged invalid |",
-          "|---|---|---:|---:|---:|"]
+          "Median over click seeds 0 and 1 of each run's scores on the triangle sequence, "
+          "calibrated and tracked on the same engine's frames, and calibrated on the ray "
+          "renderer's scan but tracked on the wave model's sequence (how a model fitted to one "
+          "engine's frames carries to the other's). The local method's and the tracker's "
+          "per-feature depths are scored as changes since their first estimate (the suites' "
+          "rule: the gear sits on the slide, its absolute depths are the stage's); a dash where "
+          "the estimator does not estimate the quantity.", "",
+          "| estimator | frames | stage z RMSE | 95 % interval coverage | flagged invalid | "
+          "per-feature depth RMSE | rotation error | x-y RMSE |",
+          "|---|---|---:|---:|---:|---:|---:|---:|"]
     for n, v in s["scores"].items():
         for w, r in v.items():
-            L.append(f"| {n} | {w} | {_f(r['depth_rmse_um'])} um | {_f(r['depth_interval_coverage'], 2)} | "
-                     f"{_f(r['invalid_fraction'], 2)} |")
+            L.append(f"| {n} | {w} | {_u(r['depth_rmse_um'], 'um')} | {_f(r['depth_interval_coverage'], 2)} | "
+                     f"{_f(r['invalid_fraction'], 2)} | {_u(r.get('feature_depth_rmse_um'), 'um')} | "
+                     f"{_u(r.get('rotation_deg'), 'deg')} | {_u(r.get('xy_px'), 'px')} |")
     if s.get("convergence"):
         L += ["", "## The wave model's own convergence", "",
               "Every sixth plane of the up-scan, rendered again with half and twice the condenser "
