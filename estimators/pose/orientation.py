@@ -286,8 +286,9 @@ class TemplateOrientationEstimator:
         """
         win, G, f, m_sum = level
         t = np.ascontiguousarray(np.broadcast_to(np.asarray(t, float), (len(Rs), 3)))
-        cov = self.renderer._render(Rs, t, self.microscope, win, "coverage", self.supersample,
-                                    True, 1.0 / f, copy=False)
+        cov = self.renderer.render_batch(Rs, t, self.microscope, window=win, mode="coverage",
+                                         supersample=self.supersample, fill_holes=True, scale=1.0 / f,
+                                         copy=False)
         # one matrix product gives sum(T M), sum(T), sum(T u), sum(T v) per template
         S = cov.reshape(len(Rs), -1) @ G
         inter, area = S[:, 0].astype(float), np.maximum(S[:, 1].astype(float), 1e-9)

@@ -217,7 +217,7 @@ class SilhouetteRenderer:
 
     def render_batch(self, R, t, microscope: Microscope, shape=None, window=None,
                      mode: str = "binary", supersample: int = 1,
-                     fill_holes: bool = False, scale: float = 1.0) -> np.ndarray:
+                     fill_holes: bool = False, scale: float = 1.0, copy: bool = True) -> np.ndarray:
         """Silhouettes of K poses in one pass.
 
         Parameters
@@ -244,6 +244,10 @@ class SilhouetteRenderer:
             frame downsampled 2x (frame pixel u maps to (u + 0.5) scale - 0.5,
             as ``cv2.resize(..., interpolation=cv2.INTER_AREA)`` does);
             ``shape``/``window`` are then on that grid.
+        copy : bool
+            False returns a view into a scratch buffer the renderer reuses,
+            valid until its next call: a search that scores each batch at
+            once (the orientation search) saves the copy.
 
         Returns
         -------
@@ -261,7 +265,7 @@ class SilhouetteRenderer:
         R, t = _check_pose_batch(R, t)
         win = _check_window(window, shape)
         return self._render(R, t, microscope, win, mode, int(supersample), fill_holes,
-                            float(scale), copy=True)
+                            float(scale), copy=bool(copy))
 
     def _buffer(self, name, size, dtype):
         """A reused scratch buffer (fresh large arrays cost page faults)."""
