@@ -15,6 +15,26 @@ class ConfigError(ValueError):
         super().__init__(f"{field} = {value!r}: {reason}")
 
 
+def is_int(v) -> bool:
+    """An integer, not a bool."""
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def is_real(v) -> bool:
+    """A finite real number, not a bool."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and v == v and abs(v) != float("inf")
+
+
+def real_in(v, lo: float, hi: float, lo_open: bool = False, hi_open: bool = False):
+    """``(float(v), None)`` where ``v`` is a finite number in the interval, else
+    ``(None, reason)``: the one rule (and wording) for a bounded number in a table."""
+    ok = is_real(v) and (lo < v if lo_open else lo <= v) and (v < hi if hi_open else v <= hi)
+    if not ok:
+        return None, (f"must be a number in {'(' if lo_open else '['}{lo}, {hi}"
+                      f"{')' if hi_open else ']'}")
+    return float(v), None
+
+
 def require(cond: bool, field: str, value, reason: str) -> None:
     """Raise :class:`ConfigError` unless ``cond`` holds."""
     if not cond:

@@ -8,12 +8,16 @@ off by default, so a scenario without the table renders what it always did::
     [faults.stage]   gain_error_pct, hysteresis_um, creep_pct, creep_tau_s, jitter_um,
                      log = "commanded" | "sensed", focus_drift_um_per_s
     [faults.camera]  hot_pixel_fraction, hot_pixel_e, row_noise_e, gain_drift_pct_per_s
+    [faults.condenser] tilt_deg, azimuth_deg, aperture_error_pct
+    [faults.sample]  slide_tilt_deg, slide_azimuth_deg, debris_count, debris_radius_um,
+                     debris_min_height_um, debris_max_height_um, debris_index
 
 The bench renders the true world and writes its ground truth; an estimator
 is given the nominal one, as a lab has: the CAD (not the printed part), the
 stage log (the commanded positions unless ``log = "sensed"``), the camera's
 data sheet. Each knob's law is a short method here, where the renderer and
-the tests read it. The refractive indices of the resin and the medium are
+the tests read it. The condenser's knobs change the Mitsuba scene (and the
+wave model's plane waves), the slide's tilt the poses. The refractive indices of the resin and the medium are
 ``[optics] n_object`` and ``n_medium``: no estimator reads them, so setting
 them is already a mismatch.
 """
@@ -23,24 +27,22 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .errors import ConfigError, require
+from .errors import ConfigError, is_int, real_in, require
 
-__all__ = ["PartFaults", "LampFaults", "StageFaults", "CameraFaults", "Faults", "FAULT_GROUPS",
-           "STREAM_STAGE", "STREAM_LAMP", "STREAM_HOT_PIXELS", "play_hysteresis", "first_order_lag"]
+__all__ = ["PartFaults", "LampFaults", "StageFaults", "CameraFaults", "CondenserFaults", "SampleFaults",
+           "Faults", "FAULT_GROUPS",
+           "STREAM_STAGE", "STREAM_LAMP", "STREAM_HOT_PIXELS", "STREAM_DEBRIS", "play_hysteresis", "first_order_lag"]
 
 #: random streams of the faults (beside simbench.render's render and camera streams 0-2);
 #: each is drawn only where its knob is on, so a scenario without faults draws nothing
-STREAM_STAGE, STREAM_LAMP, STREAM_HOT_PIXELS = 101, 102, 103
+STREAM_STAGE, STREAM_LAMP, STREAM_HOT_PIXELS, STREAM_DEBRIS = 101, 102, 103, 104
 
 
 def _number(owner, name: str, lo: float, hi: float, lo_open=False, hi_open=False) -> None:
     v = getattr(owner, name)
-    field = f"faults.{owner.GROUP}.{name}"
-    require(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v), field, v,
-            "must be a finite number")
-    ok = (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
-    require(ok, field, v, f"must be in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}")
-    object.__setattr__(owner, name, float(v))
+    value, why = real_in(v, lo, hi, lo_open, hi_open)
+    require(why is None, f"faults.{owner.GROUP}.{name}", v, why)
+    object.__setattr__(owner, name, value)
 
 
 class _Group:
@@ -290,6 +292,181 @@ class CameraFaults(_Group):
 
 
 @dataclass(frozen=True)
+class CondenserFaults(_Group):
+    """The condenser out of alignment: a tilted cone, a wrong aperture.
+
+    Attributes
+    ----------
+    tilt_deg : float
+        Angle in the medium between the illumination cone's axis and the
+        optical axis (deg, 0-30): a tilted condenser, its circular cone
+        turned as a whole. Oblique light shears the defocused image: a
+        feature h above the focal plane is imaged about h tan(tilt) away
+        from where it stands, opposite to the azimuth. (A decentred aperture
+        diaphragm tilts the cone too; its cone is a disk in the pupil's
+        sines rather than a circle of angles, the same to first order in
+        the tilt.)
+    azimuth_deg : float
+        Direction the cone's axis leans towards, in the image plane (deg,
+        -360 to 360, from +x (+u) towards +y (+v)).
+    aperture_error_pct : float
+        The condenser's true NA against the data sheet's (%, -50 to 50):
+        NA_c (1 + aperture_error_pct / 100). It sets the background's
+        blur (the cone) and the partial coherence.
+
+    The camera's exposure is set on the true background (a user sets it on
+    the live image), so these change the image's shape, not its level.
+    The whole cone must stay inside the objective's pupil
+    (:meth:`check_optics`): beyond it the field turns dark.
+    """
+
+    GROUP = "condenser"
+    tilt_deg: float = 0.0
+    azimuth_deg: float = 0.0
+    aperture_error_pct: float = 0.0
+
+    def __post_init__(self):
+        _number(self, "tilt_deg", 0.0, 30.0)
+        _number(self, "azimuth_deg", -360.0, 360.0)
+        _number(self, "aperture_error_pct", -50.0, 50.0)
+
+    def na(self, na_condenser: float) -> float:
+        """The condenser's true NA for the nominal ``na_condenser``."""
+        return float(na_condenser) * (1.0 + self.aperture_error_pct / 100.0)
+
+    def true_optics(self, optics):
+        """``optics`` (a :class:`scenes.camera.Optics`) with the condenser's true NA."""
+        from dataclasses import replace
+        return replace(optics, na_condenser=self.na(optics.na_condenser)) if self.aperture_error_pct else optics
+
+    def axis(self) -> np.ndarray:
+        """(3,) unit vector from the sample towards the condenser's centre (lab frame)."""
+        t, a = np.radians(self.tilt_deg), np.radians(self.azimuth_deg)
+        return np.array([np.sin(t) * np.cos(a), np.sin(t) * np.sin(a), np.cos(t)])
+
+    def check_optics(self, optics) -> None:
+        """Refuse a cone that leaves the objective's pupil: n sin(tilt + theta_c') <= NA,
+        theta_c' = asin(NA_c' / n) the true cone's half-angle."""
+        n = optics.n_medium
+        na_c = self.na(optics.na_condenser)
+        reach = n * np.sin(min(np.radians(self.tilt_deg) + np.arcsin(min(na_c / n, 1.0)), np.pi / 2))
+        if na_c >= n or reach > optics.na_objective + 1e-12:
+            field = "faults.condenser.tilt_deg" if self.tilt_deg else "faults.condenser.aperture_error_pct"
+            raise ConfigError(field, self.tilt_deg if self.tilt_deg else self.aperture_error_pct,
+                              f"the condenser's cone reaches NA {reach:.4g}, beyond the objective's "
+                              f"{optics.na_objective:g}: n_medium sin(tilt + asin(NA_c (1 + error) / "
+                              "n_medium)) must not exceed it")
+
+
+@dataclass(frozen=True)
+class SampleFaults(_Group):
+    """The sample: a tilted slide, debris in the medium.
+
+    Attributes
+    ----------
+    slide_tilt_deg : float
+        Tilt of the slide (and of everything on it) from the focal plane
+        (deg, 0-10), about the object's base centre: across the field the
+        slide's top falls by tan(tilt) per um along the azimuth, so the focus
+        shifts by as much. A spinning object spins about the tilted normal.
+    slide_azimuth_deg : float
+        Direction the slide's normal leans towards, and its top falls
+        towards, in the image plane (deg, -360 to 360, from +x towards +y).
+    debris_count : int
+        Transparent spheres in the medium over the camera's field (0-200):
+        dust, beads, bubbles of resin. They ride the stage (the chamber
+        moves, the tweezers hold the object), never touch the slide or the
+        object, and sit out of focus where their heights put them.
+    debris_radius_um : float
+        Their radius (um, 0.1-5).
+    debris_min_height_um, debris_max_height_um : float
+        The heights of their centres above the slide's top (the object's
+        base plane without a slide), drawn uniformly between the two (um,
+        0-200; the lower at least the radius + 0.2 um).
+    debris_index : float
+        Their refractive index (1.0-2.5; polystyrene 1.59, silica 1.46, a
+        bubble 1.0); not the medium's.
+
+    Their centres come from the scenario's seed (:meth:`debris_centres`);
+    a dataset's manifest holds the scenario, so they are part of its truth.
+    """
+
+    GROUP = "sample"
+    slide_tilt_deg: float = 0.0
+    slide_azimuth_deg: float = 0.0
+    debris_count: int = 0
+    debris_radius_um: float = 1.0
+    debris_min_height_um: float = 15.0
+    debris_max_height_um: float = 40.0
+    debris_index: float = 1.59
+
+    def __post_init__(self):
+        _number(self, "slide_tilt_deg", 0.0, 10.0)
+        _number(self, "slide_azimuth_deg", -360.0, 360.0)
+        require(is_int(self.debris_count) and 0 <= self.debris_count <= 200, "faults.sample.debris_count",
+                self.debris_count, "must be an integer in [0, 200]")
+        _number(self, "debris_radius_um", 0.1, 5.0)
+        _number(self, "debris_min_height_um", 0.0, 200.0)
+        _number(self, "debris_max_height_um", 0.0, 200.0)
+        _number(self, "debris_index", 1.0, 2.5)
+        require(self.debris_min_height_um >= self.debris_radius_um + 0.2, "faults.sample.debris_min_height_um",
+                self.debris_min_height_um, f"must be at least the radius + 0.2 um "
+                f"({self.debris_radius_um + 0.2:g}): a sphere may not touch the slide")
+        require(self.debris_max_height_um >= self.debris_min_height_um, "faults.sample.debris_max_height_um",
+                self.debris_max_height_um, f"must be at least debris_min_height_um ({self.debris_min_height_um:g})")
+        require(not (self.debris_count and self.slide_tilt_deg), "faults.sample.debris_count", self.debris_count,
+                "debris over a tilted slide are not modelled (their heights are above a level slide): "
+                "set one of debris_count and slide_tilt_deg")
+
+    def debris_centres(self, rng: np.random.Generator, field_xy: tuple, keep_out: np.ndarray,
+                       tries: int = 10_000) -> np.ndarray:
+        """(debris_count, 3) centres (x, y, height above the slide's top), uniform over the
+        field ``field_xy = (x0, x1, y0, y1)`` (um) and the heights, none overlapping another
+        or the box ``keep_out`` ((2, 3) min and max corners, relative to the slide's top like
+        the heights: where the object goes) by less than 0.2 um. ``rng`` is the scenario's
+        debris stream."""
+        r, gap = self.debris_radius_um, 0.2
+        x0, x1, y0, y1 = field_xy
+        box = np.asarray(keep_out, dtype=float)
+        lo, hi = box[0] - (r + gap), box[1] + (r + gap)
+        out = []
+        for _ in range(int(tries)):
+            if len(out) == self.debris_count:
+                break
+            c = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1),
+                          rng.uniform(self.debris_min_height_um, self.debris_max_height_um)])
+            if np.all(c > lo) and np.all(c < hi):
+                continue
+            if out and np.min(np.linalg.norm(np.asarray(out) - c, axis=1)) < 2 * r + gap:
+                continue
+            out.append(c)
+        if len(out) < self.debris_count:
+            raise ConfigError("faults.sample.debris_count", self.debris_count,
+                              f"only {len(out)} spheres of radius {r:g} um fit in the field beside "
+                              "the object and each other")
+        return np.asarray(out, dtype=float).reshape(-1, 3)
+
+    def rotation(self) -> np.ndarray:
+        """(3, 3) the tilt: it takes the lab's z to the slide's normal (sin t cos a,
+        sin t sin a, cos t), about the in-plane axis perpendicular to the azimuth."""
+        t, a = np.radians(self.slide_tilt_deg), np.radians(self.slide_azimuth_deg)
+        k = np.array([-np.sin(a), np.cos(a), 0.0])
+        K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+        return np.eye(3) + np.sin(t) * K + (1.0 - np.cos(t)) * K @ K
+
+    def tilt_poses(self, R: np.ndarray, t: np.ndarray, base_z: float) -> tuple[np.ndarray, np.ndarray]:
+        """Poses (R (N, 3, 3), t (N, 3)) on the tilted slide: each frame's world turned by
+        :meth:`rotation` about the object's base centre, R' = T R, t' = B + T (t - B)
+        with B = R (0, 0, base_z) + t. Unchanged where the tilt is 0."""
+        if not self.slide_tilt_deg:
+            return R, t
+        T = self.rotation()
+        B = R @ np.array([0.0, 0.0, float(base_z)]) + t
+        return T @ R, B + (t - B) @ T.T
+
+
+
+@dataclass(frozen=True)
 class Faults:
     """Every group of faults of a scenario (each off by default)."""
 
@@ -297,6 +474,8 @@ class Faults:
     lamp: LampFaults = LampFaults()
     stage: StageFaults = StageFaults()
     camera: CameraFaults = CameraFaults()
+    condenser: CondenserFaults = CondenserFaults()
+    sample: SampleFaults = SampleFaults()
 
     @property
     def active(self) -> bool:
@@ -327,5 +506,6 @@ class Faults:
 
 
 #: the groups of the [faults] table, each with its dataclass (a scenario reads them so)
-FAULT_GROUPS = {"part": PartFaults, "lamp": LampFaults, "stage": StageFaults, "camera": CameraFaults}
+FAULT_GROUPS = {"part": PartFaults, "lamp": LampFaults, "stage": StageFaults, "camera": CameraFaults,
+                "condenser": CondenserFaults, "sample": SampleFaults}
 

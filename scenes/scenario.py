@@ -25,10 +25,12 @@ key is validated and an unknown key is an error naming it)::
                 engine = "ray" | "wave", wave_directions
     [render.integrator_options]    options of the integrator plugin (see
                                    INTEGRATOR_OPTIONS), e.g. split_min_r = 0.2
-    [faults.part], [faults.lamp], [faults.stage], [faults.camera]
+    [faults.part], [faults.lamp], [faults.stage], [faults.camera],
+    [faults.condenser], [faults.sample]
                 the true world's departures from the nominal one, each off by
                 default (scenes.faults): the printed part, the lamp, the
-                piezo and the focus, the camera
+                piezo and the focus, the camera, the condenser's alignment,
+                the slide's tilt
 
 World frame: z is the optical axis from the objective into the sample. The
 objective is fixed; the stage moves the sample (slide and object) along z.
@@ -45,45 +47,31 @@ from pathlib import Path
 import numpy as np
 
 from .camera import Camera, Microscope, Optics, project
-from .errors import ConfigError, collect, raise_all, require
-from .faults import FAULT_GROUPS, STREAM_STAGE, Faults
+from .errors import ConfigError, collect, is_int, is_real, raise_all, real_in, require
+from .faults import FAULT_GROUPS, STREAM_DEBRIS, STREAM_STAGE, Faults
 from .gear import GearSpec, build_gear
 from .geometry import euler_zyx_to_matrix
 from .model import ObjectModel, load_model
 from . import trajectory as traj
 
 __all__ = ["RenderSettings", "SampleSettings", "Scenario", "FramePoses", "load_scenario",
-           "scenario_from_dict", "preset_path", "list_presets", "INTEGRATOR_OPTIONS"]
+           "scenario_from_dict", "preset_path", "list_presets", "INTEGRATOR_OPTIONS", "IntegratorOption"]
 
 PRESET_DIR = Path(__file__).parent / "presets"
 _TOP_KEYS = {"name", "description", "seed", "frames", "fps", "gear", "model", "optics",
              "camera", "sample", "stage", "rotation", "motion", "render", "faults"}
 
 
-def _is_int(v) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
-def _is_real(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and v == v and abs(v) != float("inf")
-
-
 def _int_in(lo, hi):
     def check(v):
-        if not _is_int(v) or not lo <= v <= hi:
+        if not is_int(v) or not lo <= v <= hi:
             return None, f"must be an integer in [{lo}, {hi}]"
         return int(v), None
     return check
 
 
 def _real_in(lo, hi, lo_open=False, hi_open=False):
-    def check(v):
-        ok = _is_real(v) and (lo < v if lo_open else lo <= v) and (v < hi if hi_open else v <= hi)
-        if not ok:
-            return None, (f"must be a number in {'(' if lo_open else '['}{lo}, {hi}"
-                          f"{')' if hi_open else ']'}")
-        return float(v), None
-    return check
+    return lambda v: real_in(v, lo, hi, lo_open, hi_open)
 
 
 def _one_of(*choices):
@@ -100,36 +88,58 @@ def _boolean(v):
     return v, None
 
 
+def _off_or_int_in(lo, hi):
+    def check(v):
+        if not is_int(v) or not (v == 0 or lo <= v <= hi):
+            return None, f"must be 0 (off) or an integer in [{lo}, {hi}]"
+        return int(v), None
+    return check
+
+
+@dataclass(frozen=True)
+class IntegratorOption:
+    """One option of an integrator plugin: its check (value -> (normalised value, None)
+    or (None, reason)) and the plugin's default. Calling it checks a value."""
+
+    check: object
+    default: object
+
+    def __call__(self, value):
+        return self.check(value)
+
+
 #: Options of each integrator that ``[render.integrator_options]`` may set:
-#: name -> checker (value -> (normalised value, None) or (None, reason)).
-#: They are the plugin properties of simbench.integrator.BrightfieldIntegrator
-#: (see its docstring for their meaning; its defaults apply to those not
-#: given) and of Mitsuba's stock ``path``. ``max_depth`` is ``render.max_depth``.
-#: This floor does not import Mitsuba; tests/simbench/test_integrator_options.py
-#: checks that every option here reaches the plugin.
+#: name -> IntegratorOption (check and default). The one table: the scenario
+#: checks a file's options with it and simbench.integrator.BrightfieldIntegrator
+#: reads its properties through it (see its docstring for their meaning);
+#: ``path`` is Mitsuba's stock path tracer (its default documented here).
+#: ``max_depth`` is ``render.max_depth``. This floor does not import Mitsuba;
+#: tests/simbench/test_integrator_options.py checks that every option here
+#: reaches the plugin.
+_O = IntegratorOption
 INTEGRATOR_OPTIONS = {
     "brightfield": {
-        "reflection": _one_of("toward", "all", "none"),
-        "split": _int_in(0, 4),
-        "split_min_r": _real_in(0.0, 1.0),
-        "condenser": _one_of("cone", "disk"),
-        "pupil": _one_of("strata", "sensor"),
-        "pupil_tile": _int_in(1, 8),
-        "background_spp": _int_in(0, 1 << 16),
-        "quiet_sd": _real_in(0.0, 1.0, hi_open=True),
-        "quiet_margin": _int_in(0, 1 << 16),
-        "pilot": _boolean,
-        "pilot_stride": _int_in(1, 1024),
-        "pilot_samples": _int_in(4, 4096),
-        "rings": _int_in(1, 256),
-        "defensive": _real_in(0.0, 1.0, lo_open=True),
-        "cone_fraction": _real_in(0.0, 1.0, lo_open=True, hi_open=True),
+        "reflection": _O(_one_of("toward", "all", "none"), "toward"),
+        "split": _O(_int_in(0, 4), 1),
+        "split_min_r": _O(_real_in(0.0, 1.0), 0.1),
+        "condenser": _O(_one_of("cone", "disk"), "cone"),
+        "pupil": _O(_one_of("strata", "sensor"), "strata"),
+        "pupil_tile": _O(_int_in(1, 8), 1),
+        "background_spp": _O(_off_or_int_in(2, 1 << 16), 0),
+        "quiet_sd": _O(_real_in(0.0, 1.0, hi_open=True), 0.005),
+        "quiet_margin": _O(_int_in(0, 1 << 16), 32),
+        "pilot": _O(_boolean, True),
+        "pilot_stride": _O(_int_in(1, 1024), 8),
+        "pilot_samples": _O(_int_in(4, 4096), 128),
+        "rings": _O(_int_in(1, 256), 64),
+        "defensive": _O(_real_in(0.0, 1.0, lo_open=True), 0.05),
+        "cone_fraction": _O(_real_in(0.0, 1.0, lo_open=True, hi_open=True), 0.25),
     },
     # Mitsuba's stock path tracer: Russian roulette from this path depth on.
     # (Its hide_emitters would blank the unobstructed background: the
     # condenser is the only light; not offered.)
     "path": {
-        "rr_depth": _int_in(1, 1 << 16),
+        "rr_depth": _O(_int_in(1, 1 << 16), 5),
     },
 }
 
@@ -324,6 +334,7 @@ class Scenario:
         t = np.stack([np.full(n, x0), np.full(n, y0), z], axis=1) + off
         base = self.model.base_z if self.model.base_z is not None else float(
             self.model.mesh.bounds[0, 2])
+        R, t = self.faults.sample.tilt_poses(R, t, base)
         interface = z + base
         # nominal focus chosen so that at stage z = 0 the focal plane sits at
         # focus_offset_um above the object origin
@@ -335,6 +346,27 @@ class Scenario:
         if sf.focus_drift_um_per_s:
             focal = focal + sf.focus_drift(t_s)
         return FramePoses(t_s, z, R, t, focal, interface, log)
+
+    def debris_centres(self, poses: FramePoses | None = None) -> np.ndarray:
+        """(N, 3) centres of the debris (``[faults.sample] debris_count``): lab x, y (um)
+        and height above the slide's top (the object's base plane), fixed to the chamber:
+        in frame i a centre sits at z = ``poses.interface_z[i]`` + height. Drawn from the
+        scenario's seed over the camera's field, clear of the box the object sweeps over
+        the sequence. Empty without debris."""
+        sf = self.faults.sample
+        if not sf.debris_count:
+            return np.zeros((0, 3))
+        poses = poses or self.poses()
+        # the corners of the model's box in every frame: a box that holds the object
+        lo, hi = self.model.mesh.bounds
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        X = (np.einsum("fij,cj->fci", poses.R, corners) + poses.t[:, None, :]).reshape(-1, 3) \
+            - np.repeat(np.c_[np.zeros((len(poses.interface_z), 2)), poses.interface_z], 8, axis=0)
+        cam, s = self.microscope.camera, self.microscope.um_per_px
+        cu, cv = cam.center
+        field = (-cu * s, (cam.width - 1 - cu) * s, -cv * s, (cam.height - 1 - cv) * s)
+        rng = np.random.default_rng([self.seed, STREAM_DEBRIS])
+        return sf.debris_centres(rng, field, np.stack([X.min(0), X.max(0)]))
 
     def check_in_view(self, poses: FramePoses | None = None) -> None:
         """Error if the object's projected bounds leave the image in a frame."""
@@ -417,7 +449,7 @@ def _type_problem(annotation: str, v) -> str | None:
         return None
     kind = base.split("[")[0]
     ok = {"float": lambda x: isinstance(x, (int, float)) and not isinstance(x, bool),
-          "int": _is_int, "bool": lambda x: isinstance(x, bool), "str": lambda x: isinstance(x, str),
+          "int": is_int, "bool": lambda x: isinstance(x, bool), "str": lambda x: isinstance(x, str),
           "dict": lambda x: isinstance(x, dict),
           "tuple": lambda x: isinstance(x, (list, tuple))}.get(kind)
     if ok is None or ok(v):
@@ -473,13 +505,13 @@ def _check_top(d: dict, errors: list) -> tuple:
     collect(errors, require, isinstance(name, str) and name.strip() != "", "name", name,
             "must be a non-empty string")
     seed = d.get("seed", 0)
-    collect(errors, require, _is_int(seed) and 0 <= seed < 2 ** 32, "seed", seed,
+    collect(errors, require, is_int(seed) and 0 <= seed < 2 ** 32, "seed", seed,
             "must be an integer in [0, 2**32)")
     frames = d.get("frames", 1)
-    collect(errors, require, _is_int(frames) and 1 <= frames <= 1_000_000, "frames", frames,
+    collect(errors, require, is_int(frames) and 1 <= frames <= 1_000_000, "frames", frames,
             "must be an integer in [1, 1e6]")
     fps = d.get("fps", 10.0)
-    collect(errors, require, _is_real(fps) and fps > 0, "fps", fps, "must be a number > 0")
+    collect(errors, require, is_real(fps) and fps > 0, "fps", fps, "must be a number > 0")
     for key in ("gear", "model", "optics", "camera", "sample", "render", "stage", "rotation",
                 "motion", "faults"):
         if key in d and not isinstance(d[key], dict):
@@ -555,7 +587,9 @@ def scenario_from_dict(d: dict, base_dir: Path | None = None) -> Scenario:
                   faults=faults)
     poses = sc.poses()        # validates the programs and the stage range
     faults.check_sequence(poses.time_s)
+    faults.condenser.check_optics(optics)
     sc.check_in_view(poses)
+    sc.debris_centres(poses)  # that they fit
     return sc
 
 

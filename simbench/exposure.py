@@ -23,11 +23,14 @@ class Exposure:
     Parameters
     ----------
     scenario : scenes.scenario.Scenario
+    time_s : (N,) ndarray, optional
+        Its frames' times (``scenario.poses().time_s``, which a renderer has
+        already made; computed here where not given).
     """
 
-    def __init__(self, scenario):
+    def __init__(self, scenario, time_s=None):
         self.scenario = scenario
-        self.time_s = scenario.poses().time_s
+        self.time_s = np.asarray(scenario.poses().time_s if time_s is None else time_s, dtype=float)
         cam, f = scenario.microscope.camera, scenario.faults
         self.field = f.lamp.field(cam.width, cam.height)
         self.dark = f.camera.dark_electrons(

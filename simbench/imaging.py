@@ -69,27 +69,54 @@ def fresnel_transmittance(cos_i: np.ndarray, n1: float, n2: float) -> np.ndarray
 
 
 def background_radiance(optics, substrate: bool, emitter_radiance: float = 1.0,
-                        n_quad: int = 4000) -> float:
+                        n_quad: int = 4000, cone_tilt_deg: float = 0.0) -> float:
     """Analytic mean radiance of an unobstructed pixel, as the renderer sees it.
 
-    A pupil sample rho (uniform over the NA disk) is lit when rho < NA_c.
-    With a substrate the ray crosses the glass/medium interface: it is
-    transmitted with the Fresnel transmittance T(rho), and the transported
-    radiance is scaled by (n_glass / n_medium)^2 (radiance / n^2 is invariant;
-    Mitsuba's dielectric applies that factor). So
+    A pupil sample rho (uniform over the NA disk, rho = n_medium sin of the
+    ray's angle in the medium) is lit when its direction lies in the
+    condenser's cone: half-angle asin(NA_c / n_medium) about an axis tilted
+    by ``cone_tilt_deg`` from the optical axis (0: the aligned condenser,
+    lit exactly for rho < NA_c). With a substrate the ray crosses the
+    glass/medium interface: it is transmitted with the Fresnel
+    transmittance T(rho), and the transported radiance is scaled by
+    (n_glass / n_medium)^2 (radiance / n^2 is invariant; Mitsuba's
+    dielectric applies that factor). So
 
-        L_bg = L_e (n_g/n_m)^2 int_0^NA_c T(rho) 2 rho drho / NA^2
+        L_bg = L_e (n_g/n_m)^2 int T(rho) s(rho) 2 rho drho / NA^2
 
-    and L_e (NA_c / NA)^2 without a substrate.
+    with s(rho) the lit share of the pupil's circle of radius rho: on axis 1
+    below NA_c and 0 above; tilted by t, the directions (rho / n cos phi,
+    rho / n sin phi, c) with c = sqrt(1 - rho^2 / n^2) are lit where
+    cos(phi) >= (cos(theta_c) - c cos t) / (rho / n sin t), so s =
+    arccos of that (clipped to [-1, 1]) / pi. Without a substrate T = 1 and
+    (n_g / n_m)^2 goes: L_e (NA_c / NA)^2 on axis. The cone must lie inside
+    the pupil: n sin(t + theta_c) <= NA.
     """
     na, nac = optics.na_objective, optics.na_condenser
-    if not substrate:
-        return emitter_radiance * (nac / na) ** 2
-    ng, nm = optics.n_substrate, optics.n_medium
-    rho = (np.arange(n_quad) + 0.5) / n_quad * nac
+    nm = optics.n_medium
+    tilt = np.radians(float(cone_tilt_deg))
+    theta_c = np.arcsin(nac / nm)
+    if nm * np.sin(min(tilt + theta_c, np.pi / 2)) > na * (1 + 1e-12):
+        raise ValueError(f"cone_tilt_deg = {cone_tilt_deg}: the condenser's cone (NA {nac}) "
+                         f"leaves the objective's pupil (NA {na})")
+    if tilt == 0.0:
+        if not substrate:
+            return emitter_radiance * (nac / na) ** 2
+        rho = (np.arange(n_quad) + 0.5) / n_quad * nac
+        share, width = 1.0, nac
+    else:
+        lo, hi = nm * np.sin(max(0.0, tilt - theta_c)), nm * np.sin(tilt + theta_c)
+        width = hi - lo
+        rho = lo + (np.arange(n_quad) + 0.5) / n_quad * width
+        s = rho / nm
+        q = (np.cos(theta_c) - np.sqrt(1.0 - s * s) * np.cos(tilt)) / (s * np.sin(tilt))
+        share = np.arccos(np.clip(q, -1.0, 1.0)) / np.pi
+        if not substrate:
+            return emitter_radiance * float(np.sum(share * 2 * rho) * (width / n_quad) / na ** 2)
+    ng = optics.n_substrate
     cos_g = np.sqrt(1.0 - (rho / ng) ** 2)
     T = fresnel_transmittance(cos_g, ng, nm)
-    integral = np.sum(T * 2 * rho) * (nac / n_quad) / na ** 2
+    integral = np.sum(T * share * 2 * rho) * (width / n_quad) / na ** 2
     return emitter_radiance * (ng / nm) ** 2 * integral
 
 

@@ -16,7 +16,7 @@ Where the stock path tracer's noise comes from, and what replaces it
    back along each direction: a lit/unlit pattern (the condenser cone,
    distorted by the object's refraction) times Fresnel factors. With the
    :class:`simbench.sensor.TelecentricSensor` this integrator draws its own
-   pupil samples (``render()`` builds the rays with the sensor's ``_ray``):
+   pupil samples (``render()`` builds the rays with the sensor's ``pupil_ray``):
 
    - two **disjoint strata**, the condenser disk rho < NA_c and the
      annulus NA_c <= rho < NA, each weighted by its area over its sample
@@ -163,6 +163,8 @@ from .backend import mitsuba
 mi = mitsuba()
 import drjit as dr  # noqa: E402  (after the backend chose the libLLVM)
 
+from scenes.scenario import INTEGRATOR_OPTIONS  # noqa: E402
+
 from .sensor import TelecentricSensor  # noqa: E402
 
 __all__ = ["BrightfieldIntegrator", "korobov_generator", "REFLECTION_MODES", "CONDENSER_MODES"]
@@ -241,9 +243,11 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
     The last plan used is kept in ``last_plan`` (n_cone, ring shares), the
     share of quiet pixels in ``last_quiet_fraction``.
 
-    Defaults are kept as they were when an option is added (a changed
-    default would change the frames of every cached dataset without
-    changing its scenario key); the recommended settings are opted into with
+    Each option's check and default are in one table,
+    :data:`scenes.scenario.INTEGRATOR_OPTIONS`, which the scenario checks a
+    file's options with. Defaults are kept as they were when an option is
+    added (a changed default changes the frames of every dataset, and the
+    renderer's key with them); the recommended settings are opted into with
     ``[render.integrator_options]``.
     """
 
@@ -252,47 +256,16 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
         self.max_depth = int(props.get("max_depth", 12))
         if self.max_depth < 1:
             raise ValueError(f"brightfield: max_depth = {self.max_depth} must be >= 1")
-        self.reflection = str(props.get("reflection", "toward"))
-        if self.reflection not in REFLECTION_MODES:
-            raise ValueError(f"brightfield: reflection = {self.reflection!r}: one of {REFLECTION_MODES}")
-        self.condenser = str(props.get("condenser", "cone"))
-        if self.condenser not in CONDENSER_MODES:
-            raise ValueError(f"brightfield: condenser = {self.condenser!r}: one of {CONDENSER_MODES}")
-        self.cone_fraction = float(props.get("cone_fraction", 0.25))
-        if not 0.0 < self.cone_fraction < 1.0:
-            raise ValueError(f"brightfield: cone_fraction = {self.cone_fraction} must be in (0, 1)")
-        self.split = int(props.get("split", 1))
-        if not 0 <= self.split <= 4:
-            raise ValueError(f"brightfield: split = {self.split} must be in [0, 4]")
-        self.split_min_r = float(props.get("split_min_r", 0.1))
-        if not 0.0 <= self.split_min_r <= 1.0:
-            raise ValueError(f"brightfield: split_min_r = {self.split_min_r} must be in [0, 1]")
-        self.rings = int(props.get("rings", 64))
+        # every option through the scenario's table (scenes.scenario.INTEGRATOR_OPTIONS):
+        # its check and its default, one source for both
+        for key, opt in INTEGRATOR_OPTIONS["brightfield"].items():
+            raw = props.get(key, opt.default)
+            value, why = opt(raw)
+            if why is not None:
+                raise ValueError(f"brightfield: {key} = {raw!r}: {why}")
+            setattr(self, key, value)
         # the loop needs the hit, its normal and shading frame (face normals): no UV partials
         self.ray_flags = mi.RayFlags.Minimal | mi.RayFlags.ShadingFrame
-        self.pilot = bool(props.get("pilot", True))
-        self.pilot_stride = int(props.get("pilot_stride", 8))
-        self.pilot_samples = int(props.get("pilot_samples", 128))
-        self.defensive = float(props.get("defensive", 0.05))
-        if self.rings < 1 or self.pilot_stride < 1 or self.pilot_samples < 4:
-            raise ValueError("brightfield: rings, pilot_stride >= 1, pilot_samples >= 4")
-        if not 0.0 < self.defensive <= 1.0:
-            raise ValueError(f"brightfield: defensive = {self.defensive} must be in (0, 1]")
-        self.background_spp = int(props.get("background_spp", 0))
-        if self.background_spp != 0 and self.background_spp < 2:
-            raise ValueError(f"brightfield: background_spp = {self.background_spp} must be 0 (off) or >= 2")
-        self.quiet_sd = float(props.get("quiet_sd", 0.005))
-        if not 0.0 <= self.quiet_sd < 1.0:
-            raise ValueError(f"brightfield: quiet_sd = {self.quiet_sd} must be in [0, 1)")
-        self.quiet_margin = int(props.get("quiet_margin", 32))
-        if self.quiet_margin < 0:
-            raise ValueError(f"brightfield: quiet_margin = {self.quiet_margin} px must be >= 0")
-        self.pupil_tile = int(props.get("pupil_tile", 1))
-        if not 1 <= self.pupil_tile <= 8:
-            raise ValueError(f"brightfield: pupil_tile = {self.pupil_tile} must be in [1, 8]")
-        self.pupil = str(props.get("pupil", "strata"))
-        if self.pupil not in ("strata", "sensor"):
-            raise ValueError(f"brightfield: pupil = {self.pupil!r}: 'strata' or 'sensor'")
 
     # ------------------------------------------------------------ condenser
     @staticmethod
@@ -311,7 +284,10 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
         c = [0.5 * (float(box.min[i]) + float(box.max[i])) for i in range(3)]
         ext = [float(box.max[i]) - float(box.min[i]) for i in range(3)]
         dist = math.sqrt(sum(v * v for v in c))
-        radius = 0.5 * max(ext)
+        # a disk facing the field (thin along z): its box's half-width; a tilted one (a
+        # tilted condenser) from its area, as its box is narrower than its diameter
+        radius = 0.5 * max(ext) if ext[2] <= 1e-6 * max(ext) else \
+            math.sqrt(float(dr.ravel(em.get_shape().surface_area())[0]) / math.pi)
         if dist <= 0.0 or radius <= 0.0:
             return None
         params = mi.traverse(em)
@@ -542,7 +518,7 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
         r2 = rng.next_float32() * (na * na)
         r = dr.sqrt(r2)
         sphi, cphi = dr.sincos(2.0 * math.pi * rng.next_float32())
-        L = self.trace(scene, sensor._ray(s2, mi.Point2f(r * cphi, r * sphi)), rng, mi.Bool(True))
+        L = self.trace(scene, sensor.pupil_ray(s2, mi.Point2f(r * cphi, r * sphi)), rng, mi.Bool(True))
         ring = mi.UInt32(dr.clip((r2 - na_c * na_c) / (na * na - na_c * na_c) * self.rings,
                                  0, self.rings - 1))
         stratum = dr.select(r2 < na_c * na_c, mi.UInt32(0), ring + 1)
@@ -646,7 +622,7 @@ class BrightfieldIntegrator(mi.SamplingIntegrator):
         r2 = dr.select(in_c, x * (na_c * na_c), r2_a)
         r = dr.safe_sqrt(dr.minimum(r2, na * na * 0.99999994))
         sphi, cphi = dr.sincos(2.0 * math.pi * y)
-        ray = sensor._ray(s2, mi.Point2f(r * cphi, r * sphi))
+        ray = sensor.pupil_ray(s2, mi.Point2f(r * cphi, r * sphi))
         wgt = dr.select(in_c, wc_o, w_a)
         L = self.trace(scene, ray, rng, mi.Bool(True))
         L = dr.select(dr.isfinite(L), L, 0.0)

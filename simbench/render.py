@@ -71,21 +71,27 @@ class FrameRenderer:
         from .scene import SceneHandle
         self.scenario = scenario
         self.poses = scenario.poses()
-        self.exposure = Exposure(scenario)
+        self.exposure = Exposure(scenario, self.poses.time_s)
         rs = scenario.render
         opt = scenario.microscope.optics
+        cond = scenario.faults.condenser
         self.handle = SceneHandle.build(scenario.model, scenario.microscope,
                                         substrate=scenario.sample.substrate, spp=rs.spp,
                                         max_depth=rs.max_depth, integrator=rs.integrator,
-                                        integrator_options=rs.integrator_options)
-        self.background = background_radiance(opt, scenario.sample.substrate)
+                                        integrator_options=rs.integrator_options, condenser=cond,
+                                        debris=(scenario.debris_centres(self.poses), scenario.faults.sample)
+                                        if scenario.faults.sample.debris_count else None)
+        # the exposure is set on the true background (the true condenser's)
+        self.background = background_radiance(opt, scenario.sample.substrate) if not cond.active else \
+            background_radiance(cond.true_optics(opt), scenario.sample.substrate,
+                                cone_tilt_deg=cond.tilt_deg)
         self.psf = airy_psf(opt.na_objective, opt.wavelength_um, scenario.microscope.um_per_px) \
             if rs.psf else None
 
     def radiance(self, i: int, stream: int = STREAM_RENDER) -> np.ndarray:
         """Raw radiance of frame ``i`` (before the PSF), (H, W) float32."""
         p = self.poses
-        self.handle.set_frame(p.R[i], p.t[i], p.focal_z[i])
+        self.handle.set_frame(p.R[i], p.t[i], p.focal_z[i], interface_z=p.interface_z[i])
         return self.handle.render(frame_seed(self.scenario.seed, i, stream))
 
     def optical(self, radiance: np.ndarray) -> np.ndarray:

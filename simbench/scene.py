@@ -87,12 +87,14 @@ class SceneHandle:
     base_z: float
     substrate: bool
     spp: int
+    debris_vertices: np.ndarray | None = None   # (V, 3) heights above the slide's top
 
     @classmethod
     def build(cls, model, microscope, substrate: bool, spp: int, max_depth: int = 12,
               sampler: str = "stratified", extra_shapes: dict | None = None,
               condenser_fraction: float = 0.5, integrator: str = "path",
-              integrator_options: dict | None = None) -> "SceneHandle":
+              integrator_options: dict | None = None, condenser=None,
+              debris=None) -> "SceneHandle":
         """Load the scene once.
 
         ``model`` may be None (empty field); ``extra_shapes`` adds Mitsuba
@@ -102,6 +104,15 @@ class SceneHandle:
         :data:`INTEGRATORS`); ``integrator_options`` are further properties
         of that plugin (``render.integrator_options``, validated by
         :mod:`scenes.scenario`; the plugin rejects any it does not take).
+        ``condenser`` (a :class:`scenes.faults.CondenserFaults`, optional)
+        tilts the condenser's cone and sets its true NA; the sensor's pupil
+        sampling follows the true NA (its strata stay centred on the
+        optical axis: a tilted cone straddles them, unbiased, noisier).
+        ``debris`` (optional) is ``(centres, sample)``: the (N, 3) centres of
+        :meth:`scenes.scenario.Scenario.debris_centres` and the
+        :class:`scenes.faults.SampleFaults` with their radius and index:
+        dielectric spheres (icospheres of 2562 vertices, smooth normals) in
+        one mesh that :meth:`set_frame` moves with the stage.
         """
         if integrator not in INTEGRATORS:
             raise ValueError(f"render.integrator = {integrator!r}: known: {', '.join(INTEGRATORS)}")
@@ -111,6 +122,9 @@ class SceneHandle:
                              "are set by render.max_depth and render.integrator")
         if integrator == "brightfield":
             from . import integrator as _integrator  # noqa: F401  (registers the plugin)
+        if condenser is not None and condenser.active:
+            from dataclasses import replace
+            microscope = replace(microscope, optics=condenser.true_optics(microscope.optics))
         opt = microscope.optics
         body = build_body(model, substrate)
         base = 0.0 if model is None else (
@@ -129,11 +143,29 @@ class SceneHandle:
                     "bsdf": {"type": "dielectric", "int_ior": float(opt.n_object),
                              "ext_ior": float(opt.n_medium)},
                 }
+            debris_v = None
+            if debris is not None and len(debris[0]):
+                centres, sample = debris
+                ball = trimesh.creation.icosphere(subdivisions=4, radius=float(sample.debris_radius_um))
+                parts = [trimesh.Trimesh(ball.vertices + c, ball.faces, process=False) for c in centres]
+                cloud = trimesh.util.concatenate(parts)
+                path = os.path.join(tmp, "debris.ply")
+                cloud.export(path)
+                debris_v = np.asarray(cloud.vertices, dtype=np.float64)
+                sd["debris"] = {"type": "ply", "filename": path, "face_normals": False,
+                                "bsdf": {"type": "dielectric", "int_ior": float(sample.debris_index),
+                                         "ext_ior": float(opt.n_medium)}}
             sd.update(extra_shapes or {})
+            if condenser is not None and condenser.tilt_deg:
+                # the disk's centre along the tilted axis, its face (local +z) to the origin
+                centre = [float(v) for v in EMITTER_DISTANCE_UM * condenser.axis()]
+                place = T().look_at(origin=centre, target=[0.0, 0.0, 0.0], up=[0.0, 1.0, 0.0]) \
+                    @ T().scale(float(radius))
+            else:
+                place = T().translate([0.0, 0.0, EMITTER_DISTANCE_UM]).scale(float(radius)) \
+                    .rotate([1, 0, 0], 180.0)
             sd["condenser"] = {
-                    "type": "disk",
-                    "to_world": T().translate([0.0, 0.0, EMITTER_DISTANCE_UM]).scale(float(radius))
-                    .rotate([1, 0, 0], 180.0),
+                    "type": "disk", "to_world": place,
                     "emitter": {"type": "area", "radiance": {"type": "uniform", "value": 1.0}},
                 }
             scene = mi.load_dict(sd)
@@ -144,25 +176,34 @@ class SceneHandle:
         return cls(scene=scene, sensor=sensor, params=params,
                    body_vertices=None if body is None else np.asarray(body.vertices, dtype=np.float64),
                    base_z=base,
-                   substrate=substrate, spp=int(spp))
+                   substrate=substrate, spp=int(spp), debris_vertices=debris_v)
 
     def set_frame(self, R: np.ndarray, t: np.ndarray, focal_z: float,
-                  start_z: float | None = None) -> None:
+                  start_z: float | None = None, interface_z: float | None = None) -> None:
         """Pose the body and move the focal plane (no reload, no recompilation).
 
         ``start_z`` overrides where rays start without a substrate (below
-        every shape; by default 1 um below the body).
+        every shape; by default 1 um below the body). ``interface_z`` (the
+        slide's top in this frame, :attr:`scenes.scenario.FramePoses.interface_z`)
+        places the debris, which ride the stage; required where there are any.
         """
         R = np.asarray(R, float)
         t = np.asarray(t, float)
         normal = R @ np.array([0.0, 0.0, 1.0])
         point = t + R @ np.array([0.0, 0.0, self.base_z])
+        if self.debris_vertices is not None:
+            if interface_z is None:
+                raise ValueError("set_frame: interface_z is required where the scene has debris")
+            D = self.debris_vertices + np.array([0.0, 0.0, float(interface_z)])
+            self.params["debris.vertex_positions"] = mi.Float(D.astype(np.float32).ravel())
         if self.body_vertices is not None:
             V = self.body_vertices @ R.T + t
             self.params["body.vertex_positions"] = mi.Float(V.astype(np.float32).ravel())
             self.params.update()
             start = float(V[:, 2].min()) - 1.0
         else:
+            if self.debris_vertices is not None:
+                self.params.update()
             start = float(min(focal_z, point[2])) - 1.0
         self.sensor.set_frame(focal_z, point, normal, start if start_z is None else start_z)
 

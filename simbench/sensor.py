@@ -91,7 +91,7 @@ class TelecentricSensor(mi.Sensor):
         w = 1.0 / (1.0 - self.alpha + dr.select(inside, self.alpha * ratio, 0.0))
         return rho, w
 
-    def _ray(self, sample2, rho):
+    def pupil_ray(self, sample2, rho):
         """Ray of film sample ``sample2`` through pupil point ``rho`` (NA units).
 
         The interface :mod:`simbench.integrator` builds its own pupil samples
@@ -125,7 +125,7 @@ class TelecentricSensor(mi.Sensor):
 
     def sample_ray(self, time, sample1, sample2, sample3, active=True):
         rho, w = self._pupil(sample3)
-        ray = self._ray(sample2, rho)
+        ray = self.pupil_ray(sample2, rho)
         ray.time = time
         return ray, mi.Spectrum(w)
 

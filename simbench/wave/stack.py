@@ -89,6 +89,15 @@ def wave_frames(scenario, frames=None, settings: WaveSettings | None = None, pro
         The grid, the slices, the directions and the seconds each stage took.
     """
     settings = settings or WaveSettings()
+    f = scenario.faults
+    # the model's slices are normal to the optical axis with the slide's top as the exit plane
+    # and its plane waves fill an on-axis disk: a tilted slide or cone it cannot image yet
+    for field, value in (("faults.sample.slide_tilt_deg", f.sample.slide_tilt_deg),
+                         ("faults.condenser.tilt_deg", f.condenser.tilt_deg),
+                         ("faults.sample.debris_count", f.sample.debris_count)):
+        if value:
+            raise ConfigError(field, value, "the wave model does not image a tilted slide or "
+                              "condenser, nor debris; render it with render.engine = 'ray'")
     poses = scenario.poses()
     frames = np.arange(len(poses.stage_z)) if frames is None else np.asarray(frames, int)
     _rigid(poses, frames)
@@ -111,7 +120,10 @@ def wave_frames(scenario, frames=None, settings: WaveSettings | None = None, pro
     shift = poses.t[frames, 2] - poses.t[f0, 2]
     deltas = z_exit - (poses.focal_z[frames] - shift)
     n_after = opt.n_substrate if substrate else opt.n_medium
-    carriers, weights = condenser_carriers(opt.na_condenser, opt.wavelength_um, settings.directions)
+    # the true condenser's NA (faults.condenser.aperture_error_pct; the exposure is set on the
+    # true background, 1 here)
+    carriers, weights = condenser_carriers(f.condenser.na(opt.na_condenser), opt.wavelength_um,
+                                           settings.directions)
     acc = np.zeros((len(frames),) + grid.shape, np.float64)
     from tqdm import tqdm
     t_ms = t_img = 0.0

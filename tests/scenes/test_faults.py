@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from scenes.errors import ConfigError
-from scenes.faults import (CameraFaults, Faults, LampFaults, PartFaults, StageFaults,
-                           first_order_lag, play_hysteresis)
+from scenes.faults import (CameraFaults, CondenserFaults, Faults, LampFaults, PartFaults,
+                           SampleFaults, StageFaults, first_order_lag, play_hysteresis)
 
 
 def test_every_knob_is_off_by_default():
@@ -133,7 +133,9 @@ def test_camera_gain_drift_is_linear_in_time():
     (StageFaults, "hysteresis_um", -0.1), (StageFaults, "creep_tau_s", 0.0),
     (StageFaults, "jitter_um", float("nan")), (StageFaults, "log", "measured"),
     (StageFaults, "gain_error_pct", True), (CameraFaults, "hot_pixel_fraction", 0.5),
-    (CameraFaults, "row_noise_e", -2.0)])
+    (CameraFaults, "row_noise_e", -2.0), (CondenserFaults, "tilt_deg", 31.0),
+    (CondenserFaults, "aperture_error_pct", -60.0), (SampleFaults, "slide_tilt_deg", -1.0),
+    (SampleFaults, "slide_azimuth_deg", "north")])
 def test_a_bad_knob_names_its_field_and_value(cls, knob, value):
     with pytest.raises(ConfigError) as e:
         cls(**{knob: value})
@@ -146,3 +148,20 @@ def test_a_lamp_that_goes_dark_is_refused_over_the_sequence():
     f.check_sequence(np.arange(50) / 10.0)               # 5 s: 50 % left
     with pytest.raises(ConfigError, match="faults.lamp.drift_pct_per_s"):
         f.check_sequence(np.arange(200) / 10.0)           # 20 s: dark at 10 s
+
+
+def test_the_condenser_axis_leans_towards_its_azimuth_by_its_tilt():
+    a = CondenserFaults(tilt_deg=12.0, azimuth_deg=120.0).axis()
+    assert np.linalg.norm(a) == pytest.approx(1.0, abs=1e-12)
+    assert np.degrees(np.arccos(a[2])) == pytest.approx(12.0, abs=1e-9)
+    assert np.degrees(np.arctan2(a[1], a[0])) == pytest.approx(120.0, abs=1e-9)
+    assert CondenserFaults(aperture_error_pct=-20.0).na(0.35) == pytest.approx(0.28, abs=1e-12)
+
+
+def test_the_slide_tilt_is_a_rotation_taking_z_to_the_tilted_normal():
+    T = SampleFaults(slide_tilt_deg=7.0, slide_azimuth_deg=-45.0).rotation()
+    assert np.allclose(T @ T.T, np.eye(3), atol=1e-12) and np.linalg.det(T) == pytest.approx(1.0, abs=1e-12)
+    t, a = np.radians(7.0), np.radians(-45.0)
+    assert np.allclose(T[:, 2], [np.sin(t) * np.cos(a), np.sin(t) * np.sin(a), np.cos(t)], atol=1e-12)
+    R, tr = np.eye(3)[None], np.zeros((1, 3))
+    assert SampleFaults().tilt_poses(R, tr, -1.0)[0] is R         # off: the poses themselves

@@ -85,3 +85,108 @@ def test_bad_faults_are_named_all_at_once():
         scenario_from_dict(base(faults={"stage": {"jitter_um": "a lot"}}))
     with pytest.raises(ConfigError, match="faults.lamp.drift_pct_per_s"):
         scenario_from_dict(base(faults={"lamp": {"drift_pct_per_s": -50.0}}))   # dark at 2 s of 4
+
+
+def _plane_gradient(X):
+    """(dz/dx, dz/dy) of the least-squares plane through points X (N, 3)."""
+    A = np.c_[X[:, 0], X[:, 1], np.ones(len(X))]
+    return np.linalg.lstsq(A, X[:, 2], rcond=None)[0][:2]
+
+
+def test_a_tilted_slide_falls_by_the_tilts_tangent_along_its_azimuth():
+    """The slide's top (the model's base plane, posed) against the focal plane: it falls by
+    tan(tilt) per um along the azimuth, so the focus shifts across the field by as much.
+    Exact geometry, checked to 1e-9 (rounding only)."""
+    tilt, az = 4.0, 30.0
+    plain = scenario_from_dict(base())
+    sc = scenario_from_dict(base(faults={"sample": {"slide_tilt_deg": tilt, "slide_azimuth_deg": az}}))
+    p0, p = plain.poses(), sc.poses()
+    assert np.array_equal(p.stage_z, p0.stage_z) and np.array_equal(p.focal_z, p0.focal_z)
+    base_z = float(sc.model.mesh.bounds[0, 2])
+    g = np.mgrid[-10:11:5, -10:11:5].reshape(2, -1).T
+    slide = np.c_[g, np.full(len(g), base_z)]                 # points of the base plane (model)
+    for i in (0, 17, 40):
+        X = slide @ p.R[i].T + p.t[i]
+        expect = -np.tan(np.radians(tilt)) * np.array([np.cos(np.radians(az)), np.sin(np.radians(az))])
+        assert np.allclose(_plane_gradient(X), expect, rtol=0, atol=1e-9)
+        # the pivot: the object's base centre stays where the flat slide put it
+        assert np.allclose(p.R[i] @ [0, 0, base_z] + p.t[i], p0.R[i] @ [0, 0, base_z] + p0.t[i],
+                           rtol=0, atol=1e-9)
+    assert np.allclose(_plane_gradient(slide @ p0.R[0].T + p0.t[0]), 0.0, atol=1e-12)
+
+
+def test_on_a_tilted_slide_the_object_spins_about_the_slides_normal():
+    spin = {"kind": "ramp", "axis": "z", "start": 0.0, "end": 80.0, "duration_s": 4.0}
+    sc = scenario_from_dict(base(rotation=spin, faults={"sample": {"slide_tilt_deg": 6.0}}))
+    R = sc.poses().R
+    normal = R[:, :, 2]                                        # the model's z in the lab
+    assert np.allclose(normal, normal[0], rtol=0, atol=1e-12)  # fixed: the spin axis
+    assert np.degrees(np.arccos(normal[0, 2])) == pytest.approx(6.0, abs=1e-9)
+    assert not np.allclose(R[0], R[20], atol=1e-3)             # and it does spin
+
+
+def test_condenser_faults_leave_the_poses_and_are_recorded():
+    plain = scenario_from_dict(base()).poses()
+    sc = scenario_from_dict(base(faults={"condenser": {"tilt_deg": 5.0, "aperture_error_pct": -10.0}}))
+    p = sc.poses()
+    assert np.array_equal(p.R, plain.R) and np.array_equal(p.t, plain.t)
+    assert sc.to_dict()["faults"] == {"condenser": {"tilt_deg": 5.0, "aperture_error_pct": -10.0}}
+
+
+def test_a_condenser_cone_beyond_the_objectives_pupil_is_refused():
+    # NA 0.8 objective, NA_c 0.35 in water: n sin(tilt + theta_c) = 0.8 at tilt 21.6 deg
+    ok = base(optics={"magnification": 50.0, "na_objective": 0.8},
+              faults={"condenser": {"tilt_deg": 21.0}})
+    scenario_from_dict(ok)
+    bad = base(optics={"magnification": 50.0, "na_objective": 0.8},
+               faults={"condenser": {"tilt_deg": 22.0}})
+    with pytest.raises(ConfigError) as e:
+        scenario_from_dict(bad)
+    assert e.value.field == "faults.condenser.tilt_deg" and e.value.value == 22.0
+    wide = base(optics={"magnification": 50.0, "na_objective": 0.8},
+                faults={"condenser": {"aperture_error_pct": 50.0}})     # NA_c 0.525 < 0.8: fine
+    scenario_from_dict(wide)
+
+
+def test_debris_fill_the_field_clear_of_the_object_and_each_other():
+    """debris_count spheres over the camera's field at heights in the stated range, none
+    within 0.2 um of another or of the box the object sweeps; the same from the same seed."""
+    knobs = {"debris_count": 40, "debris_radius_um": 1.0, "debris_min_height_um": 2.0,
+             "debris_max_height_um": 30.0}
+    sc = scenario_from_dict(base(seed=9, faults={"sample": knobs}))
+    c = sc.debris_centres()
+    assert c.shape == (40, 3)
+    cam, s = sc.microscope.camera, sc.microscope.um_per_px
+    cu, cv = cam.center
+    assert np.all(c[:, 0] >= -cu * s) and np.all(c[:, 0] <= (cam.width - 1 - cu) * s)
+    assert np.all(c[:, 1] >= -cv * s) and np.all(c[:, 1] <= (cam.height - 1 - cv) * s)
+    assert np.all((c[:, 2] >= 2.0) & (c[:, 2] <= 30.0))
+    gaps = np.linalg.norm(c[:, None] - c[None], axis=2) + np.eye(40) * 1e9
+    assert gaps.min() >= 2 * 1.0 + 0.2
+    p = sc.poses()
+    X = np.concatenate([sc.model.mesh.vertices @ p.R[i].T + p.t[i] - [0, 0, p.interface_z[i]]
+                        for i in range(len(p.stage_z))])
+    lo, hi = X.min(0) - 1.2, X.max(0) + 1.2
+    assert not np.any(np.all((c > lo) & (c < hi), axis=1))
+    # some sit beside the gear, below its top: the range was used, not only above it
+    assert np.any(c[:, 2] < X[:, 2].max())
+    assert np.array_equal(c, scenario_from_dict(base(seed=9, faults={"sample": knobs})).debris_centres())
+    assert not np.array_equal(c, scenario_from_dict(base(seed=10, faults={"sample": knobs})).debris_centres())
+    assert scenario_from_dict(base()).debris_centres().shape == (0, 3)
+
+
+def test_debris_that_cannot_fit_or_would_touch_the_slide_are_refused():
+    with pytest.raises(ConfigError) as e:
+        scenario_from_dict(base(faults={"sample": {"debris_count": 200, "debris_radius_um": 5.0,
+                                                   "debris_min_height_um": 5.5, "debris_max_height_um": 6.0}}))
+    assert e.value.field == "faults.sample.debris_count"
+    with pytest.raises(ConfigError) as e:
+        scenario_from_dict(base(faults={"sample": {"debris_count": 3, "debris_radius_um": 2.0,
+                                                   "debris_min_height_um": 2.0}}))
+    assert e.value.field == "faults.sample.debris_min_height_um"
+    with pytest.raises(ConfigError) as e:
+        scenario_from_dict(base(faults={"sample": {"debris_count": 2.5}}))
+    assert e.value.field == "faults.sample.debris_count"
+    with pytest.raises(ConfigError, match="tilted slide") as e:
+        scenario_from_dict(base(faults={"sample": {"debris_count": 2, "slide_tilt_deg": 1.0}}))
+    assert e.value.field == "faults.sample.debris_count"

@@ -79,3 +79,19 @@ def test_the_plugin_rejects_what_the_scenario_would_not_pass():
     with pytest.raises(Exception, match="unreferenced"):
         SceneHandle.build(sc.model, sc.microscope, substrate=True, spp=8, integrator="path",
                           integrator_options={"pilot": False})
+
+
+def test_the_scenario_and_the_plugin_share_one_table():
+    """The plugin's defaults and checks are the scenario table's: every default is what a
+    plugin loaded without options holds, and what the table refuses the plugin refuses
+    (background_spp = 1 passed the table and failed the plugin before they shared it)."""
+    import mitsuba as mi
+    from scenes.errors import ConfigError
+    ig = mi.load_dict({"type": "brightfield"})
+    for key, opt in INTEGRATOR_OPTIONS["brightfield"].items():
+        assert getattr(ig, key) == opt.default, key
+        assert opt(opt.default) == (opt.default, None), key
+    with pytest.raises(ConfigError, match="background_spp"):
+        tiny(background_spp=1)
+    with pytest.raises(RuntimeError, match="background_spp"):
+        mi.load_dict({"type": "brightfield", "background_spp": 1})

@@ -31,3 +31,61 @@ def test_dataset_of_a_faulted_scenario(tmp_path):
     uv = project(sc.model.feature_points, gt.R[2], gt.t[2], sc.microscope)
     assert np.allclose(gt.feature_uv[2], uv, rtol=0, atol=1e-9)
     assert ds.scenario["faults"] == d["faults"]
+
+
+def test_a_misaligned_condenser_keeps_the_exposure_on_the_true_background(tmp_path):
+    """A condenser tilted 15 deg with 20 % less aperture passes 38 % less light to an
+    unobstructed pixel; the camera's exposure is set on that true background (as a user
+    sets it on the live image), so the field beyond 16 um from the gear's axis (7 um
+    beyond its teeth) reads the camera's background level (background electrons / gain).
+    Margin 1 %: at 64 spp without camera noise its pixels scatter by 11 % (the tilted cone
+    straddles the pupil strata), their mean of ~4400 by 0.2 % (one standard error); an
+    exposure left on the nominal background reads 38 % low."""
+    d = {"name": "tiny-condenser", "seed": 3, "frames": 1, "fps": 10.0,
+         "camera": {"width": 96, "height": 80}, "optics": {"magnification": 15.0},
+         "render": {"spp": 64, "camera_noise": False, "integrator": "brightfield"},
+         "faults": {"condenser": {"tilt_deg": 15.0, "aperture_error_pct": -20.0}}}
+    sc = scenario_from_dict(d)
+    ds = render_dataset(sc, tmp_path / "ds", workers=1, progress=False, noise_check=False)
+    img = ds.frame(0).astype(float)
+    v, u = np.mgrid[:80, :96]
+    far = np.hypot(u - 47.5, v - 39.5) * sc.microscope.um_per_px > 16.0
+    cam = sc.microscope.camera
+    assert far.sum() > 4000
+    assert img[far].mean() == pytest.approx(cam.background_electrons / cam.gain_e_per_adu, rel=0.01)
+
+
+def test_debris_are_rendered_where_the_scenario_puts_them():
+    """One bead (radius 1 um, 6 um up) beside the gear, two frames 4 um of stage apart: the
+    image's change from the same frame without it is centred on the bead's projected
+    centre in both (it rides the stage; the tweezers' gear does not carry it), within 1 px
+    (0.5 um at this magnification: the change's centroid over a 16 px window)."""
+    from simbench.render import FrameRenderer
+    d = {"name": "tiny-debris", "seed": 5, "frames": 2, "fps": 10.0,
+         "camera": {"width": 96, "height": 80}, "optics": {"magnification": 15.0},
+         "stage": {"kind": "ramp", "start": -2.0, "end": 2.0, "duration_s": 0.1},
+         "render": {"spp": 32, "camera_noise": False, "integrator": "brightfield"}}
+    knobs = {"debris_count": 1, "debris_radius_um": 1.0, "debris_min_height_um": 6.0,
+             "debris_max_height_um": 6.0}
+    s = 0.4933                                   # um per px: 7.4 um pixels at 15x
+    for seed in range(5, 50):                    # the first seed whose bead's window is whole
+        d["seed"] = seed
+        sc = scenario_from_dict({**d, "faults": {"sample": knobs}})
+        (x, y, h), = sc.debris_centres()
+        cu, cv = sc.microscope.camera.center
+        u0, v0 = x / sc.microscope.um_per_px + cu, y / sc.microscope.um_per_px + cv
+        if 17 <= u0 <= 96 - 18 and 17 <= v0 <= 80 - 18:
+            break
+    assert sc.microscope.um_per_px == pytest.approx(s, abs=1e-3)
+    with_bead, without = FrameRenderer(sc), FrameRenderer(scenario_from_dict(d))
+    for i in (0, 1):
+        diff = np.abs(with_bead.radiance(i) - without.radiance(i))
+        r0, c0 = int(round(v0)), int(round(u0))
+        rows = slice(max(r0 - 16, 0), min(r0 + 17, diff.shape[0]))
+        cols = slice(max(c0 - 16, 0), min(c0 + 17, diff.shape[1]))
+        win = diff[rows, cols]
+        vv, uu = np.mgrid[rows, cols]
+        assert win.max() > 0.2 * with_bead.background       # the bead is seen
+        win = np.where(win > 0.5 * win.max(), win, 0.0)
+        uc, vc = (win * uu).sum() / win.sum(), (win * vv).sum() / win.sum()
+        assert abs(uc - u0) < 1.0 and abs(vc - v0) < 1.0, (i, uc, vc, u0, v0)

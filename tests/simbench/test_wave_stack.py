@@ -149,3 +149,30 @@ def test_render_engine_wave_in_a_scenario(tmp_path):
     assert np.array_equal(again.frame(2), ds.frame(2))
     with pytest.raises(ConfigError, match="render.engine"):
         scenario_from_spec({**spec, "render": {"engine": "optics"}})
+
+
+def test_a_tilted_condenser_or_slide_is_refused_and_a_narrower_aperture_is_more_coherent(scan, monkeypatch):
+    """The wave model's slices lie flat on the slide and its plane waves fill an on-axis
+    disk: a tilted slide or cone is refused by name. A condenser aperture 40 % short of
+    the data sheet's: the plane waves fill the true, smaller disk (its NA reaches the
+    carriers exactly), the light is more coherent, so the phase object's image carries
+    more contrast (+4 % at this fast setting's 4 directions: the sign is the law's, the
+    size depends on the directions), and the background stays at 1 (the exposure is set
+    on the true background)."""
+    for group, knob in (("sample", "slide_tilt_deg"), ("condenser", "tilt_deg")):
+        sc = scenario_from_spec({"preset": "calibration", "frames": 27, **TINY,
+                                 "faults": {group: {knob: 2.0}}})
+        with pytest.raises(ConfigError) as e:
+            wave_frames(sc, [0], FAST)
+        assert e.value.field == f"faults.{group}.{knob}"
+    sc0, frames, imgs, _ = scan
+    sc = scenario_from_spec({"preset": "calibration", "frames": 27, **TINY,
+                             "faults": {"condenser": {"aperture_error_pct": -40.0}}})
+    import simbench.wave.stack as stack
+    seen = []
+    real = stack.condenser_carriers
+    monkeypatch.setattr(stack, "condenser_carriers", lambda na, *a: seen.append(na) or real(na, *a))
+    narrow, _ = wave_frames(sc, [frames[2]], FAST)
+    assert seen == [pytest.approx(0.6 * sc0.microscope.optics.na_condenser, rel=1e-12)]
+    assert abs(np.median(narrow[0][:6, :6]) - 1.0) < 0.02
+    assert narrow[0].std() > imgs[2].std(), (narrow[0].std(), imgs[2].std())
