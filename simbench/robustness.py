@@ -15,6 +15,10 @@ A robustness spec is a TOML file (the bench ships ``default`` and ``quick`` in
     calibrated = true                      # the calibration scan sees it too
     clean = 0.0                            # the knob's value in the clean scene (default 0)
 
+or, instead of its own ``[[perturbation]]`` tables, ``perturbations_of =
+"default"``: another spec's (a shipped name or a path), so that a smaller
+look asks the same questions as the report it previews.
+
 ``calibrated`` says where the perturbation arrives, as it would in a lab: a
 property of the part or a fixed misalignment is there when the user
 calibrates (true); flicker, drift, creep and debris come after it (false:
@@ -44,7 +48,7 @@ __all__ = ["Perturbation", "RobustnessSpec", "load_robustness", "robustness_from
 
 SPEC_DIR = Path(__file__).resolve().parent / "robustness_specs"
 
-_TOP = {"name", "description", "suite", "scenes", "estimators", "perturbation"}
+_TOP = {"name", "description", "suite", "scenes", "estimators", "perturbation", "perturbations_of"}
 _PERT = {"name", "knob", "values", "calibrated", "clean"}
 
 
@@ -139,7 +143,18 @@ def robustness_from_dict(d: dict, source: str = "") -> RobustnessSpec:
     ests = d.get("estimators")
     if not isinstance(ests, list) or not ests or any(not isinstance(e, str) or ":" not in e for e in ests):
         raise ConfigError("estimators", ests, "must be a non-empty list of 'package.module:Class'")
-    raw = d.get("perturbation")
+    raw, other = d.get("perturbation"), d.get("perturbations_of")
+    if other is not None:
+        if raw is not None:
+            raise ConfigError("perturbations_of", other, "a spec takes another's perturbations or "
+                              "lists its own, not both")
+        if not isinstance(other, str) or not other or other == name:
+            raise ConfigError("perturbations_of", other, "must name another robustness spec")
+        d_other, _ = read_spec(other, SPEC_DIR, "robustness")
+        raw = d_other.get("perturbation")
+        if "perturbations_of" in d_other:
+            raise ConfigError("perturbations_of", other, "names a spec that takes its perturbations "
+                              "from another in turn")
     if not isinstance(raw, list) or not raw:
         raise ConfigError("perturbation", raw, "a robustness spec needs at least one [[perturbation]]")
     perts = tuple(_perturbation(p, i) for i, p in enumerate(raw))

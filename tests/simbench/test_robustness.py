@@ -87,3 +87,17 @@ def test_the_shipped_specs_load_and_name_twelve_kinds_of_fault_or_more():
         spec = load_robustness(name)
         assert len({p.knob for p in spec.perturbations}) >= 12
         assert all(len(p.values) == 3 for p in spec.perturbations)
+
+
+def test_a_spec_can_ask_another_specs_questions(spec_dir):
+    """perturbations_of: the quick spec previews the default report with its perturbations,
+    not a copy of them that could drift; both at once, itself or a chain is refused."""
+    assert load_robustness("quick").perturbations == load_robustness("default").perturbations
+    base = {"name": "x", "suite": str(spec_dir / "tiny.toml"), "estimators": ["estimators.stack:StackEstimator"]}
+    got = robustness_from_dict({**base, "perturbations_of": str(spec_dir / "spec.toml")})
+    assert [p.name for p in got.perturbations] == ["piezo gain"]
+    for bad in ({"perturbations_of": "default", "perturbation": [{"name": "p"}]},
+                {"perturbations_of": "x"}, {"perturbations_of": "quick"}, {"perturbations_of": "nosuch"}):
+        with pytest.raises(ConfigError) as e:
+            robustness_from_dict({**base, **bad})
+        assert e.value.field in ("perturbations_of", "robustness"), (bad, e.value.field)
