@@ -18,7 +18,7 @@ import numpy as np
 
 from scenes.errors import ConfigError
 
-from .condenser import condenser_carriers
+from .condenser import condenser_carriers, tilted_carriers
 from .multislice import coherent_images, exit_spectrum, pixel_integrate, screens
 from .voxelise import Grid, coverage, slice_centres
 
@@ -93,11 +93,10 @@ def wave_frames(scenario, frames=None, settings: WaveSettings | None = None, pro
     # the model's slices are normal to the optical axis with the slide's top as the exit plane
     # and its plane waves fill an on-axis disk: a tilted slide or cone it cannot image yet
     for field, value in (("faults.sample.slide_tilt_deg", f.sample.slide_tilt_deg),
-                         ("faults.condenser.tilt_deg", f.condenser.tilt_deg),
                          ("faults.sample.debris_count", f.sample.debris_count)):
         if value:
-            raise ConfigError(field, value, "the wave model does not image a tilted slide or "
-                              "condenser, nor debris; render it with render.engine = 'ray'")
+            raise ConfigError(field, value, "the wave model does not image a tilted slide nor "
+                              "debris; render it with render.engine = 'ray'")
     poses = scenario.poses()
     frames = np.arange(len(poses.stage_z)) if frames is None else np.asarray(frames, int)
     _rigid(poses, frames)
@@ -120,10 +119,13 @@ def wave_frames(scenario, frames=None, settings: WaveSettings | None = None, pro
     shift = poses.t[frames, 2] - poses.t[f0, 2]
     deltas = z_exit - (poses.focal_z[frames] - shift)
     n_after = opt.n_substrate if substrate else opt.n_medium
-    # the true condenser's NA (faults.condenser.aperture_error_pct; the exposure is set on the
-    # true background, 1 here)
+    # the true condenser's NA and tilt (faults.condenser; the exposure is set on the true
+    # background, 1 here)
     carriers, weights = condenser_carriers(f.condenser.na(opt.na_condenser), opt.wavelength_um,
                                            settings.directions)
+    if f.condenser.tilt_deg:
+        carriers, weights = tilted_carriers(carriers, weights, f.condenser.axis(), opt.n_medium,
+                                            opt.wavelength_um)
     acc = np.zeros((len(frames),) + grid.shape, np.float64)
     from tqdm import tqdm
     t_ms = t_img = 0.0

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from scenes.camera import Camera, Microscope, Optics
-from scenes.faults import SampleFaults
+from scenes.faults import CondenserFaults, SampleFaults
 
 mi = pytest.importorskip("mitsuba")
 from simbench.scene import SceneHandle  # noqa: E402
@@ -91,3 +91,24 @@ def test_a_bead_is_a_ball_lens_as_ray_optics_says(bead, dz):
 def test_a_scene_with_debris_needs_the_frames_interface(bead):
     with pytest.raises(ValueError, match="interface_z"):
         bead.set_frame(np.eye(3), np.zeros(3), focal_z=HEIGHT)
+
+
+def test_under_a_tilted_condenser_the_beads_focus_lies_on_the_tilted_chief_ray():
+    """A condenser tilted 10 deg towards +x: the light through the bead's centre travels
+    towards -x, so its caustic 2.25 um below the centre sits 2.25 tan(10 deg) = 0.40 um
+    towards -x. The bright spot's centroid (above 1.5 times the background) within
+    0.05 um of it (rendered 0.39 um; aligned, 0.001 um from the axis)."""
+    um = 0.02
+    m = Microscope(optics=OPT, camera=Camera(width=120, height=40, principal_point=(59.5, 19.5),
+                                             pixel_pitch_um=um * OPT.magnification))
+    sf = SampleFaults(debris_count=1, debris_radius_um=A, debris_min_height_um=HEIGHT,
+                      debris_max_height_um=HEIGHT, debris_index=N_S)
+    x = (np.arange(120) - 59.5) * um
+    for tilt in (0.0, 10.0):
+        h = SceneHandle.build(None, m, substrate=False, spp=1024, integrator="brightfield",
+                              debris=(np.array([[0.0, 0.0, HEIGHT]]), sf), condenser=CondenserFaults(tilt_deg=tilt))
+        h.set_frame(np.eye(3), np.zeros(3), focal_z=HEIGHT - 2.25, start_z=0.0, interface_z=0.0)
+        img = h.render(seed=1)
+        prof = img[18:22].mean(0)
+        w = np.clip(prof - 1.5 * np.median(img), 0, None)
+        assert (w * x).sum() / w.sum() == pytest.approx(-2.25 * np.tan(np.radians(tilt)), abs=0.05), tilt

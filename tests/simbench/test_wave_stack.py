@@ -151,17 +151,17 @@ def test_render_engine_wave_in_a_scenario(tmp_path):
         scenario_from_spec({**spec, "render": {"engine": "optics"}})
 
 
-def test_a_tilted_condenser_or_slide_is_refused_and_a_narrower_aperture_is_more_coherent(scan, monkeypatch):
-    """The wave model's slices lie flat on the slide and its plane waves fill an on-axis
-    disk: a tilted slide or cone is refused by name. A condenser aperture 40 % short of
-    the data sheet's: the plane waves fill the true, smaller disk (its NA reaches the
-    carriers exactly), the light is more coherent, so the phase object's image carries
-    more contrast (+4 % at this fast setting's 4 directions: the sign is the law's, the
-    size depends on the directions), and the background stays at 1 (the exposure is set
-    on the true background)."""
-    for group, knob in (("sample", "slide_tilt_deg"), ("condenser", "tilt_deg")):
+def test_a_tilted_slide_or_debris_is_refused_and_a_narrower_aperture_is_more_coherent(scan, monkeypatch):
+    """The wave model's slices lie flat on the slide and it voxelises the object alone: a
+    tilted slide or debris are refused by name. A condenser aperture 40 % short of the
+    data sheet's: the plane waves fill the true, smaller disk (its NA reaches the carriers
+    exactly), the light is more coherent, so the phase object's image carries more
+    contrast (+4 % at this fast setting's 4 directions: the sign is the law's, the size
+    depends on the directions), and the background stays at 1 (the exposure is set on the
+    true background)."""
+    for group, knob, value in (("sample", "slide_tilt_deg", 2.0), ("sample", "debris_count", 2)):
         sc = scenario_from_spec({"preset": "calibration", "frames": 27, **TINY,
-                                 "faults": {group: {knob: 2.0}}})
+                                 "faults": {group: {knob: value}}})
         with pytest.raises(ConfigError) as e:
             wave_frames(sc, [0], FAST)
         assert e.value.field == f"faults.{group}.{knob}"
@@ -176,3 +176,76 @@ def test_a_tilted_condenser_or_slide_is_refused_and_a_narrower_aperture_is_more_
     assert seen == [pytest.approx(0.6 * sc0.microscope.optics.na_condenser, rel=1e-12)]
     assert abs(np.median(narrow[0][:6, :6]) - 1.0) < 0.02
     assert narrow[0].std() > imgs[2].std(), (narrow[0].std(), imgs[2].std())
+
+
+def test_the_tilted_cones_plane_waves_fill_the_turned_cone():
+    """tilted_carriers: every wave's direction (towards the condenser, the light's reversed)
+    lies within the cone's half-angle of the tilted axis, and the pupil share the turned
+    cone covers (the weights before normalising) is the ray model's analytic one
+    (simbench.imaging.background_radiance without a slide, tilted over aligned): 4096
+    sunflower waves, margin 0.5 % (their quadrature error ~0.1 %)."""
+    from scenes.camera import Optics
+    from scenes.faults import CondenserFaults
+    from simbench.imaging import background_radiance
+    from simbench.wave.condenser import condenser_carriers, tilted_carriers
+    opt, lam = Optics(), 0.55
+    cond = CondenserFaults(tilt_deg=20.0, azimuth_deg=35.0)
+    c0, w0 = condenser_carriers(opt.na_condenser, lam, 4096)
+    c, w = tilted_carriers(c0, w0, cond.axis(), opt.n_medium, lam)
+    s = -c * lam / opt.n_medium
+    u = np.c_[s, np.sqrt(1 - (s ** 2).sum(1))]
+    cos_c = np.sqrt(1 - (opt.na_condenser / opt.n_medium) ** 2)
+    assert np.all(u @ cond.axis() >= cos_c - 1e-9)
+    assert w.sum() == pytest.approx(1.0, abs=1e-12)
+    s0 = -c0 * lam / opt.n_medium
+    u0z = np.sqrt(1 - (s0 ** 2).sum(1))
+    share = (w0 * u[:, 2] / u0z).sum()          # the turned cone's pupil share over the aligned one's
+    expect = background_radiance(opt, False, cone_tilt_deg=20.0) / background_radiance(opt, False)
+    assert share == pytest.approx(expect, rel=0.005) and expect < 0.95
+    # and the weights spread the light as the pupil's measure does: the weighted mean pupil
+    # point of the waves is the lit region's centroid, from 2e6 uniform pupil samples
+    # (standard error 0.0004 NA, margin 0.002; equal weights miss by 0.0066 NA)
+    rng = np.random.default_rng(0)
+    r = opt.na_objective * np.sqrt(rng.random(2_000_000))
+    ph = rng.uniform(0, 2 * np.pi, len(r))
+    rho = np.stack([r * np.cos(ph), r * np.sin(ph)], 1)
+    sd = rho / opt.n_medium
+    lit = np.c_[sd, np.sqrt(1 - (sd ** 2).sum(1))] @ cond.axis() >= cos_c
+    assert np.allclose((w[:, None] * -c * lam).sum(0), rho[lit].mean(0), rtol=0, atol=0.002)
+
+
+def _shift_u(a, b):
+    """The shift along u (px) that carries image a onto b: the peak of their
+    cross-correlation, refined by a parabola through it and its neighbours."""
+    r = np.fft.ifft2(np.fft.fft2(b - b.mean()) * np.conj(np.fft.fft2(a - a.mean()))).real
+    i, j = np.unravel_index(np.argmax(r), r.shape)
+    lo, c, hi = r[i, (j - 1) % r.shape[1]], r[i, j], r[i, (j + 1) % r.shape[1]]
+    return (j if j < r.shape[1] // 2 else j - r.shape[1]) + 0.5 * (lo - hi) / (lo - 2 * c + hi)
+
+
+def test_a_tilted_condenser_shears_the_defocused_wave_image():
+    """The gear wholly above the focal plane (its base 6.7 um, its top 17.9 um above it)
+    under a cone tilted 6 deg: a tilted plane wave carries its Fresnel pattern sideways
+    by z tan(tilt) over a distance z, so the defocused image moves opposite to the
+    azimuth by between 1.9 and 5.1 px (its slices' heights times tan 6 deg over 0.37 um
+    px), and back as far for the opposite azimuth; across the azimuth it does not move
+    (under 0.5 px). The wave images move 3.7-3.8 px. (The ray renderer's shear is held
+    to the exact ray optics in test_physics_condenser and test_physics_debris.)"""
+    ws = WaveSettings(directions=16, dz_um=0.4, guard_um=4.0, supersample=2)
+    frame = 26
+    base = scenario_from_spec({"preset": "calibration", "frames": 53, **TINY})
+    p, top = base.poses(), base.model.feature_points[:, 2].max()
+    h_top = top + p.t[frame, 2] - p.focal_z[frame]
+    h_base = h_top - (top - base.model.mesh.bounds[0, 2])
+    s = base.microscope.um_per_px
+    lo, hi = h_base * np.tan(np.radians(6.0)) / s, h_top * np.tan(np.radians(6.0)) / s
+    assert 1.5 < lo < hi < 5.5
+    img0 = wave_frames(base, [frame], ws)[0][0]
+    for az, sign in ((0.0, -1), (180.0, 1), (90.0, 0)):
+        sc = scenario_from_spec({"preset": "calibration", "frames": 53, **TINY,
+                                 "faults": {"condenser": {"tilt_deg": 6.0, "azimuth_deg": az}}})
+        d = _shift_u(img0, wave_frames(sc, [frame], ws)[0][0])
+        if sign:
+            assert lo <= sign * d <= hi, (az, d, lo, hi)
+        else:
+            assert abs(d) < 0.5, (az, d)
