@@ -47,11 +47,14 @@ def cached_dataset(scenario: Scenario, cache: Path, workers: int | None = None, 
 
     The cache key is the resolved scenario and the renderer that makes its
     frames (:func:`simbench.provenance.dataset_key`): a change to the
-    frame-shaping code or to Mitsuba's version renders anew.
+    frame-shaping code or to Mitsuba's version renders anew. A scenario
+    whose faults are the lamp's and the camera's alone is exposed from the
+    kept radiance of its clean twin (:func:`simbench.render.radiance_source`,
+    cached and rendered once), bit for bit the frames a render gives.
     """
     from .dataset import Dataset, DatasetError, field_differences
     from .provenance import process_renderer
-    from .render import render_dataset
+    from .render import expose_dataset, radiance_source, render_dataset
     if scenario.render.engine == "wave":
         from .wave.dataset import cached_wave_dataset, scenario_settings
         return cached_wave_dataset(scenario, cache, scenario_settings(scenario), progress)
@@ -69,6 +72,10 @@ def cached_dataset(scenario: Scenario, cache: Path, workers: int | None = None, 
                 "): delete the folder to render it anew")
         if ds is not None and ds.is_complete and not ds.verify():
             return ds
+    src = radiance_source(scenario)
+    if src is not None:
+        # the lamp's and the camera's faults alone: expose the clean scene's kept radiance
+        return expose_dataset(scenario, cached_dataset(src, cache, workers, progress), root, progress)
     return render_dataset(scenario, root, workers=workers, progress=progress)
 
 

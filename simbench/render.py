@@ -261,6 +261,63 @@ def dataset_manifest(scenario: Scenario) -> dict:
             "renderer": process_renderer(), "software": software_versions()}
 
 
+# ------------------------------------------------------------ exposure only
+def radiance_source(scenario: Scenario) -> Scenario | None:
+    """The scenario whose kept radiance gives ``scenario``'s frames without a render:
+    ``scenario`` with its lamp's and camera's faults off and ``render.keep_radiance``
+    on, where those are its only faults (they act after the optics and leave the
+    radiance, its seeds and its poses as they are); None otherwise."""
+    f = scenario.faults
+    from scenes.faults import FAULT_GROUPS
+    exposure = ("lamp", "camera")     # the groups that act after the optics (simbench.exposure)
+    if scenario.render.engine != "ray" or not any(getattr(f, g).active for g in exposure) \
+            or any(getattr(f, g).active for g in FAULT_GROUPS if g not in exposure):
+        return None
+    src = {k: v for k, v in scenario.source.items()}
+    src["faults"] = {g: t for g, t in (src.get("faults") or {}).items() if g not in exposure}
+    if not src["faults"]:
+        del src["faults"]
+    src["render"] = {**(src.get("render") or {}), "keep_radiance": True}
+    return scenario_from_dict(src, base_dir=scenario.base_dir)
+
+
+def expose_dataset(scenario: Scenario, source, out_dir: str | Path, progress: bool = False):
+    """The dataset of ``scenario`` exposed from ``source``, a complete dataset of
+    :func:`radiance_source` (``scenario``) that kept its radiance: each frame is the
+    camera's exposure of the kept radiance with ``scenario``'s lamp and camera
+    (:meth:`FrameRenderer.digitise`), bit for bit the frame a render gives (the same
+    radiance, the same camera and lamp streams), in a fraction of the time. The
+    manifest is a render's (scenario, renderer, the source's Monte Carlo noise record,
+    which the lamp and the camera do not change) plus ``extra.exposed_from``.
+    Resumes like a render."""
+    from .dataset import DatasetError, DatasetWriter
+    from tqdm import tqdm
+    want = radiance_source(scenario)
+    if want is None:
+        raise ValueError(f"{scenario.name}: only a scenario whose faults are the lamp's and the "
+                         "camera's alone can be exposed from another's radiance")
+    if not (source.is_complete and source.has_radiance):
+        raise DatasetError(f"{source.root}: not a complete dataset with its radiance kept")
+    from .dataset import scenario_sha256
+    if scenario_sha256(source.scenario) != scenario_sha256(want.to_dict()) \
+            or source.manifest.get("renderer") != dataset_manifest(scenario)["renderer"]:
+        raise DatasetError(f"{source.root}: not the radiance of {scenario.name} (another scenario "
+                           "or another renderer)")
+    writer = DatasetWriter(Path(out_dir), dataset_manifest(scenario), scenario.microscope, scenario.cad,
+                           keep_radiance=scenario.render.keep_radiance)
+    poses = scenario.poses()
+    todo = sorted(set(range(scenario.frames)) - writer.valid_frames())
+    imager = FrameRenderer(scenario)
+    t0 = time.perf_counter()
+    for i in tqdm(todo, unit="frame", desc=f"expose {scenario.name}", disable=not progress):
+        rad = source.radiance(i)
+        writer.write_frame(frame_truth(scenario, poses, i), imager.digitise(i, rad),
+                           rad if scenario.render.keep_radiance else None)
+    extra = {"render_seconds": time.perf_counter() - t0, "frames_rendered": len(todo), "workers": 1,
+             "background_radiance": imager.background, "exposed_from": source.root.name}
+    return writer.finalize(dict(source.manifest.get("noise") or {}), extra)
+
+
 # ------------------------------------------------------------ worker pool
 _WORKER: dict = {}
 

@@ -89,3 +89,35 @@ def test_debris_are_rendered_where_the_scenario_puts_them():
         win = np.where(win > 0.5 * win.max(), win, 0.0)
         uc, vc = (win * uu).sum() / win.sum(), (win * vv).sum() / win.sum()
         assert abs(uc - u0) < 1.0 and abs(vc - v0) < 1.0, (i, uc, vc, u0, v0)
+
+
+def test_lamp_and_camera_faults_are_exposed_from_the_clean_radiance_bit_for_bit(tmp_path):
+    """A scenario whose faults are the lamp's and the camera's alone: the cache exposes its
+    clean twin's kept radiance (rendered once) instead of rendering; every frame, truth and
+    the noise record equal a render's bit for bit (the same radiance, the same lamp and
+    camera streams). Other faults, or none, render."""
+    from simbench.experiments import cached_dataset
+    from simbench.render import radiance_source
+    d = {"name": "tiny-exposure", "seed": 4, "frames": 3, "fps": 10.0,
+         "camera": {"width": 48, "height": 40}, "optics": {"magnification": 15.0},
+         "stage": {"kind": "ramp", "start": -2.0, "end": 2.0, "duration_s": 0.2},
+         "render": {"spp": 4},
+         "faults": {"lamp": {"flicker_pct": 5.0, "vignetting_pct": 20.0},
+                    "camera": {"row_noise_e": 30.0, "hot_pixel_fraction": 0.005}}}
+    sc = scenario_from_dict(d)
+    src = radiance_source(sc)
+    assert src.render.keep_radiance and not src.faults.active and src.seed == sc.seed
+    assert radiance_source(scenario_from_dict({**d, "faults": {"stage": {"jitter_um": 0.1}}})) is None
+    assert radiance_source(scenario_from_dict({**d, "faults": {**d["faults"], "part": {"shrink_pct": 1.0}}})) is None
+    assert radiance_source(scenario_from_dict({k: v for k, v in d.items() if k != "faults"})) is None
+    exposed = cached_dataset(sc, tmp_path / "cache", workers=1, progress=False)
+    clean = cached_dataset(src, tmp_path / "cache", progress=False)        # cached: no render
+    assert exposed.manifest["extra"]["exposed_from"] == clean.root.name
+    rendered = render_dataset(sc, tmp_path / "rendered", workers=1, progress=False)
+    for i in range(3):
+        assert np.array_equal(exposed.frame(i), rendered.frame(i)), i
+        assert exposed.frame_truth(i).to_dict() == rendered.frame_truth(i).to_dict()
+    assert exposed.manifest["noise"] == rendered.manifest["noise"]
+    assert exposed.manifest["renderer"] == rendered.manifest["renderer"]
+    assert exposed.manifest["scenario"] == rendered.manifest["scenario"]
+    assert not np.array_equal(exposed.frame(1), clean.frame(1))          # the faults did act
