@@ -18,6 +18,18 @@ Never ground truth.
 Units: um, pixels (u, v) = (col, row); poses (R, t) map model to world.
 Fields an estimator does not estimate stay NaN; a frame it cannot handle
 comes back with ``valid=False`` and a ``reason``.
+
+Optional, and the only other things the bench asks of an estimator (each a
+protocol below, checked with ``isinstance``):
+
+- :class:`WorkingRange`: ``working_range()``, the stage range its
+  calibration holds; the experiments centre a sequence on it, as an
+  experimenter places the sample.
+- :class:`FeatureRange`: ``in_range(depth)``, which of its own per-feature
+  depths lie in its calibrated range; a score restricted to them stands
+  beside the full one (chosen by what the estimator knows, never the truth).
+- :class:`ResetRecord`: ``last_reset``, a dict of what its last ``reset``
+  decided; the experiments' diagnostics read it.
 """
 from __future__ import annotations
 
@@ -31,7 +43,7 @@ from scenes.camera import Microscope
 from scenes.model import ObjectModel
 
 __all__ = ["Clicks", "CalibrationRun", "InitialGuess", "Estimate", "Estimator",
-           "load_estimator", "NotCalibrated"]
+           "WorkingRange", "FeatureRange", "ResetRecord", "load_estimator", "NotCalibrated"]
 
 
 class NotCalibrated(RuntimeError):
@@ -148,6 +160,34 @@ class Estimator(Protocol):
     def reset(self, guess: InitialGuess) -> None: ...
 
     def estimate(self, frame: np.ndarray) -> Estimate: ...
+
+
+@runtime_checkable
+class WorkingRange(Protocol):
+    """An estimator whose calibration holds over a stage range."""
+
+    def working_range(self) -> tuple[float, float]:
+        """(lo, hi) stage z (um) over which its calibration inverts; raises
+        :class:`NotCalibrated` before ``calibrate``."""
+        ...
+
+
+@runtime_checkable
+class FeatureRange(Protocol):
+    """An estimator that says which of its per-feature depths it calls calibrated."""
+
+    def in_range(self, depth: np.ndarray) -> np.ndarray:
+        """bool of ``depth``'s shape, (..., F): True where the estimate lies in the
+        range its calibration covers."""
+        ...
+
+
+@runtime_checkable
+class ResetRecord(Protocol):
+    """An estimator that records what its last ``reset`` decided."""
+
+    #: what the last reset decided (e.g. the global model's split, ``global_split``)
+    last_reset: dict
 
 
 def load_estimator(spec: str, **options) -> Estimator:

@@ -260,7 +260,8 @@ def experiment_datasets(ex: Experiment, cache: Path, workers=None, progress: boo
     spec = seq_spec or ex.sequence
     placer = load_estimator(ex.placement or ex.estimator,
                             **({} if ex.placement else ex.estimator_options))
-    if callable(getattr(placer, "working_range", None)):
+    from estimators.protocol import WorkingRange
+    if isinstance(placer, WorkingRange):
         try:
             placer.calibrate(harness.calibration_run(
                 cal_ds, harness.simulate_clicks(cal_ds, 0, seed=click_seed + 1)))
@@ -435,7 +436,8 @@ def _diagnostics(result, seq_ds, cal_ds=None, est=None) -> dict:
             out["global_centres"] = [float(b) for b in fit["b"]]
     sz = seq_ds.ground_truth.stage_z
     out["seq_stage_range"] = (float(np.min(sz)), float(np.max(sz)))
-    split = (getattr(est, "last_reset", None) or {}).get("global_split")
+    from estimators.protocol import ResetRecord
+    split = ((est.last_reset if isinstance(est, ResetRecord) else None) or {}).get("global_split")
     if split is not None and abs(split - out.get("global_z_s", split)) > 1e-6:
         out["sequence_split"] = float(split)       # the estimator split the model elsewhere
         out["sequence_start_stage"] = float(sz[0])

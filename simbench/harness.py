@@ -330,13 +330,15 @@ def relative_to_first(est: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.n
 def estimator_range(estimator, result: TrackResult):
     """Where the estimator says its per-feature depths are in its calibrated range.
 
-    An estimator may offer ``in_range(depth) -> (..., F) bool``; it is asked
-    about its *own* estimates (``result.feature_depth``), so that a scored
-    subset is chosen by what the estimator knows, never by the truth. None
-    where the estimator offers no range (every finite entry is scored).
+    An estimator may offer ``in_range(depth) -> (..., F) bool``
+    (:class:`estimators.protocol.FeatureRange`); it is asked about its *own*
+    estimates (``result.feature_depth``), so that a scored subset is chosen
+    by what the estimator knows, never by the truth. None where the
+    estimator offers no range (every finite entry is scored).
     """
-    fn = getattr(estimator, "in_range", None)
-    return np.asarray(fn(result.feature_depth), bool) if callable(fn) else None
+    from estimators.protocol import FeatureRange
+    return np.asarray(estimator.in_range(result.feature_depth), bool) \
+        if isinstance(estimator, FeatureRange) else None
 
 
 def score(result: TrackResult, ds: Dataset, out_dir: str | Path | None = None, *,
