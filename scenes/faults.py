@@ -28,14 +28,18 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from .errors import ConfigError, is_int, real_in, require
+from .geometry import axis_angle_to_matrix
 
 __all__ = ["PartFaults", "LampFaults", "StageFaults", "CameraFaults", "CondenserFaults", "SampleFaults",
            "Faults", "FAULT_GROUPS",
-           "STREAM_STAGE", "STREAM_LAMP", "STREAM_HOT_PIXELS", "STREAM_DEBRIS", "play_hysteresis", "first_order_lag"]
+           "STREAM_STAGE", "STREAM_LAMP", "STREAM_HOT_PIXELS", "STREAM_DEBRIS", "DEBRIS_GAP_UM", "play_hysteresis", "first_order_lag"]
 
 #: random streams of the faults (beside simbench.render's render and camera streams 0-2);
 #: each is drawn only where its knob is on, so a scenario without faults draws nothing
 STREAM_STAGE, STREAM_LAMP, STREAM_HOT_PIXELS, STREAM_DEBRIS = 101, 102, 103, 104
+
+#: the least clearance (um) between a debris sphere and the slide, the object or another
+DEBRIS_GAP_UM = 0.2
 
 
 def _number(owner, name: str, lo: float, hi: float, lo_open=False, hi_open=False) -> None:
@@ -49,10 +53,22 @@ class _Group:
     """What every group of knobs has: its name in ``[faults]`` and whether any knob is on."""
 
     GROUP = ""
+    #: knob -> the knob whose being on gives it an effect (an azimuth without a tilt,
+    #: a debris radius without debris change nothing)
+    DEPENDS: dict = {}
+
+    def knobs(self) -> dict:
+        """The knobs that are on and act: set off their default, and where one depends
+        on another (:attr:`DEPENDS`), that one on too. What a scenario records."""
+        def on(name):
+            f = next(f for f in fields(self) if f.name == name)
+            return getattr(self, name) != f.default
+        return {f.name: getattr(self, f.name) for f in fields(self)
+                if on(f.name) and (f.name not in self.DEPENDS or on(self.DEPENDS[f.name]))}
 
     @property
     def active(self) -> bool:
-        return any(getattr(self, f.name) != f.default for f in fields(self))
+        return bool(self.knobs())
 
 
 @dataclass(frozen=True)
@@ -321,6 +337,7 @@ class CondenserFaults(_Group):
     """
 
     GROUP = "condenser"
+    DEPENDS = {"azimuth_deg": "tilt_deg"}
     tilt_deg: float = 0.0
     azimuth_deg: float = 0.0
     aperture_error_pct: float = 0.0
@@ -351,8 +368,10 @@ class CondenserFaults(_Group):
         na_c = self.na(optics.na_condenser)
         reach = n * np.sin(min(np.radians(self.tilt_deg) + np.arcsin(min(na_c / n, 1.0)), np.pi / 2))
         if na_c >= n or reach > optics.na_objective + 1e-12:
-            field = "faults.condenser.tilt_deg" if self.tilt_deg else "faults.condenser.aperture_error_pct"
-            raise ConfigError(field, self.tilt_deg if self.tilt_deg else self.aperture_error_pct,
+            # the aperture's fault where its cone overflows on axis, else the tilt's
+            alone = na_c >= n or na_c > optics.na_objective + 1e-12
+            field = "faults.condenser.aperture_error_pct" if alone or not self.tilt_deg else "faults.condenser.tilt_deg"
+            raise ConfigError(field, getattr(self, field.rsplit(".", 1)[1]),
                               f"the condenser's cone reaches NA {reach:.4g}, beyond the objective's "
                               f"{optics.na_objective:g}: n_medium sin(tilt + asin(NA_c (1 + error) / "
                               "n_medium)) must not exceed it")
@@ -367,8 +386,13 @@ class SampleFaults(_Group):
     slide_tilt_deg : float
         Tilt of the slide (and of everything on it) from the focal plane
         (deg, 0-10), about the object's base centre: across the field the
-        slide's top falls by tan(tilt) per um along the azimuth, so the focus
-        shifts by as much. A spinning object spins about the tilted normal.
+        slide's top falls by tan(tilt) per um along the azimuth against the
+        focal plane, which stays level. A spinning object spins about the
+        tilted normal. (The index mismatch's focal shift is taken from the
+        object's base, as without a tilt: a real focal surface would tilt by
+        (1 - k) tan(tilt) with the glass-water interface, k the axial
+        scale, so the slope against focus is k tan(tilt) there, ~12 % less.)
+        Only with a slide (``sample.substrate``).
     slide_azimuth_deg : float
         Direction the slide's normal leans towards, and its top falls
         towards, in the image plane (deg, -360 to 360, from +x towards +y).
@@ -392,6 +416,9 @@ class SampleFaults(_Group):
     """
 
     GROUP = "sample"
+    DEPENDS = {"slide_azimuth_deg": "slide_tilt_deg", "debris_radius_um": "debris_count",
+               "debris_min_height_um": "debris_count", "debris_max_height_um": "debris_count",
+               "debris_index": "debris_count"}
     slide_tilt_deg: float = 0.0
     slide_azimuth_deg: float = 0.0
     debris_count: int = 0
@@ -409,9 +436,9 @@ class SampleFaults(_Group):
         _number(self, "debris_min_height_um", 0.0, 200.0)
         _number(self, "debris_max_height_um", 0.0, 200.0)
         _number(self, "debris_index", 1.0, 2.5)
-        require(self.debris_min_height_um >= self.debris_radius_um + 0.2, "faults.sample.debris_min_height_um",
-                self.debris_min_height_um, f"must be at least the radius + 0.2 um "
-                f"({self.debris_radius_um + 0.2:g}): a sphere may not touch the slide")
+        require(self.debris_min_height_um >= self.debris_radius_um + DEBRIS_GAP_UM, "faults.sample.debris_min_height_um",
+                self.debris_min_height_um, f"must be at least the radius + {DEBRIS_GAP_UM:g} um "
+                f"({self.debris_radius_um + DEBRIS_GAP_UM:g}): a sphere may not touch the slide")
         require(self.debris_max_height_um >= self.debris_min_height_um, "faults.sample.debris_max_height_um",
                 self.debris_max_height_um, f"must be at least debris_min_height_um ({self.debris_min_height_um:g})")
         require(not (self.debris_count and self.slide_tilt_deg), "faults.sample.debris_count", self.debris_count,
@@ -425,7 +452,7 @@ class SampleFaults(_Group):
         or the box ``keep_out`` ((2, 3) min and max corners, relative to the slide's top like
         the heights: where the object goes) by less than 0.2 um. ``rng`` is the scenario's
         debris stream."""
-        r, gap = self.debris_radius_um, 0.2
+        r, gap = self.debris_radius_um, DEBRIS_GAP_UM
         x0, x1, y0, y1 = field_xy
         box = np.asarray(keep_out, dtype=float)
         lo, hi = box[0] - (r + gap), box[1] + (r + gap)
@@ -450,9 +477,7 @@ class SampleFaults(_Group):
         """(3, 3) the tilt: it takes the lab's z to the slide's normal (sin t cos a,
         sin t sin a, cos t), about the in-plane axis perpendicular to the azimuth."""
         t, a = np.radians(self.slide_tilt_deg), np.radians(self.slide_azimuth_deg)
-        k = np.array([-np.sin(a), np.cos(a), 0.0])
-        K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-        return np.eye(3) + np.sin(t) * K + (1.0 - np.cos(t)) * K @ K
+        return axis_angle_to_matrix(t * np.array([-np.sin(a), np.cos(a), 0.0]))
 
     def tilt_poses(self, R: np.ndarray, t: np.ndarray, base_z: float) -> tuple[np.ndarray, np.ndarray]:
         """Poses (R (N, 3, 3), t (N, 3)) on the tilted slide: each frame's world turned by
@@ -486,9 +511,7 @@ class Faults:
         """The knobs that are on, by group (empty where none is)."""
         out = {}
         for g in FAULT_GROUPS:
-            obj = getattr(self, g)
-            on = {f.name: getattr(obj, f.name) for f in fields(obj)
-                  if getattr(obj, f.name) != f.default}
+            on = getattr(self, g).knobs()
             if on:
                 out[g] = on
         return out

@@ -48,7 +48,7 @@ import numpy as np
 
 from .camera import Camera, Microscope, Optics, project
 from .errors import ConfigError, collect, is_int, is_real, raise_all, real_in, require
-from .faults import FAULT_GROUPS, STREAM_DEBRIS, STREAM_STAGE, Faults
+from .faults import DEBRIS_GAP_UM, FAULT_GROUPS, STREAM_DEBRIS, STREAM_STAGE, Faults
 from .gear import GearSpec, build_gear
 from .geometry import euler_zyx_to_matrix
 from .model import ObjectModel, load_model
@@ -362,6 +362,16 @@ class Scenario:
         corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
         X = (np.einsum("fij,cj->fci", poses.R, corners) + poses.t[:, None, :]).reshape(-1, 3) \
             - np.repeat(np.c_[np.zeros((len(poses.interface_z), 2)), poses.interface_z], 8, axis=0)
+        if self.sample.substrate:
+            # the slide rides the object's pose: where [motion] lifts it above the chamber's
+            # level, debris must float clear of it
+            lo_z = float(self.model.base_z if self.model.base_z is not None else lo[2])
+            rise = float(np.max((poses.R @ np.array([0.0, 0.0, lo_z]) + poses.t)[:, 2] - poses.interface_z))
+            need = rise + sf.debris_radius_um + DEBRIS_GAP_UM
+            if sf.debris_min_height_um < need - 1e-9:
+                raise ConfigError("faults.sample.debris_min_height_um", sf.debris_min_height_um,
+                                  f"must be at least {need:.4g} um: the slide rises {rise:.4g} um with "
+                                  "the object's motion")
         cam, s = self.microscope.camera, self.microscope.um_per_px
         cu, cv = cam.center
         field = (-cu * s, (cam.width - 1 - cu) * s, -cv * s, (cam.height - 1 - cv) * s)
@@ -554,6 +564,21 @@ def _faults(table: dict | None) -> Faults:
     return Faults(**groups)
 
 
+def _check_fault_scene(faults: Faults, sample, render) -> None:
+    """Refuse faults the scene cannot have: a slide's tilt without a slide; a tilted slide
+    or debris under the wave engine (its slices lie flat on the slide, it voxelises the
+    object alone)."""
+    sf = faults.sample
+    require(not sf.slide_tilt_deg or sample.substrate, "faults.sample.slide_tilt_deg", sf.slide_tilt_deg,
+            "tilts the slide, and this sample has none (sample.substrate = false): turn a trapped "
+            "object with sample.orientation_deg")
+    if render.engine == "wave":
+        for knob in ("slide_tilt_deg", "debris_count"):
+            require(not getattr(sf, knob), f"faults.sample.{knob}", getattr(sf, knob),
+                    "the wave engine does not image a tilted slide nor debris; render with "
+                    "render.engine = 'ray'")
+
+
 def scenario_from_dict(d: dict, base_dir: Path | None = None) -> Scenario:
     """Validate a scenario dict (as parsed from TOML) and resolve it.
 
@@ -588,6 +613,7 @@ def scenario_from_dict(d: dict, base_dir: Path | None = None) -> Scenario:
     poses = sc.poses()        # validates the programs and the stage range
     faults.check_sequence(poses.time_s)
     faults.condenser.check_optics(optics)
+    _check_fault_scene(faults, sample, render)
     sc.check_in_view(poses)
     sc.debris_centres(poses)  # that they fit
     return sc

@@ -191,20 +191,22 @@ class SceneHandle:
         t = np.asarray(t, float)
         normal = R @ np.array([0.0, 0.0, 1.0])
         point = t + R @ np.array([0.0, 0.0, self.base_z])
+        low = np.inf          # the lowest shape: rays without a slide start below it
         if self.debris_vertices is not None:
             if interface_z is None:
                 raise ValueError("set_frame: interface_z is required where the scene has debris")
             D = self.debris_vertices + np.array([0.0, 0.0, float(interface_z)])
             self.params["debris.vertex_positions"] = mi.Float(D.astype(np.float32).ravel())
+            low = float(D[:, 2].min())
         if self.body_vertices is not None:
             V = self.body_vertices @ R.T + t
             self.params["body.vertex_positions"] = mi.Float(V.astype(np.float32).ravel())
             self.params.update()
-            start = float(V[:, 2].min()) - 1.0
+            start = min(float(V[:, 2].min()), low) - 1.0
         else:
             if self.debris_vertices is not None:
                 self.params.update()
-            start = float(min(focal_z, point[2])) - 1.0
+            start = float(min(focal_z, point[2], low)) - 1.0
         self.sensor.set_frame(focal_z, point, normal, start if start_z is None else start_z)
 
     def render(self, seed: int) -> np.ndarray:

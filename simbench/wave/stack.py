@@ -90,8 +90,9 @@ def wave_frames(scenario, frames=None, settings: WaveSettings | None = None, pro
     """
     settings = settings or WaveSettings()
     f = scenario.faults
-    # the model's slices are normal to the optical axis with the slide's top as the exit plane
-    # and its plane waves fill an on-axis disk: a tilted slide or cone it cannot image yet
+    # the model's slices are normal to the optical axis with the slide's top as the exit plane,
+    # and it voxelises the object alone: a tilted slide or debris it cannot image (the scenario
+    # refuses them under render.engine = "wave"; a ray scenario handed here directly is refused)
     for field, value in (("faults.sample.slide_tilt_deg", f.sample.slide_tilt_deg),
                          ("faults.sample.debris_count", f.sample.debris_count)):
         if value:

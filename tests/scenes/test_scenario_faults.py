@@ -190,3 +190,42 @@ def test_debris_that_cannot_fit_or_would_touch_the_slide_are_refused():
     with pytest.raises(ConfigError, match="tilted slide") as e:
         scenario_from_dict(base(faults={"sample": {"debris_count": 2, "slide_tilt_deg": 1.0}}))
     assert e.value.field == "faults.sample.debris_count"
+
+
+def test_knobs_without_effect_leave_the_scenario_as_it_was():
+    """An azimuth without its tilt, a debris radius without debris: the same render, so
+    the same scenario (its key) and no fault; the knobs that act are recorded."""
+    plain = scenario_from_dict(base())
+    for faults in ({"condenser": {"azimuth_deg": 30.0}}, {"sample": {"debris_radius_um": 2.0}},
+                   {"sample": {"slide_azimuth_deg": 10.0, "debris_index": 1.46}}):
+        sc = scenario_from_dict(base(faults=faults))
+        assert not sc.faults.active and sc.to_dict() == plain.to_dict(), faults
+    sc = scenario_from_dict(base(faults={"condenser": {"aperture_error_pct": 5.0, "azimuth_deg": 30.0}}))
+    assert sc.to_dict()["faults"] == {"condenser": {"aperture_error_pct": 5.0}}
+
+
+def test_faults_the_scene_cannot_have_are_refused():
+    trapped = base(sample={"substrate": False}, faults={"sample": {"slide_tilt_deg": 2.0}})
+    with pytest.raises(ConfigError) as e:
+        scenario_from_dict(trapped)
+    assert e.value.field == "faults.sample.slide_tilt_deg"
+    for knob, value in (("slide_tilt_deg", 1.0), ("debris_count", 3)):
+        with pytest.raises(ConfigError) as e:
+            scenario_from_dict(base(render={"engine": "wave"}, faults={"sample": {knob: value}}))
+        assert e.value.field == f"faults.sample.{knob}"
+    # a cone too wide on its own names the aperture, not the tilt
+    wide = base(optics={"magnification": 50.0, "na_objective": 0.5, "na_condenser": 0.4},
+                faults={"condenser": {"tilt_deg": 1.0, "aperture_error_pct": 30.0}})
+    with pytest.raises(ConfigError) as e:
+        scenario_from_dict(wide)
+    assert e.value.field == "faults.condenser.aperture_error_pct"
+
+
+def test_debris_float_clear_of_a_slide_the_motion_lifts():
+    """With a slide fused to the object, [motion] z offsets lift the slide above the
+    chamber's level: the lowest debris must clear its highest rise."""
+    lifted = base(motion={"kind": "random6dof", "xy_um": 0.0, "z_um": 3.0, "tilt_deg": 0.0, "spin_deg": 0.0},
+                  faults={"sample": {"debris_count": 2, "debris_min_height_um": 1.5, "debris_max_height_um": 30.0}})
+    with pytest.raises(ConfigError) as e:
+        scenario_from_dict(lifted)
+    assert e.value.field == "faults.sample.debris_min_height_um"

@@ -33,41 +33,47 @@ def lit_directions(cond: CondenserFaults, n=400_000, seed=0):
     return rho[lit], d[lit], lit.mean()
 
 
-def edge_from_rays(dz, cond):
-    """Exact ray optics of a black half-plane x > 0 at dz above the focal plane: a focal
-    point x is lit by the cone's rays that pass the plane at x + dz d_x / d_z < 0, so the
-    edge's profile is the distribution of -dz d_x / d_z. Its 50 % point and 10-90 % width."""
+def edge_from_rays(dz, cond, axis=0):
+    """Exact ray optics of a black half-plane x > 0 (y > 0 for ``axis`` 1) at dz above the
+    focal plane: a focal point x is lit by the cone's rays that pass the plane at
+    x + dz d_x / d_z < 0, so the edge's profile is the distribution of -dz d_x / d_z. Its
+    50 % point and 10-90 % width."""
     _, d, _ = lit_directions(cond)
-    q = np.quantile(-dz * d[:, 0] / d[:, 2], [0.1, 0.5, 0.9])
+    q = np.quantile(-dz * d[:, axis] / d[:, 2], [0.1, 0.5, 0.9])
     return q[1], q[2] - q[0]
 
 
-def edge_from_render(dz, cond, spp=256):
+def edge_from_render(dz, cond, spp=256, axis=0):
+    """The rendered edge of the half-plane x > 0 (y > 0 for ``axis`` 1, the image's rows):
+    its 50 % point and 10-90 % width along that axis."""
     um = 0.05
-    m = micro(160, 16, um, 79.5, 7.5)
+    m = micro(160, 16, um, 79.5, 7.5) if axis == 0 else micro(16, 160, um, 7.5, 79.5)
+    shift = [50.0, 0.0, 0.0] if axis == 0 else [0.0, 50.0, 0.0]
     knife = {"knife": {"type": "rectangle", "bsdf": {"type": "diffuse", "reflectance": 0.0},
-                       "to_world": mi.ScalarTransform4f().translate([50.0, 0.0, 0.0]).scale([50.0, 50.0, 1.0])}}
+                       "to_world": mi.ScalarTransform4f().translate(shift).scale([50.0, 50.0, 1.0])}}
     h = SceneHandle.build(None, m, substrate=False, spp=spp, extra_shapes=knife, condenser=cond,
                           integrator="brightfield")
     h.set_frame(np.eye(3), np.array([0.0, 0.0, -30.0]), focal_z=-dz, start_z=-dz - 5.0)
-    prof = h.render(seed=3).mean(axis=0)
+    prof = h.render(seed=3).mean(axis=axis)
     prof = np.maximum.accumulate((prof / prof[:10].mean())[::-1])[::-1]   # monotone envelope
     x = (np.arange(160) - 79.5) * um
     at = lambda f: np.interp(-f, -prof, x)  # noqa: E731  (where the profile falls to f)
     return at(0.5), at(0.1) - at(0.9)
 
 
-@pytest.mark.parametrize("azimuth", [0.0, 180.0])
+@pytest.mark.parametrize("azimuth,axis", [(0.0, 0), (180.0, 0), (90.0, 1), (90.0, 0)])
 @pytest.mark.parametrize("dz", [-3.0, 3.0])
-def test_a_tilted_condenser_shears_a_defocused_edge(dz, azimuth):
-    """Tilt 10 deg: the edge's image moves by -dz tan(tilt) cos(azimuth) (0.53 um at 3 um).
-    Margin 0.05 um: the four cases render within 0.013 um of the exact ray optics at these
-    samples (16 rows, 256 spp; the rays' own quantile within 0.005); a flipped azimuth or
-    defocus sign errs by 1.06 um, a dropped tilt by 0.53."""
+def test_a_tilted_condenser_shears_a_defocused_edge(dz, azimuth, axis):
+    """Tilt 10 deg: the image of an edge across ``axis`` (x, or y: the rows) moves by
+    -dz tan(tilt) (cos, sin)(azimuth) (0.53 um at 3 um). Margin 0.05 um: the cases render
+    within 0.013 um of the exact ray optics at these samples (16 lines, 256 spp; the rays'
+    own quantile within 0.005); a flipped azimuth, y or defocus sign errs by 1.06 um, a
+    dropped tilt by 0.53; an x-edge under azimuth 90 deg does not move."""
     cond = CondenserFaults(tilt_deg=10.0, azimuth_deg=azimuth)
-    mid, _ = edge_from_render(dz, cond)
-    expect, _ = edge_from_rays(dz, cond)
-    assert expect == pytest.approx(-dz * np.tan(np.radians(10.0)) * np.cos(np.radians(azimuth)), abs=0.03)
+    mid, _ = edge_from_render(dz, cond, axis=axis)
+    expect, _ = edge_from_rays(dz, cond, axis=axis)
+    trig = np.cos if axis == 0 else np.sin
+    assert expect == pytest.approx(-dz * np.tan(np.radians(10.0)) * trig(np.radians(azimuth)), abs=0.03)
     assert mid == pytest.approx(expect, abs=0.05), (mid, expect)
 
 

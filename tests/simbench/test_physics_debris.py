@@ -112,3 +112,25 @@ def test_under_a_tilted_condenser_the_beads_focus_lies_on_the_tilted_chief_ray()
         prof = img[18:22].mean(0)
         w = np.clip(prof - 1.5 * np.median(img), 0, None)
         assert (w * x).sum() / w.sum() == pytest.approx(-2.25 * np.tan(np.radians(tilt)), abs=0.05), tilt
+
+
+def test_a_bead_below_a_trapped_object_is_still_imaged():
+    """No slide, the bead 20 um above the chamber's floor, the gear trapped with its base
+    30 um above the bead and 40 um aside (out of the lit cone), focus 2.25 um below the
+    bead's centre: the rays start below the lowest
+    shape (the bead, not the gear), so the ball lens's caustic is there as the trace says
+    (5.9 times the background; rays started under the gear alone would miss the bead and
+    see the background). Margin 2 %, as the test above."""
+    from scenes.gear import build_gear
+    gear = build_gear()
+    um = 0.02
+    m = Microscope(optics=OPT, camera=Camera(width=4, height=4, principal_point=(1.5, 1.5),
+                                             pixel_pitch_um=um * OPT.magnification))
+    sf = SampleFaults(debris_count=1, debris_radius_um=A, debris_min_height_um=HEIGHT,
+                      debris_max_height_um=HEIGHT, debris_index=N_S)
+    h = SceneHandle.build(gear, m, substrate=False, spp=8192, integrator="brightfield",
+                          debris=(np.array([[0.0, 0.0, HEIGHT]]), sf))
+    lift = 30.0 + HEIGHT - float(gear.mesh.bounds[0, 2])
+    h.set_frame(np.eye(3), np.array([40.0, 0.0, lift]), focal_z=HEIGHT - 2.25, interface_z=0.0)
+    got = float(h.render(seed=1).mean()) / (OPT.na_condenser / OPT.na_objective) ** 2
+    assert got == pytest.approx(traced_brightness(-2.25), rel=0.02), got

@@ -80,6 +80,10 @@ def test_debris_are_rendered_where_the_scenario_puts_them():
     with_bead, without = FrameRenderer(sc), FrameRenderer(scenario_from_dict(d))
     for i in (0, 1):
         diff = np.abs(with_bead.radiance(i) - without.radiance(i))
+        # in depth too: the sphere's mesh centred h above this frame's slide (float32
+        # vertices: 1e-3 um is far above their rounding, far below the 4 um the stage moves)
+        V = np.asarray(with_bead.handle.params["debris.vertex_positions"], float).reshape(-1, 3)
+        assert V[:, 2].mean() == pytest.approx(sc.poses().interface_z[i] + h, abs=1e-3), i
         r0, c0 = int(round(v0)), int(round(u0))
         rows = slice(max(r0 - 16, 0), min(r0 + 17, diff.shape[0]))
         cols = slice(max(c0 - 16, 0), min(c0 + 17, diff.shape[1]))

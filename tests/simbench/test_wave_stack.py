@@ -214,13 +214,17 @@ def test_the_tilted_cones_plane_waves_fill_the_turned_cone():
     assert np.allclose((w[:, None] * -c * lam).sum(0), rho[lit].mean(0), rtol=0, atol=0.002)
 
 
-def _shift_u(a, b):
-    """The shift along u (px) that carries image a onto b: the peak of their
-    cross-correlation, refined by a parabola through it and its neighbours."""
+def _shift(a, b):
+    """The shift (du, dv) in px that carries image a onto b: the peak of their
+    cross-correlation, refined along each axis by a parabola through it and its neighbours."""
     r = np.fft.ifft2(np.fft.fft2(b - b.mean()) * np.conj(np.fft.fft2(a - a.mean()))).real
     i, j = np.unravel_index(np.argmax(r), r.shape)
-    lo, c, hi = r[i, (j - 1) % r.shape[1]], r[i, j], r[i, (j + 1) % r.shape[1]]
-    return (j if j < r.shape[1] // 2 else j - r.shape[1]) + 0.5 * (lo - hi) / (lo - 2 * c + hi)
+    h, w = r.shape
+    out = []
+    for k, n, lo, hi in ((j, w, r[i, (j - 1) % w], r[i, (j + 1) % w]),
+                         (i, h, r[(i - 1) % h, j], r[(i + 1) % h, j])):
+        out.append((k if k < n // 2 else k - n) + 0.5 * (lo - hi) / (lo - 2 * r[i, j] + hi))
+    return tuple(out)
 
 
 def test_a_tilted_condenser_shears_the_defocused_wave_image():
@@ -228,8 +232,8 @@ def test_a_tilted_condenser_shears_the_defocused_wave_image():
     under a cone tilted 6 deg: a tilted plane wave carries its Fresnel pattern sideways
     by z tan(tilt) over a distance z, so the defocused image moves opposite to the
     azimuth by between 1.9 and 5.1 px (its slices' heights times tan 6 deg over 0.37 um
-    px), and back as far for the opposite azimuth; across the azimuth it does not move
-    (under 0.5 px). The wave images move 3.7-3.8 px. (The ray renderer's shear is held
+    px), and back as far for the opposite azimuth, along -v as far for azimuth 90 deg; across
+    the azimuth it does not move (under 0.5 px). The wave images move 3.7-3.8 px. (The ray renderer's shear is held
     to the exact ray optics in test_physics_condenser and test_physics_debris.)"""
     ws = WaveSettings(directions=16, dz_um=0.4, guard_um=4.0, supersample=2)
     frame = 26
@@ -241,11 +245,13 @@ def test_a_tilted_condenser_shears_the_defocused_wave_image():
     lo, hi = h_base * np.tan(np.radians(6.0)) / s, h_top * np.tan(np.radians(6.0)) / s
     assert 1.5 < lo < hi < 5.5
     img0 = wave_frames(base, [frame], ws)[0][0]
-    for az, sign in ((0.0, -1), (180.0, 1), (90.0, 0)):
+    # azimuth -> the expected move's sign along u and along v (+v is +y, the image's rows)
+    for az, su, sv in ((0.0, -1, 0), (180.0, 1, 0), (90.0, 0, -1)):
         sc = scenario_from_spec({"preset": "calibration", "frames": 53, **TINY,
                                  "faults": {"condenser": {"tilt_deg": 6.0, "azimuth_deg": az}}})
-        d = _shift_u(img0, wave_frames(sc, [frame], ws)[0][0])
-        if sign:
-            assert lo <= sign * d <= hi, (az, d, lo, hi)
-        else:
-            assert abs(d) < 0.5, (az, d)
+        d = _shift(img0, wave_frames(sc, [frame], ws)[0][0])
+        for sign, moved in ((su, d[0]), (sv, d[1])):
+            if sign:
+                assert lo <= sign * moved <= hi, (az, d, lo, hi)
+            else:
+                assert abs(moved) < 0.5, (az, d)
