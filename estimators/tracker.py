@@ -1186,15 +1186,14 @@ class PaperTracker:
         cosang = abs(float(np.asarray(R)[:, 2] @ self.calibration_pose[0][:, 2]))
         return math.degrees(math.acos(min(cosang, 1.0))) <= self.contour_bias_max_deg
 
-    def _symmetric_position(self, frame, start, R):
+    def _symmetric_position(self, frame, start, R, stage: float):
         """The origin's projection (px) from the image's centre of symmetry less its
-        calibrated offset at the last stage estimate, or (None, why)."""
+        calibrated offset at ``stage`` (this frame's :meth:`_lookup_stage`), or (None, why)."""
         curve = self.symmetry_offset_curve
         if self.position != "symmetry" or curve is None or self._sym_annulus is None:
             return None, "off"
         if not self._near_calibration_axis(R):
             return None, "axis away from the calibration's"
-        stage = self._lookup_stage()
         if not np.isfinite(stage):
             return None, "no stage estimate"
         first = self._n_valid == 0
@@ -1239,15 +1238,14 @@ class PaperTracker:
         self.last_reset["symmetry_level_px"] = self._sym_level.tolist()
         self.last_reset["symmetry_level"] = note
 
-    def _bias_for(self, R) -> tuple:
+    def _bias_for(self, R, stage: float) -> tuple:
         """The offset (px) to take off the contour centroid under orientation R, and
-        where it came from: the calibrated curve at the last stage estimate (the
-        start's before one) while R's axis is within ``contour_bias_max_deg`` of the
+        where it came from: the calibrated curve at ``stage`` (this frame's
+        :meth:`_lookup_stage`) while R's axis is within ``contour_bias_max_deg`` of the
         calibration's (the offset follows the tilt; a spin about the axis leaves
         it), else the first frame's offset."""
         curve = self.contour_offset_curve
         if self.contour_bias == "calibrated" and curve is not None and self.calibration_pose is not None:
-            stage = self._lookup_stage()
             if self._near_calibration_axis(R) and np.isfinite(stage):
                 return curve(stage), "calibrated"
         if np.any(self._contour_bias != 0):
@@ -1538,7 +1536,7 @@ class PaperTracker:
                 self._contour_bias = bias
         self._sym_level = np.zeros(2)
         self._sym_level_from_clicks(frame, contour, ori.R, t_click)
-        bias, source = self._bias_for(ori.R)
+        bias, source = self._bias_for(ori.R, self._lookup_stage())
         self.last_reset["contour_bias_px"] = np.asarray(bias, float).tolist()
         self.last_reset["contour_bias_source"] = source
         # a template placed on the offset contour is moved back by the offset (a
@@ -1633,8 +1631,11 @@ class PaperTracker:
             (global sharpness), ``branch``, ``global_valid``,
             ``global_reason``, ``region``, ``template_score``,
             ``template_accepted``, ``template_searched``, ``contour_boundary``
-            (the rule the contour applied), ``ambiguous``,
-            ``contour_uv`` (centroid), ``timings`` (s per stage).
+            (the rule the contour applied), ``ambiguous``, ``contour`` (its
+            (K, 2) u-v points), ``contour_uv`` (centroid), ``offset_stage``
+            (the stage the contour's and the symmetry's offset curves were
+            read at), ``contour_bias_px`` and its ``contour_bias_source``,
+            ``timings`` (s per stage).
         """
         if self._kf is None:
             raise RuntimeError("PaperTracker.estimate: reset() first")
@@ -1674,16 +1675,18 @@ class PaperTracker:
             kf.predict()
         R_pred, t_pred = state_to_pose(kf.x, self._R_ref)
         timings["kalman"] = time.perf_counter() - ta
-        # -- the position from the centre of symmetry (position="symmetry")
+        # -- the position from the centre of symmetry (position="symmetry"); the offset
+        # curves (symmetry's and the contour's) are read at one stage for the frame
         ta = time.perf_counter()
-        sym_uv, sym_why = self._symmetric_position(frame, contour.centroid, R_pred)
+        offset_stage = self._lookup_stage()
+        sym_uv, sym_why = self._symmetric_position(frame, contour.centroid, R_pred, offset_stage)
         timings["symmetry"] = time.perf_counter() - ta
         # -- templates from the prediction
         ta = time.perf_counter()
         try:
             floor = (None if self.template_search_margin is None
                      else self.min_template_score - self.template_search_margin)
-            bias, bias_source = self._bias_for(R_pred)
+            bias, bias_source = self._bias_for(R_pred, offset_stage)
             centroid = contour.centroid - bias
             ori = self._orient.update(contour.mask, R_pred, np.r_[t_pred[:2], math.nan],
                                       centroid=centroid,
@@ -1858,7 +1861,8 @@ class PaperTracker:
                                "template_accepted": bool(accepted),
                                "template_searched": bool(ori.n_polls),
                                "contour_boundary": contour.boundary,
-                               "ambiguous": self._ambiguous, "contour_uv": contour.centroid,
+                               "ambiguous": self._ambiguous, "contour": contour.contour,
+                               "contour_uv": contour.centroid, "offset_stage": offset_stage,
                                "contour_bias_px": np.asarray(bias, float).copy(),
                                "contour_bias_source": bias_source,
                                "position_source": "symmetry" if sym_uv is not None else "contour",

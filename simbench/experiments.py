@@ -527,16 +527,16 @@ def _figures(ex, est, cal_ds, cal_info, seq_ds, result, outdir, plots) -> list[t
         figs.append((p.name, "Estimated (fresh measurements only) and true depth of each feature "
                              "(paper Fig. 7)."))
     if np.isfinite(result.R).all(axis=(1, 2)).any() and ex.estimator.endswith("PaperTracker"):
-        from estimators.pose import extract_contour, render_silhouette
+        from estimators.pose import render_silhouette
         from scenes.geometry import matrix_to_euler_zyx
         i0 = int(np.flatnonzero(np.isfinite(result.R).all(axis=(1, 2)))[0])
         frame = seq_ds.frame(i0)
-        c = extract_contour(frame, **getattr(est, "contour_params", {}))   # the tracker's own rule
+        contour = (result.extra[i0] if result.extra else {}).get("contour")   # what the tracker used
         t_xy = np.array([result.t[i0, 0], result.t[i0, 1], 0.0])
         mask = render_silhouette(seq_ds.model, result.R[i0], t_xy, seq_ds.microscope)
         rz, ry, rx = matrix_to_euler_zyx(result.R[i0])
         p = plots.template_overlay_figure(
-            outdir / "fig8_template.png", frame, c.contour if c.valid else None, mask,
+            outdir / "fig8_template.png", frame, contour, mask,
             title=f"frame {i0}: contour (orange) and matched template (cyan); "
                   f"R = Rz({rz:.2f}) Ry({ry:.2f}) Rx({rx:.2f}) deg")
         figs.append((p.name, "The extracted contour and the matched template at the estimated pose "
@@ -569,9 +569,11 @@ def _contour_offset_figure(outdir, co, seq_ds, result, plots):
     extra = result.extra or []
     true_off = np.full((len(extra), 2), np.nan)
     used = np.full((len(extra), 2), np.nan)
+    used_stage = np.full(len(extra), np.nan)
     for i, e in enumerate(extra):
         if "contour_uv" not in e or "contour_bias_px" not in e:
             continue
+        used_stage[i] = e["offset_stage"]
         sil = render_silhouette(seq_ds.model, gt.R[i], np.r_[gt.t[i, :2], 0.0], seq_ds.microscope,
                                 fill_holes=True)
         v, u = np.nonzero(sil)
@@ -582,20 +584,8 @@ def _contour_offset_figure(outdir, co, seq_ds, result, plots):
     return plots.contour_offset_figure(
         outdir / "fig_contour_offset.png", co["stage_z"], co["measured_px"], curve["stage_z"],
         curve["offset_px"], seq_stage=gt.stage_z, seq_offset=true_off,
-        seq_used_stage=_lookup_stages(gt.stage_z[0], result.stage_z), seq_used=used,
+        seq_used_stage=used_stage, seq_used=used,
         title=f"Contour offset (calibrated curve: running median over +-{curve['window_um']:g} um)")
-
-
-def _lookup_stages(start, estimates):
-    """Per frame, the stage the tracker read its offset curves at (as
-    ``PaperTracker._lookup_stage``): the start's on the first frame, the last
-    estimate on the second, later the last estimate extrapolated by the last step."""
-    s = np.asarray(estimates, float)
-    out = np.full(len(s), float(start))
-    if len(s) > 1:
-        out[1] = s[0]
-        out[2:] = 2.0 * s[1:-1] - s[:-2]
-    return out
 
 
 def result_extra_phi(result):

@@ -700,6 +700,16 @@ def test_contour_bias_calibrated_follows_the_stage(sliding_scene):
         err[bias, max_deg] = np.linalg.norm(np.array([e.uv for e in ests]) - uv_true, axis=1)
         src[bias, max_deg] = {e.extra["contour_bias_source"] for e in ests[1:]}
         np.testing.assert_allclose(tr.state.contour_bias_px, ests[-1].extra["contour_bias_px"])
+        # the record says where the curve was read: the start's stage, then the last
+        # estimate, then the last two extrapolated; and the offset taken is the curve's there
+        st = np.array([e.extra["offset_stage"] for e in ests])
+        z = np.array([e.stage_z for e in ests])
+        np.testing.assert_allclose(st, np.r_[s[0], z[0], 2 * z[1:-1] - z[:-2]], rtol=0, atol=1e-12)
+        for e in ests:
+            assert np.array_equal(e.extra["contour"].shape[1:], [2])
+            if e.extra["contour_bias_source"] == "calibrated":
+                np.testing.assert_allclose(e.extra["contour_bias_px"],
+                                           tr.contour_offset_curve(e.extra["offset_stage"]), atol=1e-12)
     assert src["calibrated", 15.0] == {"calibrated"}
     assert src["reset", 15.0] <= {"first frame", "none"}
     assert src["calibrated", 0.0] <= {"first frame", "none"}       # the sequence's poses turn

@@ -120,8 +120,30 @@ def test_cli_bad_input_is_one_line_and_nonzero(tmp_path, capsys):
                  "--dataset", str(tmp_path), "--out", str(tmp_path)]) == 2
 
 
-def test_lookup_stages_follow_the_trackers_reading_of_its_offset_curves():
-    from simbench.experiments import _lookup_stages
-    out = _lookup_stages(5.0, [1.0, 2.0, 4.0, 4.5])
-    np.testing.assert_allclose(out, [5.0, 1.0, 3.0, 6.0])
-    np.testing.assert_allclose(_lookup_stages(5.0, [1.0]), [5.0])
+@pytest.mark.slow
+def test_a_tracker_experiment_draws_what_the_tracker_recorded(tmp_path, monkeypatch):
+    """Plumbing: the tracker's figures (fig8's contour, the contour offset's lookup stages)
+    come from its own per-frame record, not from the figure code running its stages again:
+    with the contour extraction broken after tracking, the figures are still drawn."""
+    E.EXPERIMENTS["tiny-tracker"] = E.Experiment(
+        name="tiny-tracker", description="tiny tracker experiment", estimator="estimators.tracker:PaperTracker",
+        calibration=E.merge_tables(E.EXPERIMENTS["orientation"].calibration, {"frames": 27, **SMALL}),
+        sequence={"preset": "local-sine-tilted", "frames": 8, **SMALL}, click_seeds=1, render_seeds=1)
+    import estimators.pose as pose
+
+    def broken(*a, **k):
+        raise AssertionError("the figure code extracted a contour again")
+    real_run = E.scored_run
+
+    def run_then_break(*a, **k):
+        out = real_run(*a, **k)
+        monkeypatch.setattr(pose, "extract_contour", broken)
+        return out
+    monkeypatch.setattr(E, "scored_run", run_then_break)
+    try:
+        report = E.run_experiment("tiny-tracker", out=tmp_path / "results", cache=tmp_path / "cache",
+                                  workers=1, progress=False)
+    finally:
+        E.EXPERIMENTS.pop("tiny-tracker")
+    text = report.read_text()
+    assert (report.parent / "fig8_template.png").is_file() and "](fig8_template.png)" in text
