@@ -83,6 +83,12 @@ class PartFaults(_Group):
     axial_shrink_pct : float
         Further shrinkage along the model's z, the print's stacking axis
         (%, 0-20), on top of the isotropic one.
+    edge_radius_um : float
+        Radius (um, 0-1) of the part's convex edges and corners: the print's
+        voxel cannot make them sharp. The solid is opened by a ball of that
+        radius (:meth:`scenes.model.ObjectModel.rounded`): edges become
+        cylinders, corners spheres; faces, concave edges and the base plane
+        stay. The part is rounded as printed, then shrinks.
 
     The part shrinks about its base's centre (model x = y = 0, z =
     ``base_z``), so it still stands on the slide.
@@ -91,10 +97,18 @@ class PartFaults(_Group):
     GROUP = "part"
     shrink_pct: float = 0.0
     axial_shrink_pct: float = 0.0
+    edge_radius_um: float = 0.0
 
     def __post_init__(self):
         _number(self, "shrink_pct", 0.0, 20.0, hi_open=True)
         _number(self, "axial_shrink_pct", 0.0, 20.0, hi_open=True)
+        _number(self, "edge_radius_um", 0.0, 1.0)
+
+    def printed(self, model):
+        """The part printed from the CAD ``model``: rounded, then shrunk."""
+        if self.edge_radius_um:
+            model = model.rounded(self.edge_radius_um, name="faults.part.edge_radius_um")
+        return model.scaled(self.scale())
 
     def scale(self) -> np.ndarray:
         """(sx, sy, sz): the factors the part's model-frame coordinates are multiplied by."""

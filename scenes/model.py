@@ -14,9 +14,38 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from .errors import ConfigError, require
+from .errors import ConfigError, is_real, require
 
-__all__ = ["ObjectModel", "load_model", "check_closed_mesh"]
+__all__ = ["ObjectModel", "load_model", "check_closed_mesh", "ROUNDING_SEGMENTS"]
+
+#: segments about the circumference of the polyhedral ball that rounds a printed part's
+#: edges (ObjectModel.rounded): 24, facets of 15 deg
+ROUNDING_SEGMENTS = 24
+
+
+_OPENED: dict = {}     # (mesh digest, radius) -> (vertices, faces): a scenario parsed again reuses them
+
+
+def _opened(V: np.ndarray, F: np.ndarray, radius: float, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """The mesh (V, F)'s opening by a ball of ``radius`` (see :meth:`ObjectModel.rounded`)."""
+    import hashlib
+
+    import manifold3d
+
+    key = (hashlib.sha1(V.tobytes() + F.tobytes()).hexdigest(), radius)
+    if key not in _OPENED:
+        solid = manifold3d.Manifold(manifold3d.Mesh(vert_properties=V, tri_verts=F))
+        ball = manifold3d.Manifold.sphere(radius, ROUNDING_SEGMENTS)
+        out = solid.minkowski_difference(ball).minkowski_sum(ball)
+        pieces, cad = (0 if out.is_empty() else len(out.decompose())), len(solid.decompose())
+        require(pieces == cad, name, radius,
+                f"erases part of the object (it falls into {pieces} pieces, the CAD has {cad}): "
+                "a feature thinner than twice the radius cannot be printed")
+        m = out.to_mesh64()
+        if len(_OPENED) >= 8:
+            _OPENED.pop(next(iter(_OPENED)))
+        _OPENED[key] = (np.asarray(m.vert_properties, float)[:, :3], np.asarray(m.tri_verts, np.int64))
+    return _OPENED[key]
 
 
 def check_closed_mesh(mesh: trimesh.Trimesh, name: str = "model.mesh") -> None:
@@ -108,6 +137,36 @@ class ObjectModel:
                            feature_points=(self.feature_points - about) * f + about,
                            symmetries=self.symmetries.copy(), base_z=self.base_z,
                            info=dict(self.info))
+
+    def rounded(self, radius: float, name: str = "model.edge_radius_um") -> "ObjectModel":
+        """The same object with every convex edge and corner rounded to ``radius`` (um),
+        as a print's voxel leaves them: the solid's morphological opening by a ball (its
+        Minkowski difference with the ball, then the sum), so each convex edge becomes a
+        cylinder and each convex corner a sphere of that radius, while flat faces, concave
+        edges and the base plane stay where they were. The ball is a polyhedron of
+        :data:`ROUNDING_SEGMENTS` segments about its circumference (its faces' normals
+        within 7.5 deg of the true sphere's). The feature points (the CAD's corners, now
+        virtual), the symmetries and ``base_z`` are kept. ``name`` is the field a refusal
+        names: a radius that erases a part of the object (a tooth thinner than two radii)
+        is refused, as the print would have lost it.
+        """
+        require(is_real(radius) and 0 < radius, name, radius, "must be a number > 0 (um)")
+        V, F = _opened(np.asarray(self.mesh.vertices, np.float32), np.asarray(self.mesh.faces, np.uint32),
+                       float(radius), name)
+        mesh = trimesh.Trimesh(vertices=V, faces=F, process=True)
+        if len(self.feature_points):
+            # a rounded corner keeps its virtual corner within r (sqrt(1 / sin^2(a/2) + 1) - 1)
+            # of the surface, a in-plane angle a: 0.73 r for a right angle, 2 r down to 41 deg;
+            # further off, the radius took a feature away (a tooth thinner than 2 r)
+            gap = np.abs(trimesh.proximity.ProximityQuery(mesh).signed_distance(self.feature_points))
+            k = int(np.argmax(gap))
+            require(gap[k] <= 2.0 * radius, name, radius,
+                    f"takes away the feature {self.feature_names[k]!r}: it lies {gap[k]:.3g} um from "
+                    f"the rounded surface, beyond twice the radius (a feature thinner than 2 r, or "
+                    "a corner sharper than 41 deg)")
+        return ObjectModel(mesh=mesh, feature_names=list(self.feature_names),
+                           feature_points=self.feature_points.copy(), symmetries=self.symmetries.copy(),
+                           base_z=self.base_z, info=dict(self.info))
 
     def save(self, directory: str | Path) -> None:
         """Write ``model.ply`` and ``model_info.json`` (features, symmetries)."""

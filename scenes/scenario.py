@@ -293,7 +293,7 @@ class Scenario:
         if self.faults.part.active and self.cad_model is None:
             # given the CAD: the part that was printed from it stands in the world
             self.cad_model = self.model
-            self.model = self.model.scaled(self.faults.part.scale())
+            self.model = self.faults.part.printed(self.model)
 
     @property
     def cad(self) -> ObjectModel:

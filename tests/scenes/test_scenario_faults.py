@@ -229,3 +229,21 @@ def test_debris_float_clear_of_a_slide_the_motion_lifts():
     with pytest.raises(ConfigError) as e:
         scenario_from_dict(lifted)
     assert e.value.field == "faults.sample.debris_min_height_um"
+
+
+def test_a_part_with_rounded_edges_is_rounded_as_printed_then_shrinks():
+    """edge_radius_um: the world's part is the CAD opened by the ball (scenes.model
+    .ObjectModel.rounded, tested against exact geometry in test_model_rounding), then shrunk:
+    its volume is the rounded CAD's times the shrink factor cubed (to rounding, 1e-9); the
+    estimators' CAD stays sharp, the feature points stay the CAD's (scaled)."""
+    cad = scenario_from_dict(base()).model
+    sc = scenario_from_dict(base(faults={"part": {"edge_radius_um": 0.3, "shrink_pct": 2.0}}))
+    assert sc.cad.mesh.volume == pytest.approx(cad.mesh.volume, rel=1e-12)
+    rounded = cad.rounded(0.3)
+    assert sc.model.mesh.volume == pytest.approx(rounded.mesh.volume * 0.98 ** 3, rel=1e-9)
+    assert rounded.mesh.volume < cad.mesh.volume - 1.0
+    np.testing.assert_allclose(sc.model.feature_points[:, :2], 0.98 * cad.feature_points[:, :2], atol=1e-12)
+    assert sc.to_dict()["faults"] == {"part": {"shrink_pct": 2.0, "edge_radius_um": 0.3}}
+    with pytest.raises(ConfigError) as e:
+        scenario_from_dict(base(faults={"part": {"edge_radius_um": 1.5}}))
+    assert e.value.field == "faults.part.edge_radius_um"

@@ -125,3 +125,39 @@ def test_lamp_and_camera_faults_are_exposed_from_the_clean_radiance_bit_for_bit(
     assert exposed.manifest["renderer"] == rendered.manifest["renderer"]
     assert exposed.manifest["scenario"] == rendered.manifest["scenario"]
     assert not np.array_equal(exposed.frame(1), clean.frame(1))          # the faults did act
+
+
+def test_rounded_edges_change_the_image_only_near_the_outline():
+    """The gear with its edges rounded by 0.5 um against the sharp one, the focus at its
+    mid-height, the same samples: a pixel whose rays never meet a changed surface is equal
+    to float rounding, so the change lies at the projected outline (in a view along the
+    axis every edge projects onto it). Nothing changes (under 1e-4 of the background)
+    beyond 32 px (15.8 um), the reach of the objective's cone (NA 1.25 in water, 70 deg)
+    from an edge 5.6 um off focus, plus r; 99.9 % of the change lies within 10 px
+    (99.998 % measured: the lit cone is far narrower), under 1 % inside the silhouette
+    more than 4 px from it (the flat faces' interior is as it was; 0.1 % measured); and
+    it is seen (over 10 % of the background somewhere)."""
+    from scipy import ndimage
+
+    from estimators.pose import render_silhouette
+    from simbench.render import FrameRenderer
+    d = {"name": "tiny-round", "seed": 3, "frames": 1, "fps": 10.0,
+         "camera": {"width": 96, "height": 80}, "optics": {"magnification": 15.0},
+         "stage": {"kind": "ramp", "start": 0.0, "end": 0.0, "duration_s": 0.1},
+         "render": {"spp": 16, "camera_noise": False, "integrator": "brightfield"}}
+    sharp = scenario_from_dict(d)
+    rounded = scenario_from_dict({**d, "faults": {"part": {"edge_radius_um": 0.5}}})
+    a, b = FrameRenderer(sharp), FrameRenderer(rounded)
+    diff = np.abs(a.radiance(0) - b.radiance(0))
+    p = sharp.poses()
+    assert abs(p.focal_z[0] - p.t[0, 2]) < 1e-9                  # focus at mid-height
+    opt, s = sharp.microscope.optics, sharp.microscope.um_per_px
+    half = float(sharp.model.mesh.bounds[1, 2] - p.focal_z[0])     # 5.6 um: the top's height over focus
+    reach = (half * np.tan(np.arcsin(opt.na_objective / opt.n_medium)) + 0.5) / s
+    sil = render_silhouette(sharp.model, p.R[0], np.r_[p.t[0, :2], 0.0], sharp.microscope)
+    dist = ndimage.distance_transform_edt(~(sil ^ ndimage.binary_erosion(sil)))
+    assert 30 < reach < 34 and (dist > reach).sum() > 100
+    assert diff[dist > reach].max() < 1e-4 * a.background
+    assert diff[dist <= 10].sum() >= 0.999 * diff.sum(), diff[dist <= 10].sum() / diff.sum()
+    assert diff[sil & (dist > 4)].sum() < 0.01 * diff.sum()
+    assert diff.max() > 0.1 * a.background
