@@ -89,25 +89,51 @@ class PartFaults(_Group):
         radius (:meth:`scenes.model.ObjectModel.rounded`): edges become
         cylinders, corners spheres; faces, concave edges and the base plane
         stay. The part is rounded as printed, then shrinks.
+    striation_step_um : float
+        Layer thickness of the print's slicing (um, 0.05-1; 0 off), from the
+        base up. With ``striation_depth_um`` the side walls are scalloped:
+        each layer bulges at its middle and meets the next in a groove
+        (:func:`scenes.striations.wall_offset`), the wall's mean position the
+        CAD's. The parametric gear only, and not with ``edge_radius_um``.
+    striation_depth_um : float
+        Depth of the scallops (um, 0-0.3): the bulge's height over the
+        groove.
 
     The part shrinks about its base's centre (model x = y = 0, z =
     ``base_z``), so it still stands on the slide.
     """
 
     GROUP = "part"
+    DEPENDS = {"striation_step_um": "striation_depth_um", "striation_depth_um": "striation_step_um"}
     shrink_pct: float = 0.0
     axial_shrink_pct: float = 0.0
     edge_radius_um: float = 0.0
+    striation_step_um: float = 0.0
+    striation_depth_um: float = 0.0
 
     def __post_init__(self):
         _number(self, "shrink_pct", 0.0, 20.0, hi_open=True)
         _number(self, "axial_shrink_pct", 0.0, 20.0, hi_open=True)
         _number(self, "edge_radius_um", 0.0, 1.0)
+        _number(self, "striation_step_um", 0.0, 1.0)
+        _number(self, "striation_depth_um", 0.0, 0.3)
+        require(self.striation_step_um == 0 or self.striation_step_um >= 0.05, "faults.part.striation_step_um",
+                self.striation_step_um, "must be 0 (off) or at least 0.05 um")
+        require(not (self.striated and self.edge_radius_um), "faults.part.striation_step_um",
+                self.striation_step_um, "striations on rounded edges are not modelled: set edge_radius_um "
+                "or the striations, not both")
+
+    @property
+    def striated(self) -> bool:
+        return bool(self.striation_step_um and self.striation_depth_um)
 
     def printed(self, model):
-        """The part printed from the CAD ``model``: rounded, then shrunk."""
+        """The part printed from the CAD ``model``: rounded or striated, then shrunk."""
         if self.edge_radius_um:
             model = model.rounded(self.edge_radius_um, name="faults.part.edge_radius_um")
+        if self.striated:
+            from .striations import striated
+            model = striated(model, self.striation_step_um, self.striation_depth_um)
         return model.scaled(self.scale())
 
     def scale(self) -> np.ndarray:

@@ -23,7 +23,7 @@ from .errors import require
 from .geometry import rot_x, rot_z
 from .model import ObjectModel
 
-__all__ = ["GearSpec", "gear_outline", "build_gear"]
+__all__ = ["GearSpec", "gear_outline", "gear_polygon", "build_gear"]
 
 
 @dataclass(frozen=True)
@@ -107,6 +107,18 @@ def gear_outline(spec: GearSpec) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     return np.concatenate(pts, axis=0), corners
 
 
+def gear_polygon(spec: GearSpec) -> sg.Polygon:
+    """The gear's cross-section: its toothed outline with the bore as a hole."""
+    outline, _ = gear_outline(spec)
+    holes = []
+    if spec.bore_radius > 0:
+        m = max(24, 4 * spec.arc_segments)
+        holes = [_arc(spec.bore_radius, 0, 2 * np.pi, m, include_end=False)[::-1]]
+    poly = sg.Polygon(outline, holes)
+    require(poly.is_valid, "gear", asdict(spec), "outline polygon is self-intersecting")
+    return poly
+
+
 def build_gear(spec: GearSpec | None = None) -> ObjectModel:
     """The micro-gear as an :class:`ObjectModel` (watertight, outward normals).
 
@@ -115,14 +127,8 @@ def build_gear(spec: GearSpec | None = None) -> ObjectModel:
     mid-plane) the N half-turns about in-plane axes, 2N in all.
     """
     spec = spec or GearSpec()
-    outline, corners2d = gear_outline(spec)
-    holes = []
-    if spec.bore_radius > 0:
-        m = max(24, 4 * spec.arc_segments)
-        holes = [_arc(spec.bore_radius, 0, 2 * np.pi, m, include_end=False)[::-1]]
-    poly = sg.Polygon(outline, holes)
-    require(poly.is_valid, "gear", asdict(spec), "outline polygon is self-intersecting")
-    mesh = trimesh.creation.extrude_polygon(poly, spec.height)
+    _, corners2d = gear_outline(spec)
+    mesh = trimesh.creation.extrude_polygon(gear_polygon(spec), spec.height)
     mesh.apply_translation([0.0, 0.0, -spec.height / 2.0])
     mesh.merge_vertices()
     mesh.fix_normals()

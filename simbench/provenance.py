@@ -34,7 +34,7 @@ FRAME_CODE = {
     "simbench.integrator": None, "simbench.imaging": None, "simbench.exposure": None,
     "simbench.render": ("frame_seed", "frame_truth", "FrameRenderer"),
     "scenes.gear": None, "scenes.model": None, "scenes.camera": None, "scenes.geometry": None,
-    "scenes.trajectory": None, "scenes.faults": None,
+    "scenes.trajectory": None, "scenes.faults": None, "scenes.striations": None,
     # the scenario's classes, and the option checks the integrator reads its values through
     "scenes.scenario": ("RenderSettings", "SampleSettings", "FramePoses", "Scenario", "IntegratorOption",
                         "_int_in", "_real_in", "_one_of", "_off_or_int_in", "_boolean"),

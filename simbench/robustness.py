@@ -14,6 +14,8 @@ A robustness spec is a TOML file (the bench ships ``default`` and ``quick`` in
     values = [1.0, 3.0, 5.0]               # magnitudes, nearest the clean value first
     calibrated = true                      # the calibration scan sees it too
     clean = 0.0                            # the knob's value in the clean scene (default 0)
+    fixed = {"faults.part.striation_step_um" = 0.2}   # optional: knobs set with it (a fault
+                                           # of two knobs varies one, the other held)
 
 or, instead of its own ``[[perturbation]]`` tables, ``perturbations_of =
 "default"``: another spec's (a shipped name or a path), so that a smaller
@@ -49,7 +51,7 @@ __all__ = ["Perturbation", "RobustnessSpec", "load_robustness", "robustness_from
 SPEC_DIR = Path(__file__).resolve().parent / "robustness_specs"
 
 _TOP = {"name", "description", "suite", "scenes", "estimators", "perturbation", "perturbations_of"}
-_PERT = {"name", "knob", "values", "calibrated", "clean"}
+_PERT = {"name", "knob", "values", "calibrated", "clean", "fixed"}
 
 
 @dataclass(frozen=True)
@@ -61,14 +63,19 @@ class Perturbation:
     values: tuple
     calibrated: bool
     clean: float = 0.0
+    fixed: tuple = ()          # ((dotted knob, value), ...) set with it in every perturbed scene
 
     def spec(self, value) -> dict:
-        """The scenario table that sets the knob to ``value``."""
-        *tables, key = self.knob.split(".")
-        node = {key: value}
-        for t in reversed(tables):
-            node = {t: node}
-        return node
+        """The scenario table that sets the knob to ``value`` (and the ``fixed`` knobs)."""
+        from .experiments import merge_tables
+        out: dict = {}
+        for knob, v in ((self.knob, value), *self.fixed):
+            *tables, key = knob.split(".")
+            node = {key: v}
+            for t in reversed(tables):
+                node = {t: node}
+            out = merge_tables(out, node)
+        return out
 
 
 @dataclass(frozen=True)
@@ -119,7 +126,16 @@ def _perturbation(d, i: int) -> Perturbation:
     cal = d.get("calibrated")
     if not isinstance(cal, bool):
         raise ConfigError(f"{where}.calibrated", cal, "must be true (the calibration scan sees it) or false")
-    return Perturbation(name=name, knob=knob, values=tuple(values), calibrated=cal, clean=float(clean))
+    fixed = d.get("fixed", {})
+    if not isinstance(fixed, dict):
+        raise ConfigError(f"{where}.fixed", fixed, "must be a table of dotted scenario keys and numbers")
+    for k, v in fixed.items():
+        if "." not in k or k == knob:
+            raise ConfigError(f"{where}.fixed.{k}", v, "must be a dotted scenario key other than the knob")
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ConfigError(f"{where}.fixed.{k}", v, "must be a number")
+    return Perturbation(name=name, knob=knob, values=tuple(values), calibrated=cal, clean=float(clean),
+                        fixed=tuple(sorted(fixed.items())))
 
 
 def robustness_from_dict(d: dict, source: str = "") -> RobustnessSpec:
@@ -252,7 +268,8 @@ def run_robustness(spec: RobustnessSpec, *, estimators=None, out: str | Path = "
     body = {"name": spec.name, "description": spec.description, "suite": spec.suite.name,
             "scenes": [s.name for s in spec.suite.scenes], "estimators": list(ests),
             "perturbations": [{"name": p.name, "knob": p.knob, "values": list(p.values),
-                               "calibrated": p.calibrated, "clean": p.clean} for p in spec.perturbations],
+                               "calibrated": p.calibrated, "clean": p.clean, "fixed": dict(p.fixed)}
+                              for p in spec.perturbations],
             "scores": [{"estimator": k[0], "perturbation": k[1], "value": k[2], "scene": k[3], "metric": k[4],
                         "median": v} for k, v in scores.items()],
             "changes": rows, "floor_breaks": breaks}

@@ -247,3 +247,13 @@ def test_a_part_with_rounded_edges_is_rounded_as_printed_then_shrinks():
     with pytest.raises(ConfigError) as e:
         scenario_from_dict(base(faults={"part": {"edge_radius_um": 1.5}}))
     assert e.value.field == "faults.part.edge_radius_um"
+
+
+def test_a_striated_part_stands_in_the_world_and_the_cad_stays_smooth():
+    sc = scenario_from_dict(base(faults={"part": {"striation_step_um": 0.25, "striation_depth_um": 0.1}}))
+    assert len(sc.model.mesh.vertices) > 20 * len(sc.cad.mesh.vertices)
+    assert sc.to_dict()["faults"] == {"part": {"striation_step_um": 0.25, "striation_depth_um": 0.1}}
+    with pytest.raises(ConfigError) as e:
+        scenario_from_dict(base(faults={"part": {"striation_step_um": 0.25, "striation_depth_um": 0.1,
+                                                 "edge_radius_um": 0.2}}))
+    assert e.value.field == "faults.part.striation_step_um"

@@ -127,16 +127,19 @@ def test_lamp_and_camera_faults_are_exposed_from_the_clean_radiance_bit_for_bit(
     assert not np.array_equal(exposed.frame(1), clean.frame(1))          # the faults did act
 
 
-def test_rounded_edges_change_the_image_only_near_the_outline():
-    """The gear with its edges rounded by 0.5 um against the sharp one, the focus at its
-    mid-height, the same samples: a pixel whose rays never meet a changed surface is equal
-    to float rounding, so the change lies at the projected outline (in a view along the
-    axis every edge projects onto it). Nothing changes (under 1e-4 of the background)
-    beyond 32 px (15.8 um), the reach of the objective's cone (NA 1.25 in water, 70 deg)
-    from an edge 5.6 um off focus, plus r; 99.9 % of the change lies within 10 px
-    (99.998 % measured: the lit cone is far narrower), under 1 % inside the silhouette
-    more than 4 px from it (the flat faces' interior is as it was; 0.1 % measured); and
-    it is seen (over 10 % of the background somewhere)."""
+@pytest.mark.parametrize("part", [{"edge_radius_um": 0.5},
+                                  {"striation_step_um": 0.2, "striation_depth_um": 0.1}])
+def test_a_printed_parts_edges_change_the_image_only_near_the_outline(part):
+    """The gear with its edges rounded by 0.5 um (or its walls striated, 0.2 um layers
+    0.1 um deep) against the sharp one, the focus at its mid-height, the same samples: a
+    pixel whose rays never meet a changed surface is equal to float rounding, so the
+    change lies at the projected outline (in a view along the axis every edge and wall
+    projects onto it). Nothing changes (under 1e-4 of the background) beyond 32 px
+    (15.8 um), the reach of the objective's cone (NA 1.25 in water, 70 deg) from an edge
+    or a wall at most 5.6 um off focus, plus 0.5 um; 99.9 % of the change lies within
+    10 px (99.998 % measured for the rounding: the lit cone is far narrower), under 1 %
+    inside the silhouette more than 4 px from it (the flat faces' interior is as it was;
+    0.1 % measured); and it is seen (over 10 % of the background somewhere)."""
     from scipy import ndimage
 
     from estimators.pose import render_silhouette
@@ -146,7 +149,7 @@ def test_rounded_edges_change_the_image_only_near_the_outline():
          "stage": {"kind": "ramp", "start": 0.0, "end": 0.0, "duration_s": 0.1},
          "render": {"spp": 16, "camera_noise": False, "integrator": "brightfield"}}
     sharp = scenario_from_dict(d)
-    rounded = scenario_from_dict({**d, "faults": {"part": {"edge_radius_um": 0.5}}})
+    rounded = scenario_from_dict({**d, "faults": {"part": part}})
     a, b = FrameRenderer(sharp), FrameRenderer(rounded)
     diff = np.abs(a.radiance(0) - b.radiance(0))
     p = sharp.poses()

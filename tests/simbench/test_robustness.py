@@ -45,6 +45,11 @@ def test_a_perturbation_reaches_the_sequence_and_where_calibrated_the_scan(spec_
     q = Perturbation("gain", "faults.stage.gain_error_pct", (1.0,), calibrated=True)
     s = perturbed_suite(spec.suite, q, 1.0).scenes[0]
     assert s.calibration["faults"] == s.sequence["faults"] == {"stage": {"gain_error_pct": 1.0}}
+    # a fault of two knobs: the one varied and the one held, both set
+    r = Perturbation("striations", "faults.part.striation_depth_um", (0.1,), calibrated=False,
+                     fixed=(("faults.part.striation_step_um", 0.2),))
+    s = perturbed_suite(spec.suite, r, 0.1).scenes[0]
+    assert s.sequence["faults"] == {"part": {"striation_depth_um": 0.1, "striation_step_um": 0.2}}
 
 
 @pytest.mark.parametrize("edit,field", [
@@ -52,6 +57,8 @@ def test_a_perturbation_reaches_the_sequence_and_where_calibrated_the_scan(spec_
     ({"values": [10.0, 0.1]}, "values"),                               # not nearest first
     ({"values": [0.0, 1.0]}, "values"),                                # the clean value itself
     ({"calibrated": "yes"}, "calibrated"),
+    ({"fixed": {"faults.stage.gain_error_pct": 1.0}}, "fixed.faults.stage.gain_error_pct"),   # the knob
+    ({"fixed": {"faults.stage.creep_um": "x"}}, "fixed.faults.stage.creep_um"),
     ({"colour": 1}, "colour")])
 def test_a_bad_perturbation_is_named_before_any_run(spec_dir, edit, field):
     d = {"name": "x", "suite": str(spec_dir / "tiny.toml"), "estimators": ["estimators.stack:StackEstimator"],
