@@ -158,20 +158,44 @@ class LampFaults(_Group):
     vignetting_pct : float
         Fall-off of the illumination at the image corners relative to the
         centre (%, 0-90), quadratic in the distance from the centre.
+    field_stop_radius_um : float
+        Radius of the field diaphragm's image in the specimen plane (um; 0:
+        open, beyond the field). Koehler illumination images the field stop
+        there: inside it the specimen is lit, outside it is dark.
+    field_stop_x_um, field_stop_y_um : float
+        Its centre in the specimen plane, from the optical axis (um): a
+        decentred diaphragm (or condenser) darkens one side of the field.
+    field_stop_edge_um : float
+        The 10-90 % width of its edge (um, 0.01-100; 1 by default): the
+        condenser's blur of the stop's image, an erf profile.
 
     Brightfield imaging is linear in the illumination's intensity, so each
-    scales the image (object and background alike) before the camera.
+    scales the image (object and background alike) before the camera. For
+    the field stop that is exact for light the object does not deflect; a
+    ray the object bends crossed the stop's image elsewhere, by the
+    deflection times the object's height, which matters only where the
+    object lies within a few um of the stop's edge.
     """
 
     GROUP = "lamp"
+    DEPENDS = {"field_stop_x_um": "field_stop_radius_um", "field_stop_y_um": "field_stop_radius_um",
+               "field_stop_edge_um": "field_stop_radius_um"}
     flicker_pct: float = 0.0
     drift_pct_per_s: float = 0.0
     vignetting_pct: float = 0.0
+    field_stop_radius_um: float = 0.0
+    field_stop_x_um: float = 0.0
+    field_stop_y_um: float = 0.0
+    field_stop_edge_um: float = 1.0
 
     def __post_init__(self):
         _number(self, "flicker_pct", 0.0, 50.0)
         _number(self, "drift_pct_per_s", -100.0, 100.0)
         _number(self, "vignetting_pct", 0.0, 90.0, hi_open=True)
+        _number(self, "field_stop_radius_um", 0.0, 1e4)
+        _number(self, "field_stop_x_um", -1e4, 1e4)
+        _number(self, "field_stop_y_um", -1e4, 1e4)
+        _number(self, "field_stop_edge_um", 0.01, 100.0)
 
     def intensity(self, time_s: float, rng: np.random.Generator | None) -> float:
         """The lamp's intensity factor at ``time_s``: (1 + drift t)(1 + flicker N(0, 1)).
@@ -183,15 +207,36 @@ class LampFaults(_Group):
             f *= max(0.0, 1.0 + self.flicker_pct / 100.0 * float(rng.standard_normal()))
         return f
 
-    def field(self, width: int, height: int) -> np.ndarray | None:
-        """(H, W) illumination profile, 1 at the image centre, ``1 - vignetting`` at the
-        corners; None where vignetting is off."""
-        if not self.vignetting_pct:
-            return None
-        u = np.arange(width) - (width - 1) / 2.0
-        v = np.arange(height) - (height - 1) / 2.0
-        r2 = (u[None, :] ** 2 + v[:, None] ** 2) / (((width - 1) / 2.0) ** 2 + ((height - 1) / 2.0) ** 2)
-        return 1.0 - self.vignetting_pct / 100.0 * r2
+    def field(self, microscope) -> np.ndarray | None:
+        """(H, W) illumination profile over ``microscope``'s camera: vignetting's (1 at the
+        image centre, ``1 - vignetting`` at the corners) times the field stop's; None where
+        both are off."""
+        cam = microscope.camera
+        width, height = cam.width, cam.height
+        out = None
+        if self.vignetting_pct:
+            u = np.arange(width) - (width - 1) / 2.0
+            v = np.arange(height) - (height - 1) / 2.0
+            r2 = (u[None, :] ** 2 + v[:, None] ** 2) / (((width - 1) / 2.0) ** 2 + ((height - 1) / 2.0) ** 2)
+            out = 1.0 - self.vignetting_pct / 100.0 * r2
+        if self.field_stop_radius_um:
+            stop = self.stop(microscope)
+            out = stop if out is None else out * stop
+        return out
+
+    def stop(self, microscope) -> np.ndarray:
+        """(H, W) the field stop's image at each pixel's specimen point (x = (u - c_u) s,
+        y = (v - c_v) s): ``erfc((rho - R) / (sqrt(2) sigma)) / 2``, rho the distance from
+        its centre, sigma = edge / 2.5631 (an erf edge's 10-90 % width is 2.5631 sigma)."""
+        from scipy.special import erfc
+
+        cam, s = microscope.camera, microscope.um_per_px
+        cu, cv = cam.center
+        x = (np.arange(cam.width) - cu) * s - self.field_stop_x_um
+        y = (np.arange(cam.height) - cv) * s - self.field_stop_y_um
+        rho = np.hypot(x[None, :], y[:, None])
+        sigma = self.field_stop_edge_um / 2.5631031310892007
+        return 0.5 * erfc((rho - self.field_stop_radius_um) / (np.sqrt(2.0) * sigma))
 
 
 @dataclass(frozen=True)
@@ -226,6 +271,7 @@ class StageFaults(_Group):
     """
 
     GROUP = "stage"
+    DEPENDS = {"creep_tau_s": "creep_pct"}
     gain_error_pct: float = 0.0
     hysteresis_um: float = 0.0
     creep_pct: float = 0.0
@@ -320,6 +366,7 @@ class CameraFaults(_Group):
     """
 
     GROUP = "camera"
+    DEPENDS = {"hot_pixel_e": "hot_pixel_fraction"}
     hot_pixel_fraction: float = 0.0
     hot_pixel_e: float = 2000.0
     row_noise_e: float = 0.0
@@ -408,10 +455,16 @@ class CondenserFaults(_Group):
         na_c = self.na(optics.na_condenser)
         reach = n * np.sin(min(np.radians(self.tilt_deg) + np.arcsin(min(na_c / n, 1.0)), np.pi / 2))
         if na_c >= n or reach > optics.na_objective + 1e-12:
-            # the aperture's fault where its cone overflows on axis, else the tilt's
+            # the aperture's fault where its cone overflows on axis, else the tilt's; the
+            # optics' own NA where neither is set
             alone = na_c >= n or na_c > optics.na_objective + 1e-12
-            field = "faults.condenser.aperture_error_pct" if alone or not self.tilt_deg else "faults.condenser.tilt_deg"
-            raise ConfigError(field, getattr(self, field.rsplit(".", 1)[1]),
+            if not self.tilt_deg and not self.aperture_error_pct:
+                field, value = "optics.na_condenser", optics.na_condenser
+            else:
+                field = "faults.condenser.aperture_error_pct" if alone or not self.tilt_deg \
+                    else "faults.condenser.tilt_deg"
+                value = getattr(self, field.rsplit(".", 1)[1])
+            raise ConfigError(field, value,
                               f"the condenser's cone reaches NA {reach:.4g}, beyond the objective's "
                               f"{optics.na_objective:g}: n_medium sin(tilt + asin(NA_c (1 + error) / "
                               "n_medium)) must not exceed it")
@@ -446,7 +499,7 @@ class SampleFaults(_Group):
     debris_min_height_um, debris_max_height_um : float
         The heights of their centres above the slide's top (the object's
         base plane without a slide), drawn uniformly between the two (um,
-        0-200; the lower at least the radius + 0.2 um).
+        0-200; the lower at least the radius + DEBRIS_GAP_UM).
     debris_index : float
         Their refractive index (1.0-2.5; polystyrene 1.59, silica 1.46, a
         bubble 1.0); not the medium's.
@@ -490,7 +543,7 @@ class SampleFaults(_Group):
         """(debris_count, 3) centres (x, y, height above the slide's top), uniform over the
         field ``field_xy = (x0, x1, y0, y1)`` (um) and the heights, none overlapping another
         or the box ``keep_out`` ((2, 3) min and max corners, relative to the slide's top like
-        the heights: where the object goes) by less than 0.2 um. ``rng`` is the scenario's
+        the heights: where the object goes) by less than DEBRIS_GAP_UM. ``rng`` is the scenario's
         debris stream."""
         r, gap = self.debris_radius_um, DEBRIS_GAP_UM
         x0, x1, y0, y1 = field_xy

@@ -23,29 +23,45 @@ __all__ = ["ObjectModel", "load_model", "check_closed_mesh", "ROUNDING_SEGMENTS"
 ROUNDING_SEGMENTS = 24
 
 
-_OPENED: dict = {}     # (mesh digest, radius) -> (vertices, faces): a scenario parsed again reuses them
+_OPENED: dict = {}     # (mesh, features, radius digest) -> the checked rounded mesh, reused
 
 
-def _opened(V: np.ndarray, F: np.ndarray, radius: float, name: str) -> tuple[np.ndarray, np.ndarray]:
-    """The mesh (V, F)'s opening by a ball of ``radius`` (see :meth:`ObjectModel.rounded`)."""
+def _opened(model: "ObjectModel", radius: float, name: str) -> trimesh.Trimesh:
+    """``model``'s mesh opened by a ball of ``radius`` and checked (see
+    :meth:`ObjectModel.rounded`); memoised, as a scenario parsed again asks it again."""
     import hashlib
 
     import manifold3d
 
-    key = (hashlib.sha1(V.tobytes() + F.tobytes()).hexdigest(), radius)
+    V, F = np.asarray(model.mesh.vertices, np.float32), np.asarray(model.mesh.faces, np.uint32)
+    key = hashlib.sha1(V.tobytes() + F.tobytes() + model.feature_points.tobytes()
+                       + np.float64(radius).tobytes()).hexdigest()
     if key not in _OPENED:
         solid = manifold3d.Manifold(manifold3d.Mesh(vert_properties=V, tri_verts=F))
         ball = manifold3d.Manifold.sphere(radius, ROUNDING_SEGMENTS)
-        out = solid.minkowski_difference(ball).minkowski_sum(ball)
-        pieces, cad = (0 if out.is_empty() else len(out.decompose())), len(solid.decompose())
+        core = solid.minkowski_difference(ball)
+        # counted on the eroded core: an object eroded away would come back as the lone ball
+        pieces, cad = (0 if core.is_empty() else len(core.decompose())), len(solid.decompose())
         require(pieces == cad, name, radius,
-                f"erases part of the object (it falls into {pieces} pieces, the CAD has {cad}): "
+                f"erases part of the object (its core falls into {pieces} pieces, the CAD has {cad}): "
                 "a feature thinner than twice the radius cannot be printed")
-        m = out.to_mesh64()
+        m = core.minkowski_sum(ball).to_mesh64()
+        mesh = trimesh.Trimesh(vertices=np.asarray(m.vert_properties, float)[:, :3],
+                               faces=np.asarray(m.tri_verts, np.int64), process=True)
+        if len(model.feature_points):
+            # a rounded corner keeps its virtual corner within r (sqrt(1 / sin^2(a/2) + 1) - 1)
+            # of the surface, a in-plane angle a: 0.73 r for a right angle, 2 r down to 41 deg;
+            # further off, the radius took a feature away (a tooth thinner than 2 r)
+            gap = np.abs(trimesh.proximity.ProximityQuery(mesh).signed_distance(model.feature_points))
+            k = int(np.argmax(gap))
+            require(gap[k] <= 2.0 * radius, name, radius,
+                    f"takes away the feature {model.feature_names[k]!r}: it lies {gap[k]:.3g} um from "
+                    f"the rounded surface, beyond twice the radius (a feature thinner than 2 r, or "
+                    "a corner sharper than 41 deg)")
         if len(_OPENED) >= 8:
             _OPENED.pop(next(iter(_OPENED)))
-        _OPENED[key] = (np.asarray(m.vert_properties, float)[:, :3], np.asarray(m.tri_verts, np.int64))
-    return _OPENED[key]
+        _OPENED[key] = mesh
+    return _OPENED[key].copy()
 
 
 def check_closed_mesh(mesh: trimesh.Trimesh, name: str = "model.mesh") -> None:
@@ -151,19 +167,7 @@ class ObjectModel:
         is refused, as the print would have lost it.
         """
         require(is_real(radius) and 0 < radius, name, radius, "must be a number > 0 (um)")
-        V, F = _opened(np.asarray(self.mesh.vertices, np.float32), np.asarray(self.mesh.faces, np.uint32),
-                       float(radius), name)
-        mesh = trimesh.Trimesh(vertices=V, faces=F, process=True)
-        if len(self.feature_points):
-            # a rounded corner keeps its virtual corner within r (sqrt(1 / sin^2(a/2) + 1) - 1)
-            # of the surface, a in-plane angle a: 0.73 r for a right angle, 2 r down to 41 deg;
-            # further off, the radius took a feature away (a tooth thinner than 2 r)
-            gap = np.abs(trimesh.proximity.ProximityQuery(mesh).signed_distance(self.feature_points))
-            k = int(np.argmax(gap))
-            require(gap[k] <= 2.0 * radius, name, radius,
-                    f"takes away the feature {self.feature_names[k]!r}: it lies {gap[k]:.3g} um from "
-                    f"the rounded surface, beyond twice the radius (a feature thinner than 2 r, or "
-                    "a corner sharper than 41 deg)")
+        mesh = _opened(self, float(radius), name)
         return ObjectModel(mesh=mesh, feature_names=list(self.feature_names),
                            feature_points=self.feature_points.copy(), symmetries=self.symmetries.copy(),
                            base_z=self.base_z, info=dict(self.info))

@@ -362,21 +362,27 @@ class Scenario:
         corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
         X = (np.einsum("fij,cj->fci", poses.R, corners) + poses.t[:, None, :]).reshape(-1, 3) \
             - np.repeat(np.c_[np.zeros((len(poses.interface_z), 2)), poses.interface_z], 8, axis=0)
-        if self.sample.substrate:
-            # the slide rides the object's pose: where [motion] lifts it above the chamber's
-            # level, debris must float clear of it
-            lo_z = float(self.model.base_z if self.model.base_z is not None else lo[2])
-            rise = float(np.max((poses.R @ np.array([0.0, 0.0, lo_z]) + poses.t)[:, 2] - poses.interface_z))
-            need = rise + sf.debris_radius_um + DEBRIS_GAP_UM
-            if sf.debris_min_height_um < need - 1e-9:
-                raise ConfigError("faults.sample.debris_min_height_um", sf.debris_min_height_um,
-                                  f"must be at least {need:.4g} um: the slide rises {rise:.4g} um with "
-                                  "the object's motion")
         cam, s = self.microscope.camera, self.microscope.um_per_px
         cu, cv = cam.center
         field = (-cu * s, (cam.width - 1 - cu) * s, -cv * s, (cam.height - 1 - cv) * s)
         rng = np.random.default_rng([self.seed, STREAM_DEBRIS])
-        return sf.debris_centres(rng, field, np.stack([X.min(0), X.max(0)]))
+        c = sf.debris_centres(rng, field, np.stack([X.min(0), X.max(0)]))
+        if self.sample.substrate and len(c):
+            # the slide rides the object's pose: where [motion] lifts or tilts it, every
+            # sphere must stay clear of its top plane in every frame
+            lo_z = float(self.model.base_z if self.model.base_z is not None else lo[2])
+            normal = poses.R[:, :, 2]                                   # (F, 3) the slide's normals
+            top = poses.R @ np.array([0.0, 0.0, lo_z]) + poses.t          # (F, 3) a point of its top
+            C = c[None, :, :] + np.stack([np.zeros_like(poses.interface_z)] * 2 + [poses.interface_z], 1)[:, None]
+            dist = np.einsum("fnk,fk->fn", C - top[:, None, :], normal)
+            f, k = np.unravel_index(int(np.argmin(dist)), dist.shape)
+            need = sf.debris_radius_um + DEBRIS_GAP_UM
+            if dist[f, k] < need - 1e-9:
+                raise ConfigError("faults.sample.debris_min_height_um", sf.debris_min_height_um,
+                                  f"too low: in frame {f} a sphere's centre is {dist[f, k]:.4g} um from the "
+                                  f"slide's top (at least {need:.4g} needed), which rises and tilts with the "
+                                  "object's [motion]")
+        return c
 
     def check_in_view(self, poses: FramePoses | None = None) -> None:
         """Error if the object's projected bounds leave the image in a frame."""
@@ -565,9 +571,9 @@ def _faults(table: dict | None) -> Faults:
 
 
 def _check_fault_scene(faults: Faults, sample, render) -> None:
-    """Refuse faults the scene cannot have: a slide's tilt without a slide; a tilted slide
-    or debris under the wave engine (its slices lie flat on the slide, it voxelises the
-    object alone)."""
+    """Refuse faults the scene cannot have: a slide's tilt without a slide; a tilted slide,
+    debris or layer striations under the wave engine (its slices lie flat on the slide, it
+    voxelises the object alone, its slices are as thick as the layers)."""
     sf = faults.sample
     require(not sf.slide_tilt_deg or sample.substrate, "faults.sample.slide_tilt_deg", sf.slide_tilt_deg,
             "tilts the slide, and this sample has none (sample.substrate = false): turn a trapped "
@@ -577,6 +583,11 @@ def _check_fault_scene(faults: Faults, sample, render) -> None:
             require(not getattr(sf, knob), f"faults.sample.{knob}", getattr(sf, knob),
                     "the wave engine does not image a tilted slide nor debris; render with "
                     "render.engine = 'ray'")
+        # its slices (simbench.wave's WaveSettings.dz_um) would alias the layers: at equal
+        # steps every slice centre falls on a layer's bulge
+        require(not faults.part.striated, "faults.part.striation_step_um", faults.part.striation_step_um,
+                "the wave engine's slices cannot resolve a print's layers; render with "
+                "render.engine = 'ray'")
 
 
 def scenario_from_dict(d: dict, base_dir: Path | None = None) -> Scenario:

@@ -1,7 +1,7 @@
 """The lamp and the camera of a scenario, frame by frame: an optical image to digital numbers.
 
 Both engines (the ray renderer and simbench.wave) expose their images here,
-so the lamp's flicker, drift and uneven field and the camera's hot pixels,
+so the lamp's flicker, drift, uneven field and field stop and the camera's hot pixels,
 row noise and gain drift (scenes.faults) act alike on either's frames. With
 every fault off this is :func:`simbench.imaging.camera_model` alone.
 """
@@ -32,7 +32,7 @@ class Exposure:
         self.scenario = scenario
         self.time_s = np.asarray(scenario.poses().time_s if time_s is None else time_s, dtype=float)
         cam, f = scenario.microscope.camera, scenario.faults
-        self.field = f.lamp.field(cam.width, cam.height)
+        self.field = f.lamp.field(scenario.microscope)
         self.dark = f.camera.dark_electrons(
             cam.width, cam.height, np.random.default_rng([scenario.seed, STREAM_HOT_PIXELS])) \
             if f.camera.hot_pixel_fraction else None

@@ -21,7 +21,7 @@ import importlib.util
 import json
 from pathlib import Path
 
-__all__ = ["FRAME_CODE", "code_fingerprint", "renderer_fingerprint", "process_renderer",
+__all__ = ["FRAME_CODE", "SCENE_CODE", "MESH_LIBRARIES", "code_fingerprint", "renderer_fingerprint", "process_renderer",
            "dataset_key"]
 
 #: the code that shapes a rendered frame or its ground truth: module -> the top-level
@@ -29,10 +29,9 @@ __all__ = ["FRAME_CODE", "code_fingerprint", "renderer_fingerprint", "process_re
 #: assignments and imports always count. The validation of a scenario file and the
 #: orchestration of a render (worker pools, resume, the CLI) do not shape frames:
 #: editing them keeps the caches.
-FRAME_CODE = {
-    "simbench.backend": None, "simbench.scene": None, "simbench.sensor": None,
-    "simbench.integrator": None, "simbench.imaging": None, "simbench.exposure": None,
-    "simbench.render": ("frame_seed", "frame_truth", "FrameRenderer"),
+#: the part of it in ``scenes`` (the object, the optics' description, the poses, the faults),
+#: which every engine shares (simbench.wave.dataset.WAVE_CODE has it too)
+SCENE_CODE = {
     "scenes.gear": None, "scenes.model": None, "scenes.camera": None, "scenes.geometry": None,
     "scenes.trajectory": None, "scenes.faults": None, "scenes.striations": None,
     # the scenario's classes, and the option checks the integrator reads its values through
@@ -40,6 +39,16 @@ FRAME_CODE = {
                         "_int_in", "_real_in", "_one_of", "_off_or_int_in", "_boolean"),
     "scenes.errors": ("is_int", "is_real", "real_in"),
 }
+FRAME_CODE = {
+    "simbench.backend": None, "simbench.scene": None, "simbench.sensor": None,
+    "simbench.integrator": None, "simbench.imaging": None, "simbench.exposure": None,
+    "simbench.render": ("frame_seed", "frame_truth", "FrameRenderer"),
+    **SCENE_CODE,
+}
+
+#: the libraries whose results shape the object's mesh (extrusion, triangulation, the
+#: slide's union, a printed part's rounding), recorded beside Mitsuba's and Dr.Jit's
+MESH_LIBRARIES = ("trimesh", "shapely", "manifold3d")
 
 
 def _strip_docstrings(tree: ast.AST) -> ast.AST:
@@ -99,7 +108,8 @@ def renderer_fingerprint(variant: str | None = None, code=None) -> dict:
     -------
     dict
         ``code`` (sha256 over the modules' code fingerprints, 16 hex digits),
-        ``mitsuba``, ``drjit`` (installed versions) and ``variant``.
+        ``mitsuba``, ``drjit`` (installed versions), ``variant`` and ``meshes`` (the
+        versions of :data:`MESH_LIBRARIES`).
     """
     if variant is None:
         from .backend import init
@@ -108,7 +118,8 @@ def renderer_fingerprint(variant: str | None = None, code=None) -> dict:
     for name, defs in (FRAME_CODE if code is None else code).items():
         h.update(f"{name}:{code_fingerprint(_module_source(name), defs)}\n".encode())
     return {"code": h.hexdigest()[:16], "mitsuba": _version("mitsuba"),
-            "drjit": _version("drjit"), "variant": str(variant)}
+            "drjit": _version("drjit"), "variant": str(variant),
+            "meshes": {lib: _version(lib) for lib in MESH_LIBRARIES}}
 
 
 _PROCESS: dict = {}

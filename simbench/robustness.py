@@ -131,7 +131,8 @@ def _perturbation(d, i: int) -> Perturbation:
         raise ConfigError(f"{where}.fixed", fixed, "must be a table of dotted scenario keys and numbers")
     for k, v in fixed.items():
         if "." not in k or k == knob:
-            raise ConfigError(f"{where}.fixed.{k}", v, "must be a dotted scenario key other than the knob")
+            raise ConfigError(f"{where}.fixed.{k}", v, "must be a dotted scenario key other than the knob, "
+                              'quoted in the table: fixed = {"faults.part.striation_step_um" = 0.2}')
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             raise ConfigError(f"{where}.fixed.{k}", v, "must be a number")
     return Perturbation(name=name, knob=knob, values=tuple(values), calibrated=cal, clean=float(clean),
@@ -179,6 +180,15 @@ def robustness_from_dict(d: dict, source: str = "") -> RobustnessSpec:
     if dup:
         raise ConfigError("perturbation.name", dup[0], "appears more than once")
     for i, p in enumerate(perts):
+        if p.fixed:
+            # the held knobs complete the varied one: alone they must leave each scene clean,
+            # or every change would be counted against the wrong cause
+            held = replace(p, knob=p.fixed[0][0], fixed=p.fixed[1:])
+            for s, s0 in zip(perturbed_suite(suite, held, p.fixed[0][1]).scenes, suite.scenes):
+                if scenario_from_spec(s.sequence).to_dict() != scenario_from_spec(s0.sequence).to_dict():
+                    raise ConfigError(f"perturbation[{i}].fixed", dict(p.fixed),
+                                      f"changes scene {s.name} on its own: hold only knobs that act "
+                                      f"with {p.knob}")
         for v in p.values:
             for s in perturbed_suite(suite, p, v).scenes:
                 try:

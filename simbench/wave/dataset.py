@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..provenance import SCENE_CODE
 from .stack import WaveSettings, wave_camera_frames, wave_frames
 
 __all__ = ["WAVE_CODE", "wave_renderer", "render_wave_dataset", "cached_wave_dataset", "wave_dataset_name",
@@ -26,10 +27,7 @@ __all__ = ["WAVE_CODE", "wave_renderer", "render_wave_dataset", "cached_wave_dat
 WAVE_CODE = {
     "simbench.wave.propagate": None, "simbench.wave.condenser": None, "simbench.wave.voxelise": None,
     "simbench.wave.multislice": None, "simbench.wave.stack": None, "simbench.imaging": ("camera_model",),
-    "simbench.exposure": None, "scenes.faults": None,
-    "simbench.render": ("frame_truth",), "scenes.gear": None, "scenes.model": None,
-    "scenes.camera": None, "scenes.geometry": None, "scenes.trajectory": None,
-    "scenes.scenario": ("RenderSettings", "SampleSettings", "FramePoses", "Scenario"),
+    "simbench.exposure": None, "simbench.render": ("frame_truth",), **SCENE_CODE,
 }
 
 

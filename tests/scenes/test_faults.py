@@ -38,15 +38,47 @@ def test_flicker_has_the_stated_relative_spread():
     assert np.mean(f) == pytest.approx(1.0, abs=4 * 0.04 / np.sqrt(20000))
 
 
+def _microscope(w, h, um_per_px=0.5):
+    from scenes.camera import Camera, Microscope, Optics
+    opt = Optics()
+    return Microscope(optics=opt, camera=Camera(width=w, height=h, pixel_pitch_um=um_per_px * opt.magnification))
+
+
 def test_vignetting_falls_to_the_stated_value_at_the_corners():
-    fld = LampFaults(vignetting_pct=20.0).field(41, 31)
+    fld = LampFaults(vignetting_pct=20.0).field(_microscope(41, 31))
     assert fld.shape == (31, 41)
     assert fld[15, 20] == pytest.approx(1.0, abs=1e-12)
     for r, c in ((0, 0), (0, 40), (30, 0), (30, 40)):
         assert fld[r, c] == pytest.approx(0.8, abs=1e-12)
     # along the row through the centre it falls monotonically outward
     assert np.all(np.diff(fld[15, 20:]) < 0)
-    assert LampFaults().field(41, 31) is None
+    assert LampFaults().field(_microscope(41, 31)) is None
+
+
+def test_the_field_stops_image_is_lit_inside_dark_outside_with_its_edge():
+    """A stop of radius 12 um centred 5 um towards +x and 2 um towards -y, edge 2 um: along
+    the row through its centre the field crosses 1/2 at x = 5 -+ 12 um and rises 10-90 %
+    over 2 um (interpolated on 0.25 um pixels: within 0.01 um, the erf's exact points),
+    1 at its centre, 0 far out (a stop towards +x lights the +x side: the pixels'
+    x = (u - c_u) s); with vignetting both multiply."""
+    m = _microscope(161, 121, um_per_px=0.25)
+    lamp = LampFaults(field_stop_radius_um=12.0, field_stop_x_um=5.0, field_stop_y_um=-2.0,
+                      field_stop_edge_um=2.0)
+    f = lamp.field(m)
+    cu, cv = m.camera.center
+    x = (np.arange(161) - cu) * 0.25
+    row = f[int(round(cv - 2.0 / 0.25))]
+    right, left = x > 5.0, x < 5.0
+    at = lambda level, side: np.interp(level, row[side][::-1] if side is right else row[side],  # noqa: E731
+                                       x[side][::-1] if side is right else x[side])
+    assert at(0.5, right) == pytest.approx(17.0, abs=0.01) and at(0.5, left) == pytest.approx(-7.0, abs=0.01)
+    assert at(0.1, right) - at(0.9, right) == pytest.approx(2.0, abs=0.01)
+    assert f.max() == pytest.approx(1.0, abs=1e-9) and f[:, 0].max() < 1e-6
+    both = LampFaults(vignetting_pct=20.0, field_stop_radius_um=12.0).field(m)
+    np.testing.assert_allclose(both, LampFaults(vignetting_pct=20.0).field(m) *
+                               LampFaults(field_stop_radius_um=12.0).stop(m), rtol=1e-12)
+    # its centre and edge without a stop are no fault
+    assert not LampFaults(field_stop_x_um=5.0, field_stop_edge_um=3.0).active
 
 
 def test_stage_without_faults_returns_the_command_bit_for_bit():

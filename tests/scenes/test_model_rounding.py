@@ -82,5 +82,11 @@ def test_a_radius_that_takes_a_feature_away_is_refused():
     with pytest.raises(ConfigError) as e:
         box(4.0, 1.0, 2.0).rounded(0.6, name="faults.part.edge_radius_um")
     assert e.value.field == "faults.part.edge_radius_um"
+    # without feature points to check: the core eroded away is refused, not returned as
+    # the lone ball its Minkowski sum would be
+    bare = ObjectModel(mesh=trimesh.creation.box(extents=(4.0, 1.0, 2.0)), feature_names=[],
+                       feature_points=np.zeros((0, 3)), base_z=-1.0)
+    with pytest.raises(ConfigError, match="pieces"):
+        bare.rounded(0.6)
     with pytest.raises(ConfigError):
         box(4.0, 3.0, 2.0).rounded(0.0)

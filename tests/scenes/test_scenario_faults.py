@@ -197,6 +197,8 @@ def test_knobs_without_effect_leave_the_scenario_as_it_was():
     the same scenario (its key) and no fault; the knobs that act are recorded."""
     plain = scenario_from_dict(base())
     for faults in ({"condenser": {"azimuth_deg": 30.0}}, {"sample": {"debris_radius_um": 2.0}},
+                   {"stage": {"creep_tau_s": 3.0}}, {"camera": {"hot_pixel_e": 500.0}},
+                   {"lamp": {"field_stop_x_um": 4.0}},
                    {"sample": {"slide_azimuth_deg": 10.0, "debris_index": 1.46}}):
         sc = scenario_from_dict(base(faults=faults))
         assert not sc.faults.active and sc.to_dict() == plain.to_dict(), faults
@@ -213,22 +215,34 @@ def test_faults_the_scene_cannot_have_are_refused():
         with pytest.raises(ConfigError) as e:
             scenario_from_dict(base(render={"engine": "wave"}, faults={"sample": {knob: value}}))
         assert e.value.field == f"faults.sample.{knob}"
+    with pytest.raises(ConfigError) as e:
+        scenario_from_dict(base(render={"engine": "wave"},
+                                faults={"part": {"striation_step_um": 0.2, "striation_depth_um": 0.1}}))
+    assert e.value.field == "faults.part.striation_step_um"
     # a cone too wide on its own names the aperture, not the tilt
     wide = base(optics={"magnification": 50.0, "na_objective": 0.5, "na_condenser": 0.4},
                 faults={"condenser": {"tilt_deg": 1.0, "aperture_error_pct": 30.0}})
     with pytest.raises(ConfigError) as e:
         scenario_from_dict(wide)
     assert e.value.field == "faults.condenser.aperture_error_pct"
-
-
-def test_debris_float_clear_of_a_slide_the_motion_lifts():
-    """With a slide fused to the object, [motion] z offsets lift the slide above the
-    chamber's level: the lowest debris must clear its highest rise."""
-    lifted = base(motion={"kind": "random6dof", "xy_um": 0.0, "z_um": 3.0, "tilt_deg": 0.0, "spin_deg": 0.0},
-                  faults={"sample": {"debris_count": 2, "debris_min_height_um": 1.5, "debris_max_height_um": 30.0}})
+    # optics whose own cone overflows, without a condenser fault, name the optics
     with pytest.raises(ConfigError) as e:
-        scenario_from_dict(lifted)
-    assert e.value.field == "faults.sample.debris_min_height_um"
+        scenario_from_dict(base(optics={"magnification": 50.0, "na_objective": 0.5, "na_condenser": 0.6}))
+    assert e.value.field == "optics.na_condenser"
+
+
+def test_debris_float_clear_of_a_slide_the_motion_lifts_or_tilts():
+    """With a slide fused to the object, [motion] lifts it above the chamber's level and
+    tilts it: every sphere must stay clear of its top plane in every frame."""
+    low = {"sample": {"debris_count": 2, "debris_min_height_um": 1.5, "debris_max_height_um": 3.0}}
+    for motion in ({"z_um": 3.0, "tilt_deg": 0.0}, {"z_um": 0.0, "tilt_deg": 5.0}):
+        with pytest.raises(ConfigError) as e:
+            scenario_from_dict(base(motion={"kind": "random6dof", "xy_um": 0.0, "spin_deg": 0.0, **motion},
+                                    faults=low))
+        assert e.value.field == "faults.sample.debris_min_height_um", motion
+    still = base(motion={"kind": "random6dof", "xy_um": 0.0, "spin_deg": 0.0, "z_um": 0.0, "tilt_deg": 0.0},
+                 faults=low)
+    assert len(scenario_from_dict(still).debris_centres()) == 2
 
 
 def test_a_part_with_rounded_edges_is_rounded_as_printed_then_shrinks():

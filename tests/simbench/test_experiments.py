@@ -124,7 +124,9 @@ def test_cli_bad_input_is_one_line_and_nonzero(tmp_path, capsys):
 def test_a_tracker_experiment_draws_what_the_tracker_recorded(tmp_path, monkeypatch):
     """Plumbing: the tracker's figures (fig8's contour, the contour offset's lookup stages)
     come from its own per-frame record, not from the figure code running its stages again:
-    with the contour extraction broken after tracking, the figures are still drawn."""
+    with the contour extraction broken after tracking, the figures are still drawn, with
+    the very contour and stages the tracker recorded."""
+    from simbench import plots
     E.EXPERIMENTS["tiny-tracker"] = E.Experiment(
         name="tiny-tracker", description="tiny tracker experiment", estimator="estimators.tracker:PaperTracker",
         calibration=E.merge_tables(E.EXPERIMENTS["orientation"].calibration, {"frames": 27, **SMALL}),
@@ -133,13 +135,24 @@ def test_a_tracker_experiment_draws_what_the_tracker_recorded(tmp_path, monkeypa
 
     def broken(*a, **k):
         raise AssertionError("the figure code extracted a contour again")
-    real_run = E.scored_run
+    real_run, results, drawn = E.scored_run, [], {}
 
     def run_then_break(*a, **k):
         out = real_run(*a, **k)
+        results.append(out[0])
         monkeypatch.setattr(pose, "extract_contour", broken)
         return out
+
+    def spy(name):
+        real = getattr(plots, name)
+
+        def draw(*a, **k):
+            drawn[name] = (a, k)
+            return real(*a, **k)
+        monkeypatch.setattr(plots, name, draw)
     monkeypatch.setattr(E, "scored_run", run_then_break)
+    spy("template_overlay_figure")
+    spy("contour_offset_figure")
     try:
         report = E.run_experiment("tiny-tracker", out=tmp_path / "results", cache=tmp_path / "cache",
                                   workers=1, progress=False)
@@ -147,3 +160,11 @@ def test_a_tracker_experiment_draws_what_the_tracker_recorded(tmp_path, monkeypa
         E.EXPERIMENTS.pop("tiny-tracker")
     text = report.read_text()
     assert (report.parent / "fig8_template.png").is_file() and "](fig8_template.png)" in text
+    result = results[0]
+    i0 = int(np.flatnonzero(np.isfinite(result.R).all(axis=(1, 2)))[0])
+    contour = drawn["template_overlay_figure"][0][2]
+    assert contour is not None and np.array_equal(contour, result.extra[i0]["contour"])
+    if "contour_offset_figure" in drawn:           # where the tracker calibrated its offset curve
+        stages = drawn["contour_offset_figure"][1]["seq_used_stage"]
+        want = [e.get("offset_stage", np.nan) if "contour_bias_px" in e else np.nan for e in result.extra]
+        np.testing.assert_array_equal(stages, want)

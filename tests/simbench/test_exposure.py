@@ -18,7 +18,7 @@ def scenario(frames=30, **faults):
                                "optics": {"magnification": 50.0}, "faults": faults})
 
 
-def expose(sc, i, noise=False, image=None, seed=0):
+def expose(sc, i=0, noise=False, image=None, seed=0):
     cam = sc.microscope.camera
     img = np.ones((cam.height, cam.width)) if image is None else image
     return Exposure(sc).digitise(i, img, 1.0, np.random.default_rng(seed), noise=noise).astype(float)
@@ -55,6 +55,23 @@ def test_drift_and_vignetting():
     # centre pixels (within 0.3 % of the half-diagonal) and the corners; 0.5 ADU of rounding
     assert a[119:121, 159:161].mean() == pytest.approx(bg, abs=0.5)
     assert a[0, 0] == pytest.approx(0.7 * bg, abs=0.5) and a[-1, -1] == pytest.approx(0.7 * bg, abs=0.5)
+
+
+def test_a_decentred_field_stop_darkens_one_side():
+    """A stop of radius 10 um centred 8 um towards -x: the pixels over 2 um inside its edge
+    read the background, those over 2 um outside it the camera's offset (no light), 0.5 ADU
+    of rounding; a stop that ignored its centre would light the +x side."""
+    sc = scenario(lamp={"field_stop_radius_um": 10.0, "field_stop_x_um": -8.0, "field_stop_edge_um": 0.5})
+    a = expose(sc)
+    m = sc.microscope
+    cu, cv = m.camera.center
+    x = (np.arange(m.camera.width) - cu) * m.um_per_px + 8.0
+    y = (np.arange(m.camera.height) - cv) * m.um_per_px
+    rho = np.hypot(x[None, :], y[:, None])
+    dark = camera_model(np.zeros((1, 1)), 1.0, m.camera, np.random.default_rng(0), noise=False)[0, 0]
+    assert (rho < 8.0).sum() > 100 and (rho > 12.0).sum() > 100
+    assert np.abs(a[rho < 8.0] - bg_adu(sc)).max() <= 0.5
+    assert np.abs(a[rho > 12.0] - dark).max() <= 0.5
 
 
 def test_hot_pixels_stand_out_by_their_dark_signal():

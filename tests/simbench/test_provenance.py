@@ -27,8 +27,9 @@ def test_code_fingerprint_ignores_comments_docstrings_and_layout_but_not_code():
 
 def test_renderer_fingerprint_follows_the_frame_shaping_code_and_the_versions(monkeypatch):
     a = P.renderer_fingerprint(variant="llvm_ad_mono")
-    assert set(a) == {"code", "mitsuba", "drjit", "variant"} and len(a["code"]) == 16
+    assert set(a) == {"code", "mitsuba", "drjit", "variant", "meshes"} and len(a["code"]) == 16
     assert a["mitsuba"] != "absent" and a["drjit"] != "absent"
+    assert set(a["meshes"]) == set(P.MESH_LIBRARIES) and "absent" not in a["meshes"].values()
     assert P.renderer_fingerprint(variant="llvm_ad_mono") == a          # stable
     assert P.renderer_fingerprint(variant="cuda_ad_mono")["code"] == a["code"]
     real = P._module_source
@@ -76,7 +77,7 @@ def test_dataset_key_changes_with_the_scenario_and_with_the_renderer():
     assert len(k) == 12 and P.dataset_key(sc, dict(r)) == k
     assert P.dataset_key(other, r) != k
     for field, value in (("code", "1" * 16), ("mitsuba", "3.9.2"), ("drjit", "1.6.0"),
-                         ("variant", "cuda_ad_mono")):
+                         ("variant", "cuda_ad_mono"), ("meshes", {"manifold3d": "4.0.1"})):
         assert P.dataset_key(sc, {**r, field: value}) != k, field
 
 

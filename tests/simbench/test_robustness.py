@@ -59,6 +59,8 @@ def test_a_perturbation_reaches_the_sequence_and_where_calibrated_the_scan(spec_
     ({"calibrated": "yes"}, "calibrated"),
     ({"fixed": {"faults.stage.gain_error_pct": 1.0}}, "fixed.faults.stage.gain_error_pct"),   # the knob
     ({"fixed": {"faults.stage.creep_um": "x"}}, "fixed.faults.stage.creep_um"),
+    ({"fixed": {"faults": {"stage": {"creep_pct": 1.0}}}}, "fixed.faults"),        # unquoted key
+    ({"fixed": {"faults.stage.creep_pct": 1.0}}, "fixed"),                 # acts on its own
     ({"colour": 1}, "colour")])
 def test_a_bad_perturbation_is_named_before_any_run(spec_dir, edit, field):
     d = {"name": "x", "suite": str(spec_dir / "tiny.toml"), "estimators": ["estimators.stack:StackEstimator"],
