@@ -503,15 +503,35 @@ class SampleFaults(_Group):
     debris_index : float
         Their refractive index (1.0-2.5; polystyrene 1.59, silica 1.46, a
         bubble 1.0); not the medium's.
+    visitor_speed_um_per_s : float
+        A second part, printed as the object was, floats into the field at
+        this speed (um/s, 0-200; 0: none) on a straight line: at the first
+        frame it lies just outside the field (its centre the field's
+        half-diagonal plus its own radius from the optical axis), on the
+        side ``visitor_azimuth_deg`` points to, and it moves towards the
+        opposite side. It rides the stage like debris; it keeps its
+        orientation.
+    visitor_azimuth_deg : float
+        The side it comes from (deg, -360 to 360, from +x towards +y).
+    visitor_miss_um : float
+        Its path's offset from the optical axis, to the left of its motion
+        (um, -1000 to 1000): the parts pass at that distance; a path that
+        would bring them within their radii plus DEBRIS_GAP_UM of each other
+        is refused where the heights overlap.
+    visitor_lift_um : float
+        Its base's height above the slide's top (um, 0-200; at least
+        DEBRIS_GAP_UM: a loose part does not touch the slide).
 
     Their centres come from the scenario's seed (:meth:`debris_centres`);
-    a dataset's manifest holds the scenario, so they are part of its truth.
+    a dataset's manifest holds the scenario, so they are part of its truth,
+    as the visitor's path (:meth:`visitor_path`) is.
     """
 
     GROUP = "sample"
     DEPENDS = {"slide_azimuth_deg": "slide_tilt_deg", "debris_radius_um": "debris_count",
                "debris_min_height_um": "debris_count", "debris_max_height_um": "debris_count",
-               "debris_index": "debris_count"}
+               "debris_index": "debris_count", "visitor_azimuth_deg": "visitor_speed_um_per_s",
+               "visitor_miss_um": "visitor_speed_um_per_s", "visitor_lift_um": "visitor_speed_um_per_s"}
     slide_tilt_deg: float = 0.0
     slide_azimuth_deg: float = 0.0
     debris_count: int = 0
@@ -519,6 +539,10 @@ class SampleFaults(_Group):
     debris_min_height_um: float = 15.0
     debris_max_height_um: float = 40.0
     debris_index: float = 1.59
+    visitor_speed_um_per_s: float = 0.0
+    visitor_azimuth_deg: float = 0.0
+    visitor_miss_um: float = 25.0
+    visitor_lift_um: float = 1.0
 
     def __post_init__(self):
         _number(self, "slide_tilt_deg", 0.0, 10.0)
@@ -537,6 +561,29 @@ class SampleFaults(_Group):
         require(not (self.debris_count and self.slide_tilt_deg), "faults.sample.debris_count", self.debris_count,
                 "debris over a tilted slide are not modelled (their heights are above a level slide): "
                 "set one of debris_count and slide_tilt_deg")
+        _number(self, "visitor_speed_um_per_s", 0.0, 200.0)
+        _number(self, "visitor_azimuth_deg", -360.0, 360.0)
+        _number(self, "visitor_miss_um", -1000.0, 1000.0)
+        _number(self, "visitor_lift_um", 0.0, 200.0)
+        if self.visitor_speed_um_per_s:
+            require(self.visitor_lift_um >= DEBRIS_GAP_UM, "faults.sample.visitor_lift_um", self.visitor_lift_um,
+                    f"must be at least {DEBRIS_GAP_UM:g} um: a loose part does not touch the slide")
+            for knob in ("slide_tilt_deg", "debris_count"):
+                require(not getattr(self, knob), "faults.sample.visitor_speed_um_per_s",
+                        self.visitor_speed_um_per_s, f"a visitor with {knob} is not modelled: set one")
+
+    def visitor_path(self, time_s, field_xy: tuple, radius_um: float) -> np.ndarray:
+        """(N, 2) lab x, y (um) of the visitor's axis at ``time_s``: from just outside the field
+        ``field_xy`` (x0, x1, y0, y1) on the azimuth's side (the half-diagonal plus
+        ``radius_um`` from the optical axis) straight across it at the speed, offset
+        ``visitor_miss_um`` to the left of its motion."""
+        a = np.radians(self.visitor_azimuth_deg)
+        side = np.array([np.cos(a), np.sin(a)])                # where it starts, seen from the axis
+        left = np.array([side[1], -side[0]])                   # left of its motion, -side
+        x0, x1, y0, y1 = field_xy
+        start = 0.5 * float(np.hypot(x1 - x0, y1 - y0)) + float(radius_um)
+        along = start - self.visitor_speed_um_per_s * np.asarray(time_s, float)
+        return along[:, None] * side[None, :] + self.visitor_miss_um * left[None, :]
 
     def debris_centres(self, rng: np.random.Generator, field_xy: tuple, keep_out: np.ndarray,
                        tries: int = 10_000) -> np.ndarray:

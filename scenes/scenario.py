@@ -384,6 +384,39 @@ class Scenario:
                                   "object's [motion]")
         return c
 
+    def visitor_path(self, poses: FramePoses | None = None) -> np.ndarray:
+        """(N, 3) per frame the visitor's base centre (``[faults.sample] visitor_*``): lab x, y
+        (um) and its height above the slide's top (in frame i at z = ``interface_z[i]`` +
+        that height); empty without one. The visitor is the printed part again, its base
+        centre at the model's (0, 0, base_z). Refuses a path that brings it within the two
+        parts' radii plus DEBRIS_GAP_UM of the object where their heights overlap."""
+        sf = self.faults.sample
+        if not sf.visitor_speed_um_per_s:
+            return np.zeros((0, 3))
+        if self.sample.substrate and self.motion:
+            raise ConfigError("faults.sample.visitor_speed_um_per_s", sf.visitor_speed_um_per_s,
+                              "a visitor over a slide that [motion] moves is not modelled")
+        poses = poses or self.poses()
+        cam, s = self.microscope.camera, self.microscope.um_per_px
+        cu, cv = cam.center
+        field = (-cu * s, (cam.width - 1 - cu) * s, -cv * s, (cam.height - 1 - cv) * s)
+        V = self.model.mesh.vertices
+        radius = float(np.hypot(V[:, 0], V[:, 1]).max())
+        xy = sf.visitor_path(poses.time_s, field, radius)
+        base = float(self.model.base_z if self.model.base_z is not None else V[:, 2].min())
+        lo = poses.interface_z + sf.visitor_lift_um                 # the visitor's base, world z
+        hi = lo + float(V[:, 2].max()) - base
+        W = np.einsum("fij,vj->fvi", poses.R, V[:: max(1, len(V) // 500)]) + poses.t[:, None, :]
+        overlap = (W[:, :, 2].min(1) < hi) & (W[:, :, 2].max(1) > lo)
+        gap = np.hypot(*(xy - poses.t[:, :2]).T) - 2.0 * radius
+        if np.any(overlap & (gap < DEBRIS_GAP_UM)):
+            f = int(np.flatnonzero(overlap & (gap < DEBRIS_GAP_UM))[0])
+            raise ConfigError("faults.sample.visitor_miss_um", sf.visitor_miss_um,
+                              f"brings the visitor within {gap[f]:.3g} um of the object in frame {f} "
+                              f"(at least {DEBRIS_GAP_UM:g} um between their {radius:.3g} um radii): pass "
+                              "further off, or lift it above the object (visitor_lift_um)")
+        return np.c_[xy, np.full(len(xy), sf.visitor_lift_um)]
+
     def check_in_view(self, poses: FramePoses | None = None) -> None:
         """Error if the object's projected bounds leave the image in a frame."""
         poses = poses or self.poses()
@@ -579,10 +612,10 @@ def _check_fault_scene(faults: Faults, sample, render) -> None:
             "tilts the slide, and this sample has none (sample.substrate = false): turn a trapped "
             "object with sample.orientation_deg")
     if render.engine == "wave":
-        for knob in ("slide_tilt_deg", "debris_count"):
+        for knob in ("slide_tilt_deg", "debris_count", "visitor_speed_um_per_s"):
             require(not getattr(sf, knob), f"faults.sample.{knob}", getattr(sf, knob),
-                    "the wave engine does not image a tilted slide nor debris; render with "
-                    "render.engine = 'ray'")
+                    "the wave engine does not image a tilted slide, debris nor a visitor; render "
+                    "with render.engine = 'ray'")
         # its slices (simbench.wave's WaveSettings.dz_um) would alias the layers: at equal
         # steps every slice centre falls on a layer's bulge
         require(not faults.part.striated, "faults.part.striation_step_um", faults.part.striation_step_um,
@@ -627,6 +660,7 @@ def scenario_from_dict(d: dict, base_dir: Path | None = None) -> Scenario:
     _check_fault_scene(faults, sample, render)
     sc.check_in_view(poses)
     sc.debris_centres(poses)  # that they fit
+    sc.visitor_path(poses)    # that it passes clear
     return sc
 
 

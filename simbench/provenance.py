@@ -42,7 +42,7 @@ SCENE_CODE = {
 FRAME_CODE = {
     "simbench.backend": None, "simbench.scene": None, "simbench.sensor": None,
     "simbench.integrator": None, "simbench.imaging": None, "simbench.exposure": None,
-    "simbench.render": ("frame_seed", "frame_truth", "FrameRenderer"),
+    "simbench.render": ("frame_seed", "frame_truth", "FrameRenderer", "_visitor_mesh"),
     **SCENE_CODE,
 }
 

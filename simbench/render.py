@@ -42,6 +42,15 @@ def frame_seed(seed: int, index: int, stream: int = STREAM_RENDER) -> int:
                & 0x7FFFFFFF)
 
 
+def _visitor_mesh(model):
+    """The visitor of ``[faults.sample]``: the printed part's mesh, its base centre (x = y = 0,
+    z = ``base_z``) at the origin."""
+    base = model.base_z if model.base_z is not None else float(model.mesh.bounds[0, 2])
+    mesh = model.mesh.copy()
+    mesh.apply_translation([0.0, 0.0, -float(base)])
+    return mesh
+
+
 def frame_truth(scenario: Scenario, poses, i: int):
     """Exact ground truth of frame ``i`` (a :class:`simbench.dataset.FrameTruth`)."""
     from .dataset import FrameTruth
@@ -80,7 +89,10 @@ class FrameRenderer:
                                         max_depth=rs.max_depth, integrator=rs.integrator,
                                         integrator_options=rs.integrator_options, condenser=cond,
                                         debris=(scenario.debris_centres(self.poses), scenario.faults.sample)
-                                        if scenario.faults.sample.debris_count else None)
+                                        if scenario.faults.sample.debris_count else None,
+                                        visitor=_visitor_mesh(scenario.model)
+                                        if scenario.faults.sample.visitor_speed_um_per_s else None)
+        self.visitor = scenario.visitor_path(self.poses)
         # the exposure is set on the true background (the true condenser's)
         self.background = background_radiance(opt, scenario.sample.substrate) if not cond.active else \
             background_radiance(cond.true_optics(opt), scenario.sample.substrate,
@@ -91,7 +103,8 @@ class FrameRenderer:
     def radiance(self, i: int, stream: int = STREAM_RENDER) -> np.ndarray:
         """Raw radiance of frame ``i`` (before the PSF), (H, W) float32."""
         p = self.poses
-        self.handle.set_frame(p.R[i], p.t[i], p.focal_z[i], interface_z=p.interface_z[i])
+        self.handle.set_frame(p.R[i], p.t[i], p.focal_z[i], interface_z=p.interface_z[i],
+                              visitor_at=self.visitor[i] if len(self.visitor) else None)
         return self.handle.render(frame_seed(self.scenario.seed, i, stream))
 
     def optical(self, radiance: np.ndarray) -> np.ndarray:

@@ -88,13 +88,14 @@ class SceneHandle:
     substrate: bool
     spp: int
     debris_vertices: np.ndarray | None = None   # (V, 3) heights above the slide's top
+    visitor_vertices: np.ndarray | None = None  # (V, 3) from its base centre
 
     @classmethod
     def build(cls, model, microscope, substrate: bool, spp: int, max_depth: int = 12,
               sampler: str = "stratified", extra_shapes: dict | None = None,
               condenser_fraction: float = 0.5, integrator: str = "path",
               integrator_options: dict | None = None, condenser=None,
-              debris=None) -> "SceneHandle":
+              debris=None, visitor=None) -> "SceneHandle":
         """Load the scene once.
 
         ``model`` may be None (empty field); ``extra_shapes`` adds Mitsuba
@@ -112,7 +113,9 @@ class SceneHandle:
         :meth:`scenes.scenario.Scenario.debris_centres` and the
         :class:`scenes.faults.SampleFaults` with their radius and index:
         dielectric spheres (icospheres of 2562 vertices, smooth normals) in
-        one mesh that :meth:`set_frame` moves with the stage.
+        one mesh that :meth:`set_frame` moves with the stage. ``visitor``
+        (optional): a second part's closed mesh (trimesh, its base centre at
+        the origin), of the object's resin, that :meth:`set_frame` places.
         """
         if integrator not in INTEGRATORS:
             raise ValueError(f"render.integrator = {integrator!r}: known: {', '.join(INTEGRATORS)}")
@@ -135,26 +138,24 @@ class SceneHandle:
             T = mi.ScalarTransform4f
             sd = {"type": "scene",
                   "integrator": {**options, "type": integrator, "max_depth": int(max_depth)}}
+            def dielectric(name, mesh, n_inside, smooth=False):
+                """A mesh shape of ``n_inside`` in the medium, written to the scene's folder."""
+                path = os.path.join(tmp, f"{name}.ply")
+                mesh.export(path)
+                sd[name] = {"type": "ply", "filename": path, "face_normals": not smooth,
+                            "bsdf": {"type": "dielectric", "int_ior": float(n_inside),
+                                     "ext_ior": float(opt.n_medium)}}
+                return np.asarray(mesh.vertices, dtype=np.float64)
+
             if body is not None:
-                path = os.path.join(tmp, "body.ply")
-                body.export(path)
-                sd["body"] = {
-                    "type": "ply", "filename": path, "face_normals": True,
-                    "bsdf": {"type": "dielectric", "int_ior": float(opt.n_object),
-                             "ext_ior": float(opt.n_medium)},
-                }
+                dielectric("body", body, opt.n_object)
             debris_v = None
             if debris is not None and len(debris[0]):
                 centres, sample = debris
                 ball = trimesh.creation.icosphere(subdivisions=4, radius=float(sample.debris_radius_um))
                 parts = [trimesh.Trimesh(ball.vertices + c, ball.faces, process=False) for c in centres]
-                cloud = trimesh.util.concatenate(parts)
-                path = os.path.join(tmp, "debris.ply")
-                cloud.export(path)
-                debris_v = np.asarray(cloud.vertices, dtype=np.float64)
-                sd["debris"] = {"type": "ply", "filename": path, "face_normals": False,
-                                "bsdf": {"type": "dielectric", "int_ior": float(sample.debris_index),
-                                         "ext_ior": float(opt.n_medium)}}
+                debris_v = dielectric("debris", trimesh.util.concatenate(parts), sample.debris_index, smooth=True)
+            visitor_v = None if visitor is None else dielectric("visitor", visitor, opt.n_object)
             sd.update(extra_shapes or {})
             if condenser is not None and condenser.tilt_deg:
                 # the disk's centre along the tilted axis, its face (local +z) to the origin
@@ -168,7 +169,9 @@ class SceneHandle:
                     "type": "disk", "to_world": place,
                     "emitter": {"type": "area", "radiance": {"type": "uniform", "value": 1.0}},
                 }
-            scene = mi.load_dict(sd)
+            # the parser merges meshes of one material into one shape: the visitor (the
+            # object's resin) must stay its own to be moved on its own
+            scene = mi.load_dict(sd, optimize=visitor is None)
         sdict = _sensor.sensor_dict(microscope, substrate, condenser_fraction=condenser_fraction)
         sdict["sampler"] = {"type": _sampler_for(sampler, int(spp)), "sample_count": int(spp)}
         sensor = mi.load_dict(sdict)
@@ -176,16 +179,20 @@ class SceneHandle:
         return cls(scene=scene, sensor=sensor, params=params,
                    body_vertices=None if body is None else np.asarray(body.vertices, dtype=np.float64),
                    base_z=base,
-                   substrate=substrate, spp=int(spp), debris_vertices=debris_v)
+                   substrate=substrate, spp=int(spp), debris_vertices=debris_v, visitor_vertices=visitor_v)
 
     def set_frame(self, R: np.ndarray, t: np.ndarray, focal_z: float,
-                  start_z: float | None = None, interface_z: float | None = None) -> None:
+                  start_z: float | None = None, interface_z: float | None = None,
+                  visitor_at=None) -> None:
         """Pose the body and move the focal plane (no reload, no recompilation).
 
         ``start_z`` overrides where rays start without a substrate (below
         every shape; by default 1 um below the body). ``interface_z`` (the
         slide's top in this frame, :attr:`scenes.scenario.FramePoses.interface_z`)
         places the debris, which ride the stage; required where there are any.
+        ``visitor_at`` (x, y, height above the slide's top; a row of
+        :meth:`scenes.scenario.Scenario.visitor_path`) places the visitor's
+        base centre; required where there is one.
         """
         R = np.asarray(R, float)
         t = np.asarray(t, float)
@@ -198,13 +205,20 @@ class SceneHandle:
             D = self.debris_vertices + np.array([0.0, 0.0, float(interface_z)])
             self.params["debris.vertex_positions"] = mi.Float(D.astype(np.float32).ravel())
             low = float(D[:, 2].min())
+        if self.visitor_vertices is not None:
+            if visitor_at is None or interface_z is None:
+                raise ValueError("set_frame: visitor_at and interface_z are required where the scene has a visitor")
+            x, y, h = (float(v) for v in visitor_at)
+            P = self.visitor_vertices + np.array([x, y, float(interface_z) + h])
+            self.params["visitor.vertex_positions"] = mi.Float(P.astype(np.float32).ravel())
+            low = min(low, float(P[:, 2].min()))
         if self.body_vertices is not None:
             V = self.body_vertices @ R.T + t
             self.params["body.vertex_positions"] = mi.Float(V.astype(np.float32).ravel())
             self.params.update()
             start = min(float(V[:, 2].min()), low) - 1.0
         else:
-            if self.debris_vertices is not None:
+            if self.debris_vertices is not None or self.visitor_vertices is not None:
                 self.params.update()
             start = float(min(focal_z, point[2], low)) - 1.0
         self.sensor.set_frame(focal_z, point, normal, start if start_z is None else start_z)

@@ -271,3 +271,38 @@ def test_a_striated_part_stands_in_the_world_and_the_cad_stays_smooth():
         scenario_from_dict(base(faults={"part": {"striation_step_um": 0.25, "striation_depth_um": 0.1,
                                                  "edge_radius_um": 0.2}}))
     assert e.value.field == "faults.part.striation_step_um"
+
+
+def test_a_visitor_enters_the_field_from_its_side_at_its_speed():
+    """visitor_*: at the first frame the second part lies just outside the field on the
+    azimuth's side (its centre the field's half-diagonal plus its radius from the axis),
+    then it moves straight towards the opposite side at the speed, its path offset by
+    visitor_miss_um to the left of its motion; exact geometry (1e-9)."""
+    sc = scenario_from_dict(base(faults={"sample": {"visitor_speed_um_per_s": 8.0, "visitor_azimuth_deg": 90.0,
+                                                    "visitor_miss_um": 22.0, "visitor_lift_um": 2.0}}))
+    p = sc.poses()
+    path = sc.visitor_path(p)
+    m, cam = sc.microscope, sc.microscope.camera
+    half = 0.5 * np.hypot((cam.width - 1) * m.um_per_px, (cam.height - 1) * m.um_per_px)
+    radius = np.hypot(*sc.model.mesh.vertices[:, :2].T).max()
+    # it comes from +y (azimuth 90 deg) and moves towards -y; its left is then +x
+    np.testing.assert_allclose(path[0], [22.0, half + radius, 2.0], atol=1e-9)
+    np.testing.assert_allclose(np.diff(path[:, 1]), -8.0 * np.diff(p.time_s), atol=1e-9)
+    np.testing.assert_allclose(path[:, 0], 22.0, atol=1e-9)
+    assert sc.to_dict()["faults"]["sample"]["visitor_miss_um"] == 22.0
+
+
+def test_a_visitor_that_would_hit_the_object_or_cannot_be_imaged_is_refused():
+    def parse(sample=None, **kw):
+        return scenario_from_dict(base(faults={"sample": {"visitor_speed_um_per_s": 8.0, **(sample or {})}}, **kw))
+    for sample, field in (({"visitor_miss_um": 10.0}, "faults.sample.visitor_miss_um"),      # radii 9 + 9
+                          ({"visitor_lift_um": 0.1}, "faults.sample.visitor_lift_um"),
+                          ({"debris_count": 3}, "faults.sample.visitor_speed_um_per_s")):
+        with pytest.raises(ConfigError) as e:
+            parse(sample)
+        assert e.value.field == field, sample
+    assert len(parse({"visitor_miss_um": 10.0, "visitor_lift_um": 12.0}).visitor_path()) == 41  # over it
+    with pytest.raises(ConfigError) as e:
+        parse(render={"engine": "wave"})
+    assert e.value.field == "faults.sample.visitor_speed_um_per_s"
+    assert not scenario_from_dict(base(faults={"sample": {"visitor_azimuth_deg": 30.0}})).faults.active

@@ -164,3 +164,40 @@ def test_a_printed_parts_edges_change_the_image_only_near_the_outline(part):
     assert diff[dist <= 10].sum() >= 0.999 * diff.sum(), diff[dist <= 10].sum() / diff.sum()
     assert diff[sil & (dist > 4)].sum() < 0.01 * diff.sum()
     assert diff.max() > 0.1 * a.background
+
+
+def test_a_visitor_is_rendered_where_its_path_puts_it():
+    """A second gear entering from +x at 100 um/s, 25 um to the side of the object: in
+    frames 4 and 5 the image's change from the same frames without it is centred on its
+    path's projected centre (within 1.5 px: the light between the two parts, which each
+    bends, pulls the centroid towards the object) and moves between them by the speed
+    over a frame, 10 um = 20.3 px (within 1.5 px; 21.3 rendered); a speed off by 20 %
+    or a flipped side misses by 4 px or by the field. Its base floats 1 um (the default
+    lift) above the frame's slide (its float32 vertices within 1e-3 um)."""
+    from simbench.render import FrameRenderer
+    d = {"name": "tiny-visitor", "seed": 4, "frames": 6, "fps": 10.0,
+         "camera": {"width": 200, "height": 160}, "optics": {"magnification": 15.0},
+         "stage": {"kind": "ramp", "start": 0.0, "end": 0.0, "duration_s": 0.6},
+         "render": {"spp": 16, "camera_noise": False, "integrator": "brightfield"}}
+    sc = scenario_from_dict({**d, "faults": {"sample": {"visitor_speed_um_per_s": 100.0, "visitor_miss_um": 25.0}}})
+    m = sc.microscope
+    cu, cv = m.camera.center
+    path = sc.visitor_path()
+    a, b = FrameRenderer(sc), FrameRenderer(scenario_from_dict(d))
+    centres = []
+    for i in (4, 5):
+        diff = np.abs(a.radiance(i) - b.radiance(i))
+        P = np.asarray(a.handle.params["visitor.vertex_positions"], float).reshape(-1, 3)
+        assert P[:, 2].min() == pytest.approx(sc.poses().interface_z[i] + 1.0, abs=1e-3)
+        u0, v0 = path[i, 0] / m.um_per_px + cu, path[i, 1] / m.um_per_px + cv
+        rows = slice(max(int(v0) - 25, 0), min(int(v0) + 26, diff.shape[0]))
+        cols = slice(max(int(u0) - 25, 0), min(int(u0) + 26, diff.shape[1]))
+        win = diff[rows, cols]
+        assert win.max() > 0.2 * a.background                   # it is seen
+        vv, uu = np.mgrid[rows, cols]
+        win = np.where(win > 0.5 * win.max(), win, 0.0)
+        uc, vc = (win * uu).sum() / win.sum(), (win * vv).sum() / win.sum()
+        assert abs(uc - u0) < 1.5 and abs(vc - v0) < 1.5, (i, uc, vc, u0, v0)
+        centres.append((uc, vc))
+    assert centres[0][0] - centres[1][0] == pytest.approx(10.0 / m.um_per_px, abs=1.5)
+    assert abs(centres[0][1] - centres[1][1]) < 0.5
