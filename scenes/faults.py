@@ -515,9 +515,9 @@ class SampleFaults(_Group):
         The side it comes from (deg, -360 to 360, from +x towards +y).
     visitor_miss_um : float
         Its path's offset from the optical axis, to the left of its motion
-        (um, -1000 to 1000): the parts pass at that distance; a path that
-        would bring them within their radii plus DEBRIS_GAP_UM of each other
-        is refused where the heights overlap.
+        seen from above (+z towards the objective; in the image, v down, the
+        right): um, -1000 to 1000. A path on which it would come within
+        DEBRIS_GAP_UM of the object is refused.
     visitor_lift_um : float
         Its base's height above the slide's top (um, 0-200; at least
         DEBRIS_GAP_UM: a loose part does not touch the slide).

@@ -386,10 +386,12 @@ class Scenario:
 
     def visitor_path(self, poses: FramePoses | None = None) -> np.ndarray:
         """(N, 3) per frame the visitor's base centre (``[faults.sample] visitor_*``): lab x, y
-        (um) and its height above the slide's top (in frame i at z = ``interface_z[i]`` +
-        that height); empty without one. The visitor is the printed part again, its base
-        centre at the model's (0, 0, base_z). Refuses a path that brings it within the two
-        parts' radii plus DEBRIS_GAP_UM of the object where their heights overlap."""
+        (um) and its base's height above ``interface_z[i]``; empty without one. The visitor
+        is the printed part again, level, its base centre at the model's (0, 0, base_z).
+        Over a slide (which turns with the object's pose) its lowest point floats
+        ``visitor_lift_um`` above the highest point of the slide under it. Refuses a path
+        on which, over any frame's step, it would come within DEBRIS_GAP_UM of the posed
+        object in their common heights (its reach about its axis, its radius)."""
         sf = self.faults.sample
         if not sf.visitor_speed_um_per_s:
             return np.zeros((0, 3))
@@ -400,22 +402,34 @@ class Scenario:
         cam, s = self.microscope.camera, self.microscope.um_per_px
         cu, cv = cam.center
         field = (-cu * s, (cam.width - 1 - cu) * s, -cv * s, (cam.height - 1 - cv) * s)
-        V = self.model.mesh.vertices
-        radius = float(np.hypot(V[:, 0], V[:, 1]).max())
-        xy = sf.visitor_path(poses.time_s, field, radius)
+        V = np.asarray(self.model.mesh.vertices, float)
         base = float(self.model.base_z if self.model.base_z is not None else V[:, 2].min())
-        lo = poses.interface_z + sf.visitor_lift_um                 # the visitor's base, world z
-        hi = lo + float(V[:, 2].max()) - base
-        W = np.einsum("fij,vj->fvi", poses.R, V[:: max(1, len(V) // 500)]) + poses.t[:, None, :]
-        overlap = (W[:, :, 2].min(1) < hi) & (W[:, :, 2].max(1) > lo)
-        gap = np.hypot(*(xy - poses.t[:, :2]).T) - 2.0 * radius
-        if np.any(overlap & (gap < DEBRIS_GAP_UM)):
-            f = int(np.flatnonzero(overlap & (gap < DEBRIS_GAP_UM))[0])
-            raise ConfigError("faults.sample.visitor_miss_um", sf.visitor_miss_um,
-                              f"brings the visitor within {gap[f]:.3g} um of the object in frame {f} "
-                              f"(at least {DEBRIS_GAP_UM:g} um between their {radius:.3g} um radii): pass "
-                              "further off, or lift it above the object (visitor_lift_um)")
-        return np.c_[xy, np.full(len(xy), sf.visitor_lift_um)]
+        radius = float(np.hypot(V[:, 0], V[:, 1]).max())
+        height = float(V[:, 2].max()) - base
+        xy = sf.visitor_path(poses.time_s, field, radius)
+        lift = np.full(len(xy), sf.visitor_lift_um)
+        if self.sample.substrate:
+            n = poses.R[:, :, 2]                                           # the slide's normals
+            top = poses.R @ np.array([0.0, 0.0, base]) + poses.t           # a point of its top
+            under = top[:, 2] - ((xy - top[:, :2]) * n[:, :2]).sum(1) / n[:, 2]
+            lift = under - poses.interface_z + radius * np.hypot(n[:, 0], n[:, 1]) / n[:, 2] + sf.visitor_lift_um
+        lo = poses.interface_z + lift
+        for i in range(len(xy)):
+            a, b = xy[i], xy[min(i + 1, len(xy) - 1)]                      # its step over this frame
+            for k in {i, min(i + 1, len(xy) - 1)}:                       # the object at both ends
+                W = V @ poses.R[k].T + poses.t[k]
+                P = W[(W[:, 2] > lo[i]) & (W[:, 2] < lo[i] + height), :2]
+                if not len(P):
+                    continue
+                ab = b - a
+                u = np.clip(((P - a) @ ab) / max(float(ab @ ab), 1e-300), 0.0, 1.0)
+                gap = float(np.hypot(*(P - (a + u[:, None] * ab)).T).min()) - radius
+                if gap < DEBRIS_GAP_UM:
+                    raise ConfigError("faults.sample.visitor_miss_um", sf.visitor_miss_um,
+                                      f"brings the visitor within {gap:.3g} um of the object between "
+                                      f"frames {i} and {i + 1} (at least {DEBRIS_GAP_UM:g} um): pass "
+                                      "further off, or lift it above the object (visitor_lift_um)")
+        return np.c_[xy, lift]
 
     def check_in_view(self, poses: FramePoses | None = None) -> None:
         """Error if the object's projected bounds leave the image in a frame."""
@@ -661,6 +675,11 @@ def scenario_from_dict(d: dict, base_dir: Path | None = None) -> Scenario:
     sc.check_in_view(poses)
     sc.debris_centres(poses)  # that they fit
     sc.visitor_path(poses)    # that it passes clear
+    lamp = faults.lamp
+    require(not lamp.field_stop_radius_um or float(lamp.stop(sc.microscope).max()) >= 0.5,
+            "faults.lamp.field_stop_radius_um", lamp.field_stop_radius_um,
+            f"with its centre at ({lamp.field_stop_x_um:g}, {lamp.field_stop_y_um:g}) um the stop leaves "
+            "every pixel in the dark")
     return sc
 
 

@@ -306,3 +306,45 @@ def test_a_visitor_that_would_hit_the_object_or_cannot_be_imaged_is_refused():
         parse(render={"engine": "wave"})
     assert e.value.field == "faults.sample.visitor_speed_um_per_s"
     assert not scenario_from_dict(base(faults={"sample": {"visitor_azimuth_deg": 30.0}})).faults.active
+
+
+def test_a_visitor_floats_clear_of_a_tilted_slide_and_of_a_turned_object():
+    """Over a slide that turns with the object (a tilted gear on it), the level visitor's
+    lowest point stays the lift above the slide's top under it in every frame (exact
+    geometry, 1e-9); a path that clears the untilted object but not the turned one, or
+    that jumps through it between two frames, is refused; so is a slide that [motion]
+    moves."""
+    v = {"visitor_speed_um_per_s": 10.0, "visitor_azimuth_deg": 90.0, "visitor_miss_um": 21.0,
+         "visitor_lift_um": 0.5}
+    sc = scenario_from_dict(base(sample={"orientation_deg": [0.0, 4.0, 3.0]}, faults={"sample": v}))
+    p, path = sc.poses(), sc.visitor_path()
+    V = sc.model.mesh.vertices
+    vis = V - [0.0, 0.0, sc.model.base_z]
+    for i in (0, 20, 40):
+        n = p.R[i][:, 2]
+        top = p.R[i] @ [0.0, 0.0, sc.model.base_z] + p.t[i]
+        X = vis + [path[i, 0], path[i, 1], p.interface_z[i] + path[i, 2]]
+        assert ((X - top) @ n).min() >= 0.5 * n[2] - 1e-9            # its lowest point, along z
+        assert ((X - top) @ n).min() <= 0.5 + 1e-6
+    trapped = {"substrate": False, "orientation_deg": [0.0, 0.0, 30.0]}
+    with pytest.raises(ConfigError) as e:          # clears 9 + 9 um, not the turned gear's reach
+        scenario_from_dict(base(sample=trapped, faults={"sample": {**v, "visitor_miss_um": 18.25,
+                                                                   "visitor_azimuth_deg": 0.0}}))
+    assert e.value.field == "faults.sample.visitor_miss_um"
+    with pytest.raises(ConfigError) as e:          # 200 um per frame: straight through it
+        scenario_from_dict(base(fps=1.0, frames=3, stage={"kind": "ramp", "start": 0.0, "end": 0.0,
+                                                          "duration_s": 3.0},
+                                faults={"sample": {**v, "visitor_speed_um_per_s": 200.0, "visitor_miss_um": 5.0,
+                                                   "visitor_lift_um": 1.0}}))
+    assert e.value.field == "faults.sample.visitor_miss_um"
+    with pytest.raises(ConfigError) as e:
+        scenario_from_dict(base(motion={"kind": "random6dof", "xy_um": 0.0, "z_um": 1.0, "tilt_deg": 0.0,
+                                        "spin_deg": 0.0}, faults={"sample": v}))
+    assert e.value.field == "faults.sample.visitor_speed_um_per_s"
+
+
+def test_a_field_stop_that_leaves_the_field_dark_is_refused():
+    with pytest.raises(ConfigError) as e:
+        scenario_from_dict(base(faults={"lamp": {"field_stop_radius_um": 1.0, "field_stop_x_um": 1000.0}}))
+    assert e.value.field == "faults.lamp.field_stop_radius_um"
+    assert scenario_from_dict(base(faults={"lamp": {"field_stop_radius_um": 5.0}})).faults.lamp.active
