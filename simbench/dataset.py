@@ -716,14 +716,18 @@ class DatasetWriter:
                 raise
             self._journal_tail_checked = True
 
-    def valid_frames(self) -> set[int]:
+    def valid_frames(self, from_disk: bool = False) -> set[int]:
         """Frames whose every file exists and matches its recorded sha256.
 
         A recorded frame that fails the check is logged (warning) and left out,
         so the caller renders it again. Frames whose files exist but that have
         no record (a crash before the record was appended) are left out
-        silently.
+        silently. ``from_disk``: read the records from the manifest and the
+        journal again first, as a resume will (an interrupt can land after a
+        record reached the journal and before this writer noted it).
         """
+        if from_disk:
+            self._records = _records(self.root, self.manifest)
         valid = set()
         for idx, rec in sorted(self._records.items()):
             if not 0 <= idx < self.n_frames:

@@ -470,7 +470,7 @@ def render_dataset(scenario: Scenario, out_dir: str | Path, workers: int | None 
         # the frames written so far are in the journal, checksummed: a rerun resumes
         from .interrupt import Stopped
         bar.close()
-        raise Stopped(f"stopped after {len(writer.valid_frames())} of {scenario.frames} frames "
+        raise Stopped(f"stopped after {len(writer.valid_frames(from_disk=True))} of {scenario.frames} frames "
                       f"of {scenario.name} ({out_dir}); rerun the same command to resume") from None
     finally:
         bar.close()

@@ -165,6 +165,20 @@ def test_resume_after_writer_recreated(tmp_path, model, microscope):
     assert ds.verify() == [] and len(ds.manifest["sessions"]) == 2
 
 
+def test_valid_frames_from_disk_sees_a_record_this_writer_has_not_noted(tmp_path, model, microscope):
+    """An interrupt can land after a frame's record reached the journal and before the
+    writer noted it: the count a stopped render reports is read from disk, as the resume
+    reads it (here another writer on the same folder stands in for the lost note)."""
+    root = tmp_path / "ds"
+    write_all(root, model, microscope, frames=[0])
+    w = DatasetWriter(root, manifest(), microscope, model)
+    other = DatasetWriter(root, manifest(), microscope, model)
+    truth, adu, _ = make_frame(2, model, microscope)
+    other.write_frame(truth, adu)
+    assert w.valid_frames() == {0}                     # its own note, stale
+    assert w.valid_frames(from_disk=True) == {0, 2}    # what a resume will reuse
+
+
 _CHILD = textwrap.dedent("""
     import os, signal, sys
     sys.path.insert(0, {testdir!r})
