@@ -27,6 +27,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from .camera import pixel_to_world_xy
 from .errors import ConfigError, is_int, real_in, require
 from .geometry import axis_angle_to_matrix
 
@@ -230,11 +231,10 @@ class LampFaults(_Group):
         its centre, sigma = edge / 2.5631 (an erf edge's 10-90 % width is 2.5631 sigma)."""
         from scipy.special import erfc
 
-        cam, s = microscope.camera, microscope.um_per_px
-        cu, cv = cam.center
-        x = (np.arange(cam.width) - cu) * s - self.field_stop_x_um
-        y = (np.arange(cam.height) - cv) * s - self.field_stop_y_um
-        rho = np.hypot(x[None, :], y[:, None])
+        cam = microscope.camera
+        v, u = np.mgrid[0:cam.height, 0:cam.width]
+        xy = pixel_to_world_xy(np.stack([u, v], axis=-1), microscope)
+        rho = np.hypot(xy[..., 0] - self.field_stop_x_um, xy[..., 1] - self.field_stop_y_um)
         sigma = self.field_stop_edge_um / 2.5631031310892007
         return 0.5 * erfc((rho - self.field_stop_radius_um) / (np.sqrt(2.0) * sigma))
 

@@ -46,7 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .camera import Camera, Microscope, Optics, project
+from .camera import Camera, Microscope, Optics, pixel_to_world_xy, project
 from .errors import ConfigError, collect, is_int, is_real, raise_all, real_in, require
 from .faults import DEBRIS_GAP_UM, FAULT_GROUPS, STREAM_DEBRIS, STREAM_STAGE, Faults
 from .gear import GearSpec, build_gear
@@ -362,17 +362,12 @@ class Scenario:
         corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
         X = (np.einsum("fij,cj->fci", poses.R, corners) + poses.t[:, None, :]).reshape(-1, 3) \
             - np.repeat(np.c_[np.zeros((len(poses.interface_z), 2)), poses.interface_z], 8, axis=0)
-        cam, s = self.microscope.camera, self.microscope.um_per_px
-        cu, cv = cam.center
-        field = (-cu * s, (cam.width - 1 - cu) * s, -cv * s, (cam.height - 1 - cv) * s)
         rng = np.random.default_rng([self.seed, STREAM_DEBRIS])
-        c = sf.debris_centres(rng, field, np.stack([X.min(0), X.max(0)]))
+        c = sf.debris_centres(rng, self.field_xy(), np.stack([X.min(0), X.max(0)]))
         if self.sample.substrate and len(c):
             # the slide rides the object's pose: where [motion] lifts or tilts it, every
             # sphere must stay clear of its top plane in every frame
-            lo_z = float(self.model.base_z if self.model.base_z is not None else lo[2])
-            normal = poses.R[:, :, 2]                                   # (F, 3) the slide's normals
-            top = poses.R @ np.array([0.0, 0.0, lo_z]) + poses.t          # (F, 3) a point of its top
+            normal, top = self._slide_planes(poses)
             C = c[None, :, :] + np.stack([np.zeros_like(poses.interface_z)] * 2 + [poses.interface_z], 1)[:, None]
             dist = np.einsum("fnk,fk->fn", C - top[:, None, :], normal)
             f, k = np.unravel_index(int(np.argmin(dist)), dist.shape)
@@ -399,25 +394,21 @@ class Scenario:
             raise ConfigError("faults.sample.visitor_speed_um_per_s", sf.visitor_speed_um_per_s,
                               "a visitor over a slide that [motion] moves is not modelled")
         poses = poses or self.poses()
-        cam, s = self.microscope.camera, self.microscope.um_per_px
-        cu, cv = cam.center
-        field = (-cu * s, (cam.width - 1 - cu) * s, -cv * s, (cam.height - 1 - cv) * s)
         V = np.asarray(self.model.mesh.vertices, float)
-        base = float(self.model.base_z if self.model.base_z is not None else V[:, 2].min())
         radius = float(np.hypot(V[:, 0], V[:, 1]).max())
-        height = float(V[:, 2].max()) - base
-        xy = sf.visitor_path(poses.time_s, field, radius)
+        height = float(V[:, 2].max()) - self._base_plane_z()
+        xy = sf.visitor_path(poses.time_s, self.field_xy(), radius)
         lift = np.full(len(xy), sf.visitor_lift_um)
         if self.sample.substrate:
-            n = poses.R[:, :, 2]                                           # the slide's normals
-            top = poses.R @ np.array([0.0, 0.0, base]) + poses.t           # a point of its top
+            n, top = self._slide_planes(poses)
             under = top[:, 2] - ((xy - top[:, :2]) * n[:, :2]).sum(1) / n[:, 2]
             lift = under - poses.interface_z + radius * np.hypot(n[:, 0], n[:, 1]) / n[:, 2] + sf.visitor_lift_um
         lo = poses.interface_z + lift
-        for i in range(len(xy)):
-            a, b = xy[i], xy[min(i + 1, len(xy) - 1)]                      # its step over this frame
-            for k in {i, min(i + 1, len(xy) - 1)}:                       # the object at both ends
-                W = V @ poses.R[k].T + poses.t[k]
+        last = len(xy) - 1
+        for k in range(len(xy)):
+            W = V @ poses.R[k].T + poses.t[k]                              # the object in frame k
+            for i in sorted({max(k - 1, 0), k}):                           # the steps it ends and starts
+                a, b = xy[i], xy[min(i + 1, last)]
                 P = W[(W[:, 2] > lo[i]) & (W[:, 2] < lo[i] + height), :2]
                 if not len(P):
                     continue
@@ -430,6 +421,22 @@ class Scenario:
                                       f"frames {i} and {i + 1} (at least {DEBRIS_GAP_UM:g} um): pass "
                                       "further off, or lift it above the object (visitor_lift_um)")
         return np.c_[xy, lift]
+
+    def field_xy(self) -> tuple[float, float, float, float]:
+        """(x0, x1, y0, y1) lab x, y (um) of the camera's first and last pixel centres."""
+        cam = self.microscope.camera
+        (x0, y0), (x1, y1) = pixel_to_world_xy(np.array([[0.0, 0.0], [cam.width - 1.0, cam.height - 1.0]]),
+                                               self.microscope)
+        return float(x0), float(x1), float(y0), float(y1)
+
+    def _base_plane_z(self) -> float:
+        """Model z of the face the object stands on (its mesh's lowest without one)."""
+        return float(self.model.base_z if self.model.base_z is not None else self.model.mesh.bounds[0, 2])
+
+    def _slide_planes(self, poses: FramePoses) -> tuple[np.ndarray, np.ndarray]:
+        """Per frame the slide's top plane, which turns with the object's pose: (F, 3) its
+        normals and (F, 3) a point of it (the object's base centre)."""
+        return poses.R[:, :, 2], poses.R @ np.array([0.0, 0.0, self._base_plane_z()]) + poses.t
 
     def check_in_view(self, poses: FramePoses | None = None) -> None:
         """Error if the object's projected bounds leave the image in a frame."""
@@ -617,10 +624,16 @@ def _faults(table: dict | None) -> Faults:
     return Faults(**groups)
 
 
-def _check_fault_scene(faults: Faults, sample, render) -> None:
-    """Refuse faults the scene cannot have: a slide's tilt without a slide; a tilted slide,
-    debris or layer striations under the wave engine (its slices lie flat on the slide, it
-    voxelises the object alone, its slices are as thick as the layers)."""
+def _check_fault_scene(faults: Faults, sample, render, microscope) -> None:
+    """Refuse faults the scene cannot have: a slide's tilt without a slide; a field stop that
+    leaves every pixel dark; a tilted slide, debris, a visitor or layer striations under the
+    wave engine (its slices lie flat on the slide, it voxelises the object alone, its slices
+    are as thick as the layers)."""
+    lamp = faults.lamp
+    require(not lamp.field_stop_radius_um or float(lamp.stop(microscope).max()) >= 0.5,
+            "faults.lamp.field_stop_radius_um", lamp.field_stop_radius_um,
+            f"with its centre at ({lamp.field_stop_x_um:g}, {lamp.field_stop_y_um:g}) um the stop leaves "
+            "every pixel in the dark")
     sf = faults.sample
     require(not sf.slide_tilt_deg or sample.substrate, "faults.sample.slide_tilt_deg", sf.slide_tilt_deg,
             "tilts the slide, and this sample has none (sample.substrate = false): turn a trapped "
@@ -671,15 +684,10 @@ def scenario_from_dict(d: dict, base_dir: Path | None = None) -> Scenario:
     poses = sc.poses()        # validates the programs and the stage range
     faults.check_sequence(poses.time_s)
     faults.condenser.check_optics(optics)
-    _check_fault_scene(faults, sample, render)
+    _check_fault_scene(faults, sample, render, sc.microscope)
     sc.check_in_view(poses)
     sc.debris_centres(poses)  # that they fit
     sc.visitor_path(poses)    # that it passes clear
-    lamp = faults.lamp
-    require(not lamp.field_stop_radius_um or float(lamp.stop(sc.microscope).max()) >= 0.5,
-            "faults.lamp.field_stop_radius_um", lamp.field_stop_radius_um,
-            f"with its centre at ({lamp.field_stop_x_um:g}, {lamp.field_stop_y_um:g}) um the stop leaves "
-            "every pixel in the dark")
     return sc
 
 

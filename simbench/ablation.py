@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import csv
 import itertools
-import json
 import multiprocessing as mp
 import tomllib
 from pathlib import Path
@@ -88,21 +87,6 @@ def _dig(d, path):
     return d
 
 
-def _with(spec_dict: dict, dotted: str, value) -> dict:
-    """A copy of ``spec_dict`` with the value at the dotted path set (tables made as needed),
-    e.g. ``render.integrator_options.split_min_r``."""
-    out = json.loads(json.dumps(spec_dict))
-    *tables, key = dotted.split(".")
-    node = out
-    for i, t in enumerate(tables):
-        nxt = node.setdefault(t, {})
-        if not isinstance(nxt, dict):
-            raise ConfigError("grid", dotted, f"{'.'.join(tables[:i + 1])} is a value, not a table")
-        node = nxt
-    node[key] = value
-    return out
-
-
 _CTX: dict = {}
 
 
@@ -151,7 +135,7 @@ def run_ablation(spec_path, out="results/ablations", cache="cache", workers: int
     metric's median over those runs and its range, so that a difference
     between two settings can be read against the spread of one.
     """
-    from .experiments import EXPERIMENTS, experiment_datasets
+    from .experiments import EXPERIMENTS, experiment_datasets, with_dotted
     from tqdm import tqdm
     spec = load_spec(spec_path)
     ex = EXPERIMENTS[spec["experiment"]]
@@ -168,8 +152,8 @@ def run_ablation(spec_path, out="results/ablations", cache="cache", workers: int
     for sc_vals in itertools.product(*[axes[a] for a in sc_axes]):
         cal_spec, seq_spec = dict(ex.calibration), dict(ex.sequence)
         for a, v in zip(sc_axes, sc_vals):
-            cal_spec = _with(cal_spec, a[len("scenario."):], v)
-            seq_spec = _with(seq_spec, a[len("scenario."):], v)
+            cal_spec = with_dotted(cal_spec, a[len("scenario."):], v, field="grid")
+            seq_spec = with_dotted(seq_spec, a[len("scenario."):], v, field="grid")
         _, cal_ds, _, seq_ds = experiment_datasets(ex, Path(cache), None, progress,
                                                    cal_spec=cal_spec, seq_spec=seq_spec)
         jobs = [({a[len("estimator."):]: v for a, v in zip(est_axes, ev)}, spec["metric"], seeds)

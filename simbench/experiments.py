@@ -38,7 +38,7 @@ _TILTED_CALIBRATION = {"preset": "calibration",
                        "sample": {"orientation_deg": [-2.2081, 2.1893, -0.6422]}}
 
 __all__ = ["EXPERIMENTS", "Experiment", "run_experiment", "cached_dataset", "list_experiments",
-           "report_run", "experiment_datasets", "RENDER_SEED_STRIDE", "merge_tables",
+           "report_run", "experiment_datasets", "RENDER_SEED_STRIDE", "merge_tables", "with_dotted",
            "scenario_from_spec", "dataset_name", "scored_run"]
 
 
@@ -101,6 +101,22 @@ def merge_tables(base: dict, over: dict) -> dict:
     out = dict(base)
     for k, v in over.items():
         out[k] = merge_tables(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def with_dotted(table: dict, dotted: str, value, field: str = "key") -> dict:
+    """A copy of ``table`` with the value at the dotted path set (tables made as needed),
+    e.g. ``render.integrator_options.split_min_r``; a path through a value is refused,
+    naming ``field``."""
+    out = json.loads(json.dumps(table))
+    *tables, key = dotted.split(".")
+    node = out
+    for i, t in enumerate(tables):
+        nxt = node.setdefault(t, {})
+        if not isinstance(nxt, dict):
+            raise ConfigError(field, dotted, f"{'.'.join(tables[:i + 1])} is a value, not a table")
+        node = nxt
+    node[key] = value
     return out
 
 

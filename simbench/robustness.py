@@ -67,15 +67,7 @@ class Perturbation:
 
     def spec(self, value) -> dict:
         """The scenario table that sets the knob to ``value`` (and the ``fixed`` knobs)."""
-        from .experiments import merge_tables
-        out: dict = {}
-        for knob, v in ((self.knob, value), *self.fixed):
-            *tables, key = knob.split(".")
-            node = {key: v}
-            for t in reversed(tables):
-                node = {t: node}
-            out = merge_tables(out, node)
-        return out
+        return _table(((self.knob, value), *self.fixed))
 
 
 @dataclass(frozen=True)
@@ -88,6 +80,15 @@ class RobustnessSpec:
     estimators: tuple
     perturbations: tuple
     source: str = ""
+
+
+def _table(pairs) -> dict:
+    """The scenario table that sets each (dotted knob, value) of ``pairs``."""
+    from .experiments import with_dotted
+    out: dict = {}
+    for knob, v in pairs:
+        out = with_dotted(out, knob, v, field="perturbation.knob")
+    return out
 
 
 def perturbed_suite(suite: Suite, p: Perturbation, value) -> Suite:
@@ -183,9 +184,10 @@ def robustness_from_dict(d: dict, source: str = "") -> RobustnessSpec:
         if p.fixed:
             # the held knobs complete the varied one: alone they must leave each scene clean,
             # or every change would be counted against the wrong cause
-            held = replace(p, knob=p.fixed[0][0], fixed=p.fixed[1:])
-            for s, s0 in zip(perturbed_suite(suite, held, p.fixed[0][1]).scenes, suite.scenes):
-                if scenario_from_spec(s.sequence).to_dict() != scenario_from_spec(s0.sequence).to_dict():
+            from .experiments import merge_tables
+            for s in suite.scenes:
+                held = merge_tables(s.sequence, _table(p.fixed))
+                if scenario_from_spec(held).to_dict() != scenario_from_spec(s.sequence).to_dict():
                     raise ConfigError(f"perturbation[{i}].fixed", dict(p.fixed),
                                       f"changes scene {s.name} on its own: hold only knobs that act "
                                       f"with {p.knob}")

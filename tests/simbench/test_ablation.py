@@ -65,7 +65,7 @@ def test_plumbing_tiny_grid_end_to_end(tmp_path):
 def test_nested_scenario_axis_sets_a_nested_key():
     """A scenario axis reaches tables inside tables (integrator options, say),
     and a path through a value is a clear error."""
-    from simbench.ablation import _with
+    from simbench.experiments import with_dotted as _with
     base = {"preset": "smoke", "render": {"spp": 16}}
     out = _with(base, "render.integrator_options.split_min_r", 0.3)
     assert out["render"] == {"spp": 16, "integrator_options": {"split_min_r": 0.3}}
